@@ -1,0 +1,1 @@
+"""Numpy-only core: nothing under this package imports rclpy or message types."""

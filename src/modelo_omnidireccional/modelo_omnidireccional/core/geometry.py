@@ -1,0 +1,50 @@
+"""Planar (SE(2)) helpers shared by the core. Poses are (x [m], y [m], theta [rad])."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wrap_angle(angle):
+    """Normalise an angle (scalar or array) to (-pi, pi]."""
+    wrapped = np.arctan2(np.sin(angle), np.cos(angle))
+    # arctan2 returns -pi for sin = -0.0; the half-open interval keeps +pi.
+    wrapped = np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
+    return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def rotation(theta: float) -> np.ndarray:
+    """2x2 rotation matrix R(theta)."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def compose(a, b) -> np.ndarray:
+    """a ⊕ b: the pose b, given in the frame of pose a, expressed in a's parent frame."""
+    ax, ay, ath = a
+    bx, by, bth = b
+    c, s = math.cos(ath), math.sin(ath)
+    return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle(ath + bth)])
+
+
+def inverse(a) -> np.ndarray:
+    """⊖a: the inverse transform, so compose(a, inverse(a)) is the identity."""
+    ax, ay, ath = a
+    c, s = math.cos(ath), math.sin(ath)
+    return np.array([-c * ax - s * ay, s * ax - c * ay, wrap_angle(-ath)])
+
+
+def between(a, b) -> np.ndarray:
+    """⊖a ⊕ b: pose b expressed in the frame of pose a."""
+    return compose(inverse(a), b)
+
+
+def yaw_to_quaternion(theta: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by theta about +z."""
+    return (0.0, 0.0, math.sin(theta / 2.0), math.cos(theta / 2.0))
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw of a quaternion (rotation about +z; roll and pitch ignored)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
