@@ -1,0 +1,1 @@
+"""The executables: thin rclpy adapters around the core, one module each."""
