@@ -1,0 +1,46 @@
+"""The installed executables: invalid parameters stop them with one line; signals stop them cleanly."""
+import signal
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+
+pytestmark = pytest.mark.system
+
+BAD_PARAMETERS = {
+    'omni_odometry_node': [('wheel_radius', '-0.05'), ('ticks_per_revolution', '0'),
+                           ('integration', 'rk4'), ('half_width', '0.0')],
+}
+
+
+@pytest.mark.parametrize('exe,name,value', [(exe, n, v) for exe, cases in BAD_PARAMETERS.items()
+                                            for n, v in cases])
+def test_invalid_parameter_at_start_stops_with_one_line(processes, exe, name, value):
+    proc = processes(exe, '--ros-args', '-p', f'{name}:={value}')
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f'{exe}: invalid parameter') and name in lines[0]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_domain_id, sig):
+    proc = processes('omni_odometry_node')
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        probe = rclpy.create_node('probe', context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(probe)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and probe.count_publishers('/robot/odometry') == 0:
+            executor.spin_once(timeout_sec=0.05)
+        assert probe.count_publishers('/robot/odometry') == 1, 'the node never appeared'
+        proc.send_signal(sig)
+        proc.wait(timeout=10)
+        assert proc.returncode == 0, proc.stderr.read()
+    finally:
+        probe.destroy_node()
+        rclpy.shutdown(context=context)
