@@ -1,0 +1,65 @@
+"""Validation helpers shared by the simulator's configuration classes.
+
+Every check raises FieldError, a ConfigError that remembers the offending field, so the
+world-file loader can name the YAML key (which may differ, e.g. ``yaw_deg``) in its message.
+"""
+from __future__ import annotations
+
+import math
+
+from ..errors import ConfigError
+
+
+class FieldError(ConfigError):
+    """ConfigError about one field of a configuration class."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f'{field} {message}')
+        self.field = field
+        self.detail = message
+
+
+def is_number(value) -> bool:
+    """A real number that is not a bool (YAML's ``yes`` must not pass for 1)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def number(field: str, value, *, minimum: float | None = None, strict: bool = False,
+           maximum: float | None = None, allow_inf: bool = False) -> float:
+    """Return value as float after checking it is a finite (or +inf if allowed) number in range."""
+    if not is_number(value):
+        raise FieldError(field, f'must be a number, got {value!r}')
+    value = float(value)
+    if math.isnan(value) or (math.isinf(value) and not (allow_inf and value > 0)):
+        raise FieldError(field, f'must be finite, got {value!r}')
+    if minimum is not None:
+        if strict and not value > minimum:
+            raise FieldError(field, f'must be > {minimum:g}, got {value!r}')
+        if not strict and value < minimum:
+            raise FieldError(field, f'must be >= {minimum:g}, got {value!r}')
+    if maximum is not None and value > maximum:
+        raise FieldError(field, f'must be <= {maximum:g}, got {value!r}')
+    return value
+
+
+def integer(field: str, value, *, minimum: int | None = None, maximum: int | None = None) -> int:
+    """Return value as int; integral floats (20.0) are accepted, 2.5 and True are not."""
+    if not is_number(value) or not math.isfinite(value) or int(value) != value:
+        raise FieldError(field, f'must be a whole number, got {value!r}')
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise FieldError(field, f'must be >= {minimum}, got {value!r}')
+    if maximum is not None and value > maximum:
+        raise FieldError(field, f'must be <= {maximum}, got {value!r}')
+    return value
+
+
+def boolean(field: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise FieldError(field, f'must be true or false, got {value!r}')
+    return value
+
+
+def set_field(obj, field: str, value) -> None:
+    """Store a normalised value on a frozen dataclass during __post_init__."""
+    object.__setattr__(obj, field, value)

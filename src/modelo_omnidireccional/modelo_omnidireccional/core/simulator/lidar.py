@@ -1,0 +1,164 @@
+"""2D LiDAR: exact ray casting against circles and segments, and the LaserScan-like output.
+
+Conventions (REP 103/117): beam i points at angle_min + i * angle_increment in the laser
+frame (counter-clockwise from its x axis); a beam with no return within range_max reads
++inf; a return closer than range_min reads -inf ("too close to quantify"); NaN marks an
+invalid reading (only produced by the NaN-beam fault).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _checks as chk
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Scanner model and its mount on base_link; defaults: a Hokuyo-like 240° scanner."""
+
+    enabled: bool = True
+    mount_x: float = 0.2736                  # base_link -> laser [m]
+    mount_y: float = 0.0                     # [m]
+    mount_yaw: float = 0.0                   # [rad]
+    angle_min: float = -math.radians(120.0)  # first beam, laser frame [rad]
+    angle_max: float = math.radians(120.0)   # last beam [rad]
+    num_beams: int = 683
+    range_min: float = 0.02                  # [m]
+    range_max: float = 5.6                   # [m]
+    rate: float = 10.0                       # scans per second [Hz]
+    range_noise_std: float = 0.01            # Gaussian range noise sigma [m]
+
+    def __post_init__(self):
+        chk.set_field(self, 'enabled', chk.boolean('enabled', self.enabled))
+        for name in ('mount_x', 'mount_y', 'mount_yaw'):
+            chk.set_field(self, name, chk.number(name, getattr(self, name)))
+        chk.set_field(self, 'angle_min', chk.number('angle_min', self.angle_min,
+                                                    minimum=-math.pi))
+        chk.set_field(self, 'angle_max', chk.number('angle_max', self.angle_max,
+                                                    maximum=math.pi))
+        if not self.angle_max > self.angle_min:
+            raise chk.FieldError('angle_max', f'must be > angle_min ({self.angle_min!r}), '
+                                              f'got {self.angle_max!r}')
+        chk.set_field(self, 'num_beams', chk.integer('num_beams', self.num_beams, minimum=2))
+        chk.set_field(self, 'range_min', chk.number('range_min', self.range_min, minimum=0.0))
+        chk.set_field(self, 'range_max', chk.number('range_max', self.range_max,
+                                                    minimum=self.range_min, strict=True))
+        chk.set_field(self, 'rate', chk.number('rate', self.rate, minimum=0.0, strict=True))
+        chk.set_field(self, 'range_noise_std', chk.number('range_noise_std',
+                                                          self.range_noise_std, minimum=0.0))
+
+    @property
+    def angle_increment(self) -> float:
+        """[rad] between beams: fov / (num_beams - 1), so the last beam is at angle_max."""
+        return (self.angle_max - self.angle_min) / (self.num_beams - 1)
+
+    @property
+    def scan_time(self) -> float:
+        """[s] between scans."""
+        return 1.0 / self.rate
+
+    @property
+    def mount(self) -> np.ndarray:
+        """Laser pose in base_link (x [m], y [m], yaw [rad])."""
+        return np.array([self.mount_x, self.mount_y, self.mount_yaw])
+
+    def beam_angles(self) -> np.ndarray:
+        """(num_beams,) beam angles in the laser frame [rad]."""
+        return self.angle_min + self.angle_increment * np.arange(self.num_beams)
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One scan: exactly the fields of sensor_msgs/LaserScan (no intensities).
+
+    stamp is the measurement time [s] (all beams are cast at once from the pose at that
+    time, hence time_increment = 0); with a latency fault it is delivered later."""
+
+    stamp: float             # [s] sim time of the measurement
+    angle_min: float         # [rad]
+    angle_max: float         # [rad]
+    angle_increment: float   # [rad]
+    time_increment: float    # [s] between beams
+    scan_time: float         # [s] between scans
+    range_min: float         # [m]
+    range_max: float         # [m]
+    ranges: np.ndarray       # (num_beams,) float32 [m]; +inf none, -inf too close, NaN invalid
+
+
+def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float = math.inf,
+              return_hits: bool = False):
+    """Exact distances from origin_xy along each angle to the nearest circle or segment.
+
+    origin_xy: (2,) ray origin [m]; angles: (N,) ray directions in the same frame [rad];
+    circles: (M, 3) rows (cx, cy, radius) [m]; segments: (K, 4) rows (x1, y1, x2, y2) [m].
+    Returns ranges (N,) float64 [m], +inf where nothing is hit within max_range; with
+    return_hits, also (N,) int indices of the object hit: 0..M-1 the circles, M..M+K-1 the
+    segments, -1 none. The nearest hit wins, so nearer objects occlude farther ones.
+
+    A ray starting inside a circle (or on its boundary, heading in) is blocked at range
+    0: a sensor inside an obstacle sees nothing beyond it (the caller reports -inf,
+    "too close"), rather than the phantom exit arc of the circle. A ray starting on a
+    circle's boundary and heading out does not hit it. Exactly tangent rays and rays
+    through a segment's end point hit (closed sets); rays parallel to a segment never
+    do. Vectorised over beams x objects: O(N * (M + K)) memory.
+    """
+    ox, oy = (float(v) for v in origin_xy)
+    angles = np.asarray(angles, dtype=float).reshape(-1)
+    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]      # (N, 1)
+    n = angles.size
+    best = np.full(n, math.inf)
+    hits = np.full(n, -1, dtype=np.int64)
+    offset = 0
+    with np.errstate(divide='ignore', invalid='ignore'):
+        if circles is not None and len(circles):
+            circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+            ocx, ocy = ox - circles[:, 0], oy - circles[:, 1]        # (M,) origin - centre
+            outside = ocx * ocx + ocy * ocy - circles[:, 2] ** 2      # |o - c|^2 - r^2
+            b = dx * ocx + dy * ocy                                    # (N, M) d . (o - c)
+            disc = b * b - outside
+            # The near root of t^2 + 2bt + outside = 0 as outside / (-b + sqrt(disc)):
+            # no cancellation, unlike -b - sqrt(disc) when the origin is near the surface.
+            far = -b + np.sqrt(np.maximum(disc, 0.0))
+            t = np.where(outside < 0.0, 0.0, outside / far)
+            valid = (outside < 0.0) | ((disc >= 0.0) & (far > 0.0))
+            t = np.where(valid, t, math.inf)
+            column = np.argmin(t, axis=1)
+            nearest = t[np.arange(n), column]
+            better = nearest < best
+            best = np.where(better, nearest, best)
+            hits = np.where(better, column + offset, hits)
+            offset += circles.shape[0]
+        if segments is not None and len(segments):
+            segments = np.asarray(segments, dtype=float).reshape(-1, 4)
+            ex, ey = segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1]
+            ax, ay = segments[:, 0] - ox, segments[:, 1] - oy          # start - origin
+            # o + t d = a + s e  =>  t = (ap x e) / (d x e),  s = (ap x d) / (d x e)
+            denom = dx * ey - dy * ex                                  # (N, K)
+            t = (ax * ey - ay * ex) / denom
+            s = (ax * dy - ay * dx) / denom
+            valid = (denom != 0.0) & (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
+            t = np.where(valid, t, math.inf)
+            column = np.argmin(t, axis=1)
+            nearest = t[np.arange(n), column]
+            better = nearest < best
+            best = np.where(better, nearest, best)
+            hits = np.where(better, column + offset, hits)
+    beyond = best > max_range
+    best[beyond] = math.inf
+    hits[beyond] = -1
+    return (best, hits) if return_hits else best
+
+
+def measured_ranges(true_ranges, config: LidarConfig, normals) -> np.ndarray:
+    """Sensor reading (float64) of exact ranges: add N(0, sigma^2) noise to the returns,
+    keep them within [range_min, range_max], -inf for returns closer than range_min,
+    +inf for none. normals: (N,) standard normal draws (drawn for every beam by the
+    caller, so the noise of a beam does not depend on what the other beams hit)."""
+    true_ranges = np.asarray(true_ranges, dtype=float)
+    noisy = true_ranges + config.range_noise_std * np.asarray(normals, dtype=float)
+    ranges = np.clip(noisy, config.range_min, config.range_max)
+    ranges = np.where(np.isfinite(true_ranges), ranges, math.inf)
+    return np.where(true_ranges < config.range_min, -math.inf, ranges)
