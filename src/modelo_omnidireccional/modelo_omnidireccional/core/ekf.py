@@ -1,0 +1,663 @@
+"""Landmark EKF on the planar pose of the robot in map, written like the textbook (and like
+filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y).
+
+State x = (x [m], y [m], theta [rad]) of base_link in map (REP 105), theta in (-pi, pi].
+
+Motion (one model for both controls): a body-frame increment delta = (dx [m], dy [m],
+dtheta [rad]), expressed in base_link at the start of the step, is composed onto the pose,
+
+    f(x, delta) = x + [dx cos(th) - dy sin(th),  dx sin(th) + dy cos(th),  dtheta]
+    F = df/dx   = [[1, 0, -dx sin(th) - dy cos(th)],
+                   [0, 1,  dx cos(th) - dy sin(th)],
+                   [0, 0,  1]]
+
+which is the seed's Euler model with delta = (vx, vy, w) * dt (velocity control) and also
+the exact SE(2) composition x (+) delta when delta is the odometry pose increment.
+
+Measurement of a post p (map) from the pose, in base_link:
+
+    h(x) = (rho, atan2(dy, dx) - th),  (dx, dy) = p - (x, y),  rho = |(dx, dy)|
+    H    = [[-dx/rho,   -dy/rho,    0],
+            [ dy/rho^2, -dx/rho^2, -1]]
+
+Seed baseline (``EkfConfig.seed()``): Q = diag(0.05^2, 0.05^2, (2 deg)^2) per odometry step,
+R = diag(0.1^2, (5 deg)^2), association by min |d range| + |d bearing| (no gate),
+sequential updates, Sigma0 = 0.01 I.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Mapping, NamedTuple, Optional
+
+import numpy as np
+
+from .errors import ConfigError
+
+TWO_PI = 2.0 * math.pi
+
+MOTION_MODELS = ('pose_increment', 'velocity')
+PROCESS_NOISE_MODELS = ('per_second', 'per_step')
+ASSOCIATIONS = ('mahalanobis', 'l1')
+MEASUREMENT_NOISE_SOURCES = ('config', 'detector')
+SCAN_TIMINGS = ('stamp', 'arrival')
+
+# Posts closer than this to the estimated position have an undefined bearing (H ~ 1/rho^2):
+# they are never candidates. The robot cannot stand on a post, so no real match is lost.
+MIN_POST_DISTANCE = 1e-6  # [m]
+
+# Update outcomes (UpdateResult.status).
+ACCEPTED = 'accepted'
+REJECTED = 'rejected'      # outside the chi^2 gate
+AMBIGUOUS = 'ambiguous'    # more than one post compatible, or post already used in this scan
+INVALID = 'invalid'        # NaN / impossible input, or no map
+
+
+# ---------------------------------------------------------------------------------------
+# Small helpers (scalar, on the hot path: math is cheaper than numpy for single floats)
+# ---------------------------------------------------------------------------------------
+
+def _wrap(angle: float) -> float:
+    """Scalar angle to (-pi, pi] (same convention as geometry.wrap_angle, faster)."""
+    wrapped = math.atan2(math.sin(angle), math.cos(angle))
+    return wrapped + TWO_PI if wrapped <= -math.pi else wrapped
+
+
+def chi2_threshold_2dof(probability: float) -> float:
+    """chi^2 quantile with 2 degrees of freedom: the CDF is 1 - exp(-d2/2), so
+    ppf(p) = -2 ln(1 - p), in closed form (no scipy at run time)."""
+    return -2.0 * math.log1p(-probability)
+
+
+def motion_model(x, delta) -> np.ndarray:
+    """f(x, delta): pose in map after a body-frame increment delta (see the module doc)."""
+    th = x[2]
+    c, s = math.cos(th), math.sin(th)
+    return np.array([x[0] + delta[0] * c - delta[1] * s,
+                     x[1] + delta[0] * s + delta[1] * c,
+                     _wrap(th + delta[2])])
+
+
+def motion_jacobian(x, delta) -> np.ndarray:
+    """F = df/dx at (x, delta)."""
+    c, s = math.cos(x[2]), math.sin(x[2])
+    return np.array([[1.0, 0.0, -delta[0] * s - delta[1] * c],
+                     [0.0, 1.0, delta[0] * c - delta[1] * s],
+                     [0.0, 0.0, 1.0]])
+
+
+def velocity_increment(twist, dt: float) -> np.ndarray:
+    """The seed's Euler control: delta = (vx, vy, w) * dt, twist in base_link [m/s, rad/s]."""
+    return np.asarray(twist, dtype=float) * dt
+
+
+def measurement_model(x, post) -> np.ndarray:
+    """h(x) = (range [m], bearing [rad] in (-pi, pi]) of a post (map) seen from pose x."""
+    dx, dy = post[0] - x[0], post[1] - x[1]
+    return np.array([math.hypot(dx, dy), _wrap(math.atan2(dy, dx) - x[2])])
+
+
+def measurement_jacobian(x, post) -> np.ndarray:
+    """H = dh/dx at x for one post."""
+    dx, dy = post[0] - x[0], post[1] - x[1]
+    q = dx * dx + dy * dy
+    rho = math.sqrt(q)
+    return np.array([[-dx / rho, -dy / rho, 0.0],
+                     [dy / q, -dx / q, -1.0]])
+
+
+def body_to_map_noise(theta: float, body_variances) -> np.ndarray:
+    """G diag(body_variances) G^T with G = blockdiag(R(theta), 1): a body-frame (base_link)
+    covariance of the increment rotated into map, in closed form."""
+    a, b, v_th = body_variances
+    c, s = math.cos(theta), math.sin(theta)
+    cs = c * s * (a - b)
+    return np.array([[c * c * a + s * s * b, cs, 0.0],
+                     [cs, s * s * a + c * c * b, 0.0],
+                     [0.0, 0.0, v_th]])
+
+
+# ---------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------
+
+def _check_vector(name: str, value, length: int, positive: bool = False) -> tuple:
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be a sequence of {length} numbers, got {value!r}') from None
+    if len(values) != length:
+        raise ConfigError(f'{name} must have {length} entries, got {len(values)}: {value!r}')
+    for v in values:
+        if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
+            kind = 'positive' if positive else 'non-negative'
+            raise ConfigError(f'{name} entries must be finite and {kind}, got {value!r}')
+    return values
+
+
+def _check_scalar(name: str, value, low: float, high: float = math.inf,
+                  low_open: bool = True, high_open: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be a number, got {value!r}') from None
+    too_low = v <= low if low_open else v < low
+    too_high = v >= high if high_open else v > high
+    if not math.isfinite(v) or too_low or too_high:
+        lo, hi = ('(' if low_open else '['), (')' if high_open else ']')
+        raise ConfigError(f'{name} must be in {lo}{low}, {high}{hi}, got {value!r}')
+    return v
+
+
+def _check_choice(name: str, value, choices: tuple) -> None:
+    if value not in choices:
+        raise ConfigError(f'{name} must be one of {", ".join(map(repr, choices))}, got {value!r}')
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Parameters of the filter and of its time handling (the Localizer reads the last group).
+
+    Units: [m], [rad], [s]. The defaults are the improved filter; ``EkfConfig.seed()`` is
+    the seed's baseline, kept exactly.
+    """
+
+    # --- motion and process noise ---------------------------------------------------------
+    # 'pose_increment': delta = odometry pose increment between two messages (default: it is
+    # what the odometry integrated, whatever the twist or the message rate); 'velocity': the
+    # seed's delta = twist * dt.
+    motion_model: str = 'pose_increment'
+    # 'per_second' (default): body-frame Q = diag(q^2 dt + k^2 |delta|) rotated to map, so the
+    # filter does not depend on the odometry rate; 'per_step': the seed's fixed Q per message.
+    process_noise: str = 'per_second'
+    # Seed's per-step standard deviations (x [m], y [m], theta [rad]), map frame.
+    step_noise_std: tuple = (0.05, 0.05, math.radians(2.0))
+    # Random slip density, body frame: sigma^2 grows by q^2 per second [m/sqrt(s), m/sqrt(s),
+    # rad/sqrt(s)]. Measured on the scene 0.009, 0.005, 0.017; ~1.15x margin.
+    noise_density: tuple = (0.010, 0.006, 0.020)
+    # Per-distance term, body frame: sigma^2 grows by k^2 |delta_i| per axis [sqrt(m), sqrt(m),
+    # sqrt(rad)]. For the scene's systematic scale errors (ground truth / odometry 0.98 x,
+    # 0.90 y, 1.10 yaw), unknown to odometry: an error e |D| is covered by k sqrt(|D|) up to
+    # |D| = k^2 / e^2, so k ~ |1 - scale| covers ~1 m (1 rad) without a fix; x gets 0.03.
+    # Without this term the filter is badly overconfident (NEES ~10-100 on a simulation).
+    noise_per_distance: tuple = (0.03, 0.10, 0.10)
+
+    # --- measurement ------------------------------------------------------------------------
+    measurement_noise: str = 'config'         # 'config': R below; 'detector': one R per detection
+    range_std: float = 0.1                    # [m] seed
+    bearing_std: float = math.radians(5.0)    # [rad] seed
+
+    # --- data association ---------------------------------------------------------------------
+    association: str = 'mahalanobis'          # 'mahalanobis' (chi^2-gated NN) or 'l1' (seed)
+    gate_probability: float = 0.99            # gate = chi2.ppf(p, 2) = -2 ln(1 - p)
+    # A detection is ambiguous unless every other post's squared Mahalanobis distance exceeds
+    # the nearest one's by this margin. 2 ln 100 = 9.21: the runner-up is >= 100 times less
+    # likely (equal S); any margin >= the gate also makes "two posts in the gate" ambiguous.
+    ambiguity_margin: float = 2.0 * math.log(100.0)
+
+    # --- initial uncertainty ------------------------------------------------------------------
+    initial_covariance_diagonal: tuple = (0.01, 0.01, 0.01)   # Sigma0 [m^2, m^2, rad^2] seed
+
+    # --- time handling (Localizer) ------------------------------------------------------------
+    # 'stamp': landmarks applied at their scan stamp (rewinding over newer odometry);
+    # 'arrival': the seed's behaviour, applied on arrival to the latest state.
+    scan_timing: str = 'stamp'
+    buffer_duration: float = 1.0              # [s] of odometry/scans kept for late scans
+
+    def __post_init__(self):
+        _check_choice('motion_model', self.motion_model, MOTION_MODELS)
+        _check_choice('process_noise', self.process_noise, PROCESS_NOISE_MODELS)
+        _check_choice('measurement_noise', self.measurement_noise, MEASUREMENT_NOISE_SOURCES)
+        _check_choice('association', self.association, ASSOCIATIONS)
+        _check_choice('scan_timing', self.scan_timing, SCAN_TIMINGS)
+        # Normalise sequences to tuples of floats so the frozen config stays hashable.
+        for name in ('step_noise_std', 'noise_density', 'noise_per_distance'):
+            object.__setattr__(self, name, _check_vector(name, getattr(self, name), 3))
+        object.__setattr__(self, 'initial_covariance_diagonal',
+                           _check_vector('initial_covariance_diagonal',
+                                         self.initial_covariance_diagonal, 3, positive=True))
+        object.__setattr__(self, 'range_std', _check_scalar('range_std', self.range_std, 0.0))
+        object.__setattr__(self, 'bearing_std',
+                           _check_scalar('bearing_std', self.bearing_std, 0.0, math.pi,
+                                                          high_open=False))
+        object.__setattr__(self, 'gate_probability',
+                           _check_scalar('gate_probability', self.gate_probability, 0.0, 1.0))
+        object.__setattr__(self, 'ambiguity_margin',
+                           _check_scalar('ambiguity_margin', self.ambiguity_margin, 0.0,
+                                         low_open=False))
+        object.__setattr__(self, 'buffer_duration',
+                           _check_scalar('buffer_duration', self.buffer_duration, 0.0))
+
+    @classmethod
+    def seed(cls, **overrides) -> 'EkfConfig':
+        """The seed's filter, exactly: velocity x dt, per-step Q, L1 association, update on
+        arrival, R = diag(0.1^2, (5 deg)^2), Sigma0 = 0.01 I."""
+        values = dict(motion_model='velocity', process_noise='per_step', association='l1',
+                      measurement_noise='config', scan_timing='arrival')
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping) -> 'EkfConfig':
+        """Build from a dict (YAML / ROS parameters); unknown keys are a ConfigError."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f'unknown EKF parameter(s) {", ".join(unknown)}; '
+                              f'known: {", ".join(sorted(known))}')
+        return cls(**dict(values))
+
+    @property
+    def gate_threshold(self) -> float:
+        """Squared-Mahalanobis gate (2 DoF) for gate_probability."""
+        return chi2_threshold_2dof(self.gate_probability)
+
+    @property
+    def measurement_covariance(self) -> np.ndarray:
+        """The configured R (2x2) [m^2, rad^2]."""
+        return np.diag([self.range_std ** 2, self.bearing_std ** 2])
+
+    @property
+    def step_covariance(self) -> np.ndarray:
+        """The seed's per-step Q (3x3)."""
+        return np.diag(np.square(self.step_noise_std))
+
+    def process_covariance(self, theta: float, delta, dt: float,
+                           count_as_step: bool = True) -> np.ndarray:
+        """Q (map frame) for one prediction with body increment delta over dt [s] from heading
+        theta [rad]. 'per_step' adds the seed's Q once per odometry step (count_as_step)."""
+        if self.process_noise == 'per_step':
+            return self.step_covariance if count_as_step else np.zeros((3, 3))
+        qx, qy, qt = self.noise_density
+        kx, ky, kt = self.noise_per_distance
+        body = (qx * qx * dt + kx * kx * abs(delta[0]),
+                qy * qy * dt + ky * ky * abs(delta[1]),
+                qt * qt * dt + kt * kt * abs(delta[2]))
+        return body_to_map_noise(theta, body)
+
+
+# ---------------------------------------------------------------------------------------
+# Results (NamedTuples: immutable and cheap to build on the hot path)
+# ---------------------------------------------------------------------------------------
+
+class PredictResult(NamedTuple):
+    accepted: bool
+    reason: str = ''
+
+
+class Association(NamedTuple):
+    """Which post a detection was matched to; post = -1 when none."""
+    status: str                             # ACCEPTED / REJECTED / AMBIGUOUS / INVALID
+    post: int = -1
+    mahalanobis2: Optional[float] = None    # squared Mahalanobis distance of the match
+    reason: str = ''
+
+
+class UpdateResult(NamedTuple):
+    """Outcome of one landmark update; nis = y^T S^-1 y of the applied update (None when
+    no update was applied)."""
+    status: str
+    reason: str = ''
+    post: int = -1
+    nis: Optional[float] = None
+    innovation: Optional[np.ndarray] = None   # y = z - h(x), bearing wrapped [m, rad]
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == ACCEPTED
+
+
+# ---------------------------------------------------------------------------------------
+# The filter
+# ---------------------------------------------------------------------------------------
+
+def validate_posts(posts) -> np.ndarray:
+    """The map as a float (N, 2) array of post centres in map [m]; ConfigError otherwise."""
+    try:
+        array = np.array(posts, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f'posts must be an (N, 2) array of numbers, got {posts!r}') from None
+    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] == 0:
+        raise ConfigError(f'posts must be a non-empty (N, 2) array, got shape {array.shape}')
+    if not np.isfinite(array).all():
+        raise ConfigError('posts must be finite, got NaN or inf')
+    return array
+
+
+def _covariance_problem(R) -> str:
+    """'' if R is a finite symmetric positive-definite 2x2, else why not."""
+    if R.shape != (2, 2) or not np.isfinite(R).all():
+        return 'measurement covariance must be a finite 2x2 matrix'
+    if abs(R[0, 1] - R[1, 0]) > 1e-9 * (abs(R[0, 0]) + abs(R[1, 1])):
+        return 'measurement covariance must be symmetric'
+    if R[0, 0] <= 0.0 or R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0] <= 0.0:
+        return 'measurement covariance must be positive definite'
+    return ''
+
+
+def _innovation_terms(P, R, dx: float, dy: float, y_range: float, y_bearing: float):
+    """(d2, terms) of a detection against one post, d = post - position [m], P and R as
+    nested lists. Scalar arithmetic with the closed-form 2x2 inverse: for three states this
+    is several times cheaper than numpy calls or np.linalg.inv on tiny matrices."""
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P
+    (r00, r01), (_, r11) = R
+    q = dx * dx + dy * dy
+    rho = math.sqrt(q)
+    a, b, c, e = -dx / rho, -dy / rho, dy / q, -dx / q    # H = [[a, b, 0], [c, e, -1]]
+    w0, w1, w2 = c * p00 + e * p01 - p02, c * p01 + e * p11 - p12, c * p02 + e * p12 - p22
+    s00 = a * (a * p00 + b * p01) + b * (a * p01 + b * p11) + r00   # S = H P H^T + R
+    s01 = a * w0 + b * w1 + r01
+    s11 = c * w0 + e * w1 - w2 + r11
+    d2 = (s11 * y_range * y_range - 2.0 * s01 * y_range * y_bearing
+          + s00 * y_bearing * y_bearing) / (s00 * s11 - s01 * s01)
+    return d2, (y_range, y_bearing, a, b, c, e, s00, s01, s11)
+
+
+def _positive_definite(P) -> bool:
+    """Sylvester's criterion on a symmetric 3x3 (False for NaN/inf too)."""
+    (a, b, c), (_, d, e), (_, _, f) = P.tolist()
+    minor2 = a * d - b * b
+    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+    return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
+
+
+def _as_arrays(terms, R):
+    """(y, H, S, R) arrays from _innovation_terms, the bearing innovation wrapped to (-pi, pi]."""
+    y_range, y_bearing, a, b, c, e, s00, s01, s11 = terms
+    return (np.array([y_range, _wrap(y_bearing)]),
+            np.array([[a, b, 0.0], [c, e, -1.0]]),
+            np.array([[s00, s01], [s01, s11]]),
+            R)
+
+
+class LandmarkEkf:
+    """EKF on (x, y, theta) in map with range/bearing updates on known posts.
+
+    Attributes follow filterpy: ``x`` (3,), ``P`` (3, 3); after ``predict``: ``F``, ``Q``,
+    ``x_prior``, ``P_prior``; after an update: ``H``, ``R``, ``S``, ``K``, ``y``, ``nis``,
+    ``x_post``, ``P_post``. As in filterpy the prior is the last prediction, so for the
+    sequential updates of one scan it is the scan's prior; x/P are always the latest.
+
+    Node-facing methods never raise on bad run-time input: they return a result whose
+    status/reason say why it was refused, and the state is left untouched.
+    """
+
+    def __init__(self, config: EkfConfig, initial_pose, initial_covariance=None, posts=None):
+        if not isinstance(config, EkfConfig):
+            raise ConfigError(f'config must be an EkfConfig, got {type(config).__name__}')
+        self.config = config
+        self._gate = config.gate_threshold
+        self._R_config = config.measurement_covariance
+        self._I = np.eye(3)
+        self.posts: Optional[np.ndarray] = None
+        if posts is not None:
+            self.set_posts(posts)
+        self.reset(initial_pose, initial_covariance)
+
+    # --- state ------------------------------------------------------------------------------
+
+    def reset(self, pose, covariance=None) -> None:
+        """Start again from pose (x, y, theta) in map, covariance 3x3 (default Sigma0).
+        There is no default pose on purpose: starting at the origin was the seed's bug.
+        Raises ConfigError on a non-finite pose or a non-PD covariance."""
+        x = np.array(pose, dtype=float).reshape(-1)
+        if x.shape != (3,) or not np.isfinite(x).all():
+            raise ConfigError(f'initial pose must be 3 finite numbers (x, y, theta), got {pose!r}')
+        if covariance is None:
+            P = np.diag(self.config.initial_covariance_diagonal)
+        else:
+            P = np.array(covariance, dtype=float)
+            if P.shape != (3, 3) or not np.isfinite(P).all() or not np.allclose(P, P.T):
+                raise ConfigError('initial covariance must be a finite symmetric 3x3 matrix')
+            if np.linalg.eigvalsh(P).min() <= 0.0:
+                raise ConfigError('initial covariance must be positive definite')
+        x[2] = _wrap(x[2])
+        self.set_state(x, P)
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.F = np.eye(3)
+        self.Q = np.zeros((3, 3))
+        self.H = np.zeros((2, 3))
+        self.R = self._R_config.copy()
+        self.S = np.zeros((2, 2))
+        self.K = np.zeros((3, 2))
+        self.y = np.zeros(2)
+        self.nis: Optional[float] = None
+
+    def set_state(self, x, P) -> None:
+        """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
+        self.x = np.array(x, dtype=float)
+        self.P = np.array(P, dtype=float)
+
+    def set_posts(self, posts) -> None:
+        """Replace the map: (N, 2) post centres in map [m]. Raises ConfigError if invalid."""
+        self.posts = validate_posts(posts)
+
+    # --- predict ------------------------------------------------------------------------------
+
+    def predict(self, delta, dt: float, count_as_step: bool = True) -> PredictResult:
+        """x <- f(x, delta), P <- F P F^T + Q, for a body-frame increment delta = (dx [m],
+        dy [m], dtheta [rad]) over dt [s]. count_as_step=False for a partial step (to a scan
+        stamp between odometry messages): the seed's per-step Q is then added only once per
+        odometry step."""
+        try:
+            if len(delta) != 3:
+                return PredictResult(False, 'increment must have 3 entries (dx, dy, dtheta)')
+            d0, d1, d2 = float(delta[0]), float(delta[1]), float(delta[2])
+            dt = float(dt)
+        except (TypeError, ValueError):
+            return PredictResult(False, 'increment must be 3 numbers and dt a number')
+        if not (math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2)):
+            return PredictResult(False, 'increment is not finite')
+        if not (math.isfinite(dt) and dt >= 0.0):
+            return PredictResult(False, f'dt must be finite and >= 0, got {dt!r}')
+        x = self.x
+        F = motion_jacobian(x, (d0, d1, d2))
+        Q = self.config.process_covariance(x[2], (d0, d1, d2), dt, count_as_step)
+        P = F @ self.P @ F.T + Q
+        P = 0.5 * (P + P.T)
+        if not _positive_definite(P):
+            return PredictResult(False, 'covariance would overflow')
+        self.F, self.Q = F, Q
+        self.x = motion_model(x, (d0, d1, d2))
+        self.P = P
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        return PredictResult(True)
+
+    def predict_velocity(self, twist, dt: float, count_as_step: bool = True) -> PredictResult:
+        """The seed's prediction: delta = (vx, vy, w) * dt with the twist in base_link."""
+        try:
+            delta = velocity_increment(twist, float(dt))
+        except (TypeError, ValueError):
+            return PredictResult(False, 'twist must be 3 numbers (vx, vy, wz) and dt a number')
+        if delta.shape != (3,):
+            return PredictResult(False, 'twist must have 3 entries (vx, vy, wz)')
+        return self.predict(delta, dt, count_as_step)
+
+    # --- measurement ------------------------------------------------------------------------------
+
+    def _measurement_noise(self, R):
+        """(R, reason) for one detection: the configured R, or the detector's (validated)."""
+        if R is None:
+            if self.config.measurement_noise == 'detector':
+                return None, 'measurement_noise is "detector" but no covariance was given'
+            return self._R_config, ''
+        R = np.asarray(R, dtype=float)
+        problem = _covariance_problem(R)
+        return (None, problem) if problem else (0.5 * (R + R.T), '')
+
+    @staticmethod
+    def _valid_measurement(z) -> str:
+        try:
+            if len(z) != 2:
+                return 'measurement must be (range, bearing)'
+            rng, brg = float(z[0]), float(z[1])
+        except (TypeError, ValueError):
+            return 'measurement must be two numbers (range, bearing)'
+        if not (math.isfinite(rng) and math.isfinite(brg)):
+            return 'measurement is not finite'
+        if rng <= 0.0:
+            return f'range must be positive, got {rng!r}'
+        return ''
+
+    def associate(self, z, R=None) -> Association:
+        """Match a detection z = (range [m], bearing [rad]) in base_link to a post of the map.
+
+        'mahalanobis': the post with the least squared Mahalanobis distance d2 = y^T S^-1 y
+        of its innovation; REJECTED if d2 > gate (chi^2, 2 DoF, gate_probability);
+        AMBIGUOUS if another post has d2 < d2_best + ambiguity_margin (with the default
+        margin, two posts inside the gate are always ambiguous).
+        'l1' (seed): argmin over posts of |d range| + |d bearing| (bearing difference
+        wrapped to (-pi, pi]), never gated."""
+        return self._associate(z, R)[0]
+
+    def _associate(self, z, R=None):
+        """(Association, (y, H, S, R) for the matched post, or None)."""
+        problem = self._valid_measurement(z)
+        if problem:
+            return Association(INVALID, reason=problem), None
+        if self.posts is None:
+            return Association(INVALID, reason='no map of posts yet'), None
+        R, problem = self._measurement_noise(R)
+        if problem:
+            return Association(INVALID, reason=problem), None
+        z_range, z_bearing = float(z[0]), float(z[1])
+        x0, x1, th = self.x.tolist()
+        # Innovations to every post at once: the cheap part, vectorised over the map.
+        d = self.posts - (x0, x1)
+        dx, dy = d[:, 0], d[:, 1]
+        q = dx * dx + dy * dy
+        y_range = z_range - np.sqrt(q)
+        # (a + pi) mod 2 pi - pi is in [-pi, pi); the matched post's is re-wrapped to (-pi, pi].
+        y_bearing = np.mod((z_bearing + th + math.pi) - np.arctan2(dy, dx), TWO_PI) - math.pi
+        P, min_q = self.P.tolist(), MIN_POST_DISTANCE ** 2
+        R_list = R.tolist()
+
+        if self.config.association == 'l1':
+            score = np.abs(y_range) + np.abs(y_bearing)
+            score[q <= min_q] = np.inf
+            best = int(np.argmin(score))
+            if not math.isfinite(float(score[best])):
+                return Association(INVALID, reason='every post is at the estimated position'), None
+            d2, terms = _innovation_terms(P, R_list, float(dx[best]), float(dy[best]),
+                                          float(y_range[best]), float(y_bearing[best]))
+            return Association(ACCEPTED, best, d2), _as_arrays(terms, R)
+
+        # Prefilter with bounds that never drop a post that could be the match or an
+        # ambiguous runner-up: for PD S, d2 >= y_r^2 / S_rr and d2 >= y_b^2 / S_bb, where
+        # S_rr <= tr(P_xy) + R_rr (the range row of H is a unit vector on x, y) and
+        # S_bb <= tr(P) (1 + 1/q) + R_bb (the bearing row has squared norm 1 + 1/q).
+        limit = self._gate + self.config.ambiguity_margin
+        trace_xy = P[0][0] + P[1][1]
+        trace = trace_xy + P[2][2]
+        keep = ((y_range * y_range <= (trace_xy + R_list[0][0]) * limit)
+                & (y_bearing * y_bearing * q
+                   <= q * ((trace + R_list[1][1]) * limit) + trace * limit)
+                & (q > min_q))
+        best, best_d2, best_terms = -1, math.inf, None
+        runner_up, runner_up_d2 = -1, math.inf
+        for i in np.flatnonzero(keep).tolist():
+            d2, terms = _innovation_terms(P, R_list, float(dx[i]), float(dy[i]),
+                                          float(y_range[i]), float(y_bearing[i]))
+            if d2 < best_d2:
+                runner_up, runner_up_d2 = best, best_d2
+                best, best_d2, best_terms = i, d2, terms
+            elif d2 < runner_up_d2:
+                runner_up, runner_up_d2 = i, d2
+        if best < 0:
+            return Association(REJECTED, reason='no post near the detection'), None
+        if not best_d2 <= self._gate:
+            return Association(REJECTED, best, best_d2,
+                               f'outside the gate: d2 {best_d2:.3g} > {self._gate:.3g}'), None
+        if runner_up_d2 < best_d2 + self.config.ambiguity_margin:
+            return Association(AMBIGUOUS, best, best_d2,
+                               f'posts {best} and {runner_up} both compatible '
+                               f'(d2 {best_d2:.3g} and {runner_up_d2:.3g})'), None
+        return Association(ACCEPTED, best, best_d2), _as_arrays(best_terms, R)
+
+    # --- update -----------------------------------------------------------------------------------
+
+    def _apply(self, y, H, S, R, post: int) -> UpdateResult:
+        """The Kalman update for innovation y (2,), Jacobian H (2, 3), S = H P H^T + R."""
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        if not (det > 0.0 and math.isfinite(det)):
+            return UpdateResult(INVALID, 'innovation covariance is singular', post)
+        SI = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det   # closed-form S^-1
+        P = self.P
+        K = P @ H.T @ SI
+        x = self.x + K @ y
+        if not math.isfinite(x[0] + x[1] + x[2]):
+            return UpdateResult(INVALID, 'update would make the state non-finite', post)
+        x[2] = _wrap(x[2])
+        # Joseph form (I-KH) P (I-KH)^T + K R K^T: a sum of PSD terms, so P stays symmetric
+        # positive definite under round-off, and it is right for any gain K, where the short
+        # form (I-KH) P holds only for the exact optimal gain and drifts over many updates.
+        I_KH = self._I - K @ H
+        P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        P = 0.5 * (P + P.T)
+        if not _positive_definite(P):
+            # Only reachable with absurd conditioning (e.g. P ~ 1e8, R ~ 1e-14); refusing
+            # keeps the last valid state rather than a covariance that is no longer one.
+            return UpdateResult(INVALID, 'update would make the covariance non-PD', post)
+        self.x, self.P = x, P
+        self.H, self.R, self.S, self.K, self.y = H, R, S, K, y
+        self.nis = float(y @ SI @ y)
+        self.x_post, self.P_post = x.copy(), P.copy()
+        return UpdateResult(ACCEPTED, '', post, self.nis, y)
+
+    def update(self, z, post, R=None) -> UpdateResult:
+        """Update with a detection z = (range [m], bearing [rad]) in base_link known to be
+        the post with index post (int) of the map, or a post position (2,) in map."""
+        problem = self._valid_measurement(z)
+        if problem:
+            return UpdateResult(INVALID, problem)
+        R, problem = self._measurement_noise(R)
+        if problem:
+            return UpdateResult(INVALID, problem)
+        if isinstance(post, (int, np.integer)):
+            if self.posts is None or not 0 <= post < len(self.posts):
+                return UpdateResult(INVALID, f'no post with index {post}')
+            index, position = int(post), self.posts[post]
+        else:
+            index, position = -1, np.asarray(post, dtype=float)
+            if position.shape != (2,) or not np.isfinite(position).all():
+                return UpdateResult(INVALID, 'post position must be 2 finite numbers')
+        if math.hypot(position[0] - self.x[0], position[1] - self.x[1]) <= MIN_POST_DISTANCE:
+            return UpdateResult(INVALID, 'post is at the estimated position', index)
+        H = measurement_jacobian(self.x, position)
+        hx = measurement_model(self.x, position)
+        y = np.array([z[0] - hx[0], _wrap(z[1] - hx[1])], dtype=float)
+        S = H @ self.P @ H.T + R
+        return self._apply(y, H, S, R, index)
+
+    def update_landmark(self, z, R=None) -> UpdateResult:
+        """Associate a detection to the map, then update with it (if accepted)."""
+        association, terms = self._associate(z, R)
+        if terms is None:
+            return UpdateResult(association.status, association.reason, association.post)
+        return self._apply(*terms, association.post)
+
+    def update_scan(self, detections, covariances=None) -> list:
+        """Sequential updates for the detections of one scan, each on the state left by the
+        previous one (the seed's order). detections: (M, 2) of (range [m], bearing [rad]);
+        covariances: optional (M, 2, 2) per-detection R. A post matched twice in one scan is
+        AMBIGUOUS the second time with 'mahalanobis' (a split cluster must not count twice);
+        'l1' keeps the seed's behaviour (each detection on its own). Returns M results."""
+        results = []
+        used = set()
+        unique_posts = self.config.association == 'mahalanobis'
+        for i, z in enumerate(detections):
+            R = None if covariances is None else covariances[i]
+            association, terms = self._associate(z, R)
+            if terms is None:
+                results.append(UpdateResult(association.status, association.reason,
+                                            association.post))
+            elif unique_posts and association.post in used:
+                results.append(UpdateResult(AMBIGUOUS, f'post {association.post} already matched '
+                                            'in this scan', association.post))
+            else:
+                result = self._apply(*terms, association.post)
+                if result.accepted:
+                    used.add(association.post)
+                results.append(result)
+        return results
