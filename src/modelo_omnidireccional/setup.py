@@ -7,6 +7,9 @@ package_name = 'modelo_omnidireccional'
 # ros2 run modelo_omnidireccional <name>: the seed's executable names, plus the simulator.
 NODES = {
     'omni_odometry_node': 'omni_odometry_node',
+    'omni_sim_node': 'omni_sim_node',
+    'laser_detector_node': 'laser_detector_node',
+    'trajectory_follower_node': 'trajectory_follower_node',
 }
 
 setup(

@@ -11,6 +11,13 @@ pytestmark = pytest.mark.system
 BAD_PARAMETERS = {
     'omni_odometry_node': [('wheel_radius', '-0.05'), ('ticks_per_revolution', '0'),
                            ('integration', 'rk4'), ('half_width', '0.0')],
+    'laser_detector_node': [('post_radius', '-0.05'), ('method', 'hough'), ('min_points', '2'),
+                            ('breakpoint_angle', '2.0')],
+    'omni_sim_node': [('world', '/nonexistent/world.yaml'), ('real_time_factor', '0.0')],
+    'trajectory_follower_node': [('kp_x', '-1.0'), ('position_tolerance', '-0.1'),
+                                 ('pose_source', 'gps'), ('waypoints_per_side', '0'),
+                                 ('half_side', '0.0'), ('direction', 'up'), ('kp_theta', '0.0'),
+                                 ('base_frame', 'map')],
 }
 
 
@@ -27,17 +34,24 @@ def test_invalid_parameter_at_start_stops_with_one_line(processes, exe, name, va
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_domain_id, sig):
-    proc = processes('omni_odometry_node')
+    # A namespace of its own tells this process's node from endpoints of earlier tests that
+    # discovery may still list; its topics are absolute, so they stay where they are.
+    namespace = f'/signal_test_{sig.name.lower()}'
+    proc = processes('omni_odometry_node', '--ros-args', '-r', f'__ns:={namespace}')
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
     try:
         probe = rclpy.create_node('probe', context=context)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(probe)
+
+        def appeared():
+            return any(info.node_namespace == namespace
+                       for info in probe.get_publishers_info_by_topic('/robot/odometry'))
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and probe.count_publishers('/robot/odometry') == 0:
+        while time.monotonic() < deadline and not appeared():
             executor.spin_once(timeout_sec=0.05)
-        assert probe.count_publishers('/robot/odometry') == 1, 'the node never appeared'
+        assert appeared(), 'the node never appeared'
         proc.send_signal(sig)
         proc.wait(timeout=10)
         assert proc.returncode == 0, proc.stderr.read()
