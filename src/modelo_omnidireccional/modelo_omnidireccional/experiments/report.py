@@ -1,0 +1,134 @@
+"""metrics.json, plots and report.md from a run's Timeline (any bag with our frames).
+
+`./omni report BAG -o DIR` calls `report_from_bag`; every experiment ends with it, adding the
+figures of its own kind. Ground truth is optional: where its frames exist, the estimates are
+compared with it in map.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .timeline import PoseSeries, Timeline
+
+REPORT_TOPICS = ('/tf', '/tf_static', '/robot/ground_truth', '/robot/odometry_ekf')
+
+
+def position_errors(estimate: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """(times, |position error| [m]) of `estimate` at its own stamps against interpolated truth."""
+    truth_at = truth.at(estimate.t)
+    ok = np.all(np.isfinite(truth_at), axis=1)
+    err = np.linalg.norm(estimate.pose[ok, :2] - truth_at[ok, :2], axis=1)
+    return estimate.t[ok], err
+
+
+def yaw_errors(estimate: PoseSeries, truth: PoseSeries) -> np.ndarray:
+    truth_at = truth.at(estimate.t)
+    ok = np.all(np.isfinite(truth_at), axis=1)
+    d = estimate.pose[ok, 2] - truth_at[ok, 2]
+    return np.arctan2(np.sin(d), np.cos(d))
+
+
+def rms(values) -> float:
+    values = np.asarray(values, dtype=float)
+    return float(math.sqrt(np.mean(values ** 2))) if values.size else float('nan')
+
+
+def nees(estimate: PoseSeries, truth: PoseSeries) -> np.ndarray:
+    """Normalised estimation error squared per sample of an estimate that carries covariance."""
+    if estimate.cov is None:
+        return np.array([])
+    truth_at = truth.at(estimate.t)
+    ok = np.all(np.isfinite(truth_at), axis=1)
+    e = estimate.pose[ok] - truth_at[ok]
+    e[:, 2] = np.arctan2(np.sin(e[:, 2]), np.cos(e[:, 2]))
+    cov = estimate.cov[ok]
+    good = np.all(np.isfinite(cov.reshape(len(cov), -1)), axis=1) & (np.linalg.det(cov) > 0)
+    return np.einsum('ni,nij,nj->n', e[good], np.linalg.inv(cov[good]), e[good])
+
+
+def timeline_metrics(timeline: Timeline) -> dict:
+    """The estimate-vs-truth figures every report gives, where the frames exist."""
+    metrics: dict = {}
+    truth, odom, ekf = timeline.ground_truth(), timeline.odometry(), timeline.ekf()
+    metrics['frames'] = {'ground_truth': truth is not None, 'odometry': odom is not None,
+                         'ekf': ekf is not None}
+    if truth is None:
+        return metrics
+    for name, est in (('odom', odom), ('ekf', ekf)):
+        if est is None or len(est) == 0:
+            continue
+        t, err = position_errors(est, truth)
+        if not len(err):
+            continue
+        metrics[f'{name}_position_rmse_m'] = rms(err)
+        metrics[f'{name}_position_max_m'] = float(np.max(err))
+        metrics[f'{name}_final_position_error_m'] = float(err[-1])
+        metrics[f'{name}_yaw_rmse_rad'] = rms(yaw_errors(est, truth))
+    if ekf is not None and ekf.cov is not None:
+        values = nees(ekf, truth)
+        if values.size:
+            metrics['nees_mean'] = float(np.mean(values))
+    metrics['duration_s'] = float(truth.t[-1] - truth.t[0]) if len(truth) > 1 else 0.0
+    return metrics
+
+
+def plot_timeline(timeline: Timeline, out_dir: Path, title: str = '') -> list[str]:
+    """Plane view and position error over time; returns the PNG file names written."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    truth, odom, ekf = timeline.ground_truth(), timeline.odometry(), timeline.ekf()
+    written = []
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for series, label, style in ((truth, 'ground truth', 'k-'), (odom, 'odometry', 'C1--'),
+                                 (ekf, 'EKF', 'C0-')):
+        if series is not None and len(series):
+            ax.plot(series.pose[:, 0], series.pose[:, 1], style, label=label, lw=1.2)
+    ax.set_aspect('equal')
+    ax.set_xlabel('x in map [m]')
+    ax.set_ylabel('y in map [m]')
+    ax.set_title(f'{title} path in the plane'.strip())
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.savefig(out_dir / 'path.png', dpi=110, bbox_inches='tight')
+    plt.close(fig)
+    written.append('path.png')
+
+    if truth is not None:
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for series, label, color in ((odom, 'odometry', 'C1'), (ekf, 'EKF', 'C0')):
+            if series is not None and len(series):
+                t, err = position_errors(series, truth)
+                ax.plot(t - truth.t[0], err, color=color, label=label)
+        ax.set_xlabel('time [s]')
+        ax.set_ylabel('position error vs ground truth [m]')
+        ax.set_title(f'{title} position error'.strip())
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        fig.savefig(out_dir / 'position_error.png', dpi=110, bbox_inches='tight')
+        plt.close(fig)
+        written.append('position_error.png')
+    return written
+
+
+def write_report(out_dir: Path, title: str, metrics: dict, plots: list[str],
+                 notes: str = '') -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2, sort_keys=True) + '\n')
+    lines = [f'# {title}', '']
+    if notes:
+        lines += [notes, '']
+    lines += ['| metric | value |', '|---|---|']
+    for key, value in sorted(metrics.items()):
+        if isinstance(value, float):
+            value = f'{value:.4g}'
+        if not isinstance(value, (dict, list)):
+            lines.append(f'| `{key}` | {value} |')
+    lines.append('')
+    lines += [f'![{p}]({p})' for p in plots]
+    (out_dir / 'report.md').write_text('\n'.join(lines) + '\n')
