@@ -10,6 +10,7 @@ NODES = {
     'omni_sim_node': 'omni_sim_node',
     'laser_detector_node': 'laser_detector_node',
     'trajectory_follower_node': 'trajectory_follower_node',
+    'ekf_node': 'ekf_node',
 }
 
 setup(

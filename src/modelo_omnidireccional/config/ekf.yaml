@@ -1,0 +1,43 @@
+# ekf_node: the defaults (core.ekf.EkfConfig's, the improved filter). `ros2 param describe`
+# gives each one's meaning and range. Filter parameters may change at run time (the filter
+# restarts from its current estimate); frames, initial pose, map_file, diagnostics_rate are
+# read-only.
+#
+# The seed's filter exactly (EkfConfig.seed()): preset: seed with the rest as below; or, by
+# hand, motion_model: velocity, process_noise: per_step, association: l1, scan_timing: arrival
+# (the numbers below are already the seed's Q per step, R and Sigma0).
+ekf_localizer:
+  ros__parameters:
+    preset: default               # default | seed (sets the four choices above to the seed's)
+    motion_model: pose_increment  # pose_increment (odometry pose increment) | velocity (twist * dt)
+    process_noise: per_second     # per_second (density + per distance) | per_step (the seed's)
+    step_noise_std_x: 0.05        # [m] per odometry step, map frame (per_step)
+    step_noise_std_y: 0.05        # [m]
+    step_noise_std_yaw: 0.03490658503988659   # [rad] (2 deg)
+    noise_density_x: 0.01         # [m/sqrt(s)] body frame (per_second)
+    noise_density_y: 0.006        # [m/sqrt(s)]
+    noise_density_yaw: 0.02       # [rad/sqrt(s)]
+    noise_per_distance_x: 0.03    # [sqrt(m)] body frame (per_second)
+    noise_per_distance_y: 0.1     # [sqrt(m)]
+    noise_per_distance_yaw: 0.1   # [sqrt(rad)]
+    range_std: 0.1                # [m] landmark range noise
+    bearing_std: 0.08726646259971647   # [rad] (5 deg) landmark bearing noise
+    association: mahalanobis      # mahalanobis (chi^2-gated nearest neighbour) | l1 (the seed's)
+    gate_probability: 0.99        # chi^2 (2 DoF) gate probability, in (0, 1)
+    ambiguity_margin: 9.210340371976184   # [-] 2 ln 100: the runner-up is 100x less likely
+    initial_variance_x: 0.01      # [m^2] Sigma0
+    initial_variance_y: 0.01      # [m^2]
+    initial_variance_yaw: 0.01    # [rad^2]
+    scan_timing: stamp            # stamp (applied at the scan stamp) | arrival (the seed's)
+    buffer_duration: 1.0          # [s] of odometry and scans kept for late scans
+    initial_pose_source: tf       # tf: (map -> odom) o first odometry, waits for map -> odom
+    #                               | parameter: initial_pose
+    initial_pose: [-2.0, 2.0, 1.5707963267948966]   # [m, m, rad] the course scene's start
+    map_file: ''                  # YAML list of [x, y] or a world file; used until /posts arrives
+    publish_map_to_odom: false    # REP 105: publish map -> odom instead of map -> base_link_ekf
+    map_frame: map
+    odom_frame: odom
+    base_frame: base_link         # frame of the odometry's body and of the landmarks
+    ekf_frame: base_link_ekf      # child frame of the estimate
+    diagnostics_rate: 1.0         # [Hz] /ekf/diagnostics, node clock
+    landmark_timeout: 5.0         # [s] diagnostics WARN when no landmark was accepted for this long

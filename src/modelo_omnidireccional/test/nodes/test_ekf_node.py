@@ -1,0 +1,457 @@
+"""ekf_node over real DDS: odometry and landmarks synthesized from a known true path and the posts.
+
+The true path starts at the course scene's map -> odom and moves with a constant twist; the
+odometry reports a scaled (biased) twist, integrated the same way, and each scan gives exact
+range/bearing to the nearest posts from the true pose. An in-process EkfLocalizer fed the
+same values is the reference the node must reproduce.
+"""
+import math
+import os
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from robmovil_msgs.msg import Landmark, LandmarkArray
+from tf2_msgs.msg import TFMessage
+
+from modelo_omnidireccional.core.ekf import EkfConfig
+from modelo_omnidireccional.core.geometry import compose, inverse, wrap_angle
+from modelo_omnidireccional.core.localizer import EkfLocalizer
+from modelo_omnidireccional.core.simulator.world import default_world_path
+from modelo_omnidireccional.nodes.ekf_node import PARAMS, EkfNode, load_map_file
+from modelo_omnidireccional.ros import qos
+from modelo_omnidireccional.ros.conversions import (covariance_3x3, pose2d_of, pose2d_of_transform,
+                                                    pose_msg, seconds_to_stamp, stamp_to_seconds,
+                                                    transform_stamped)
+from modelo_omnidireccional.ros.params import ParameterError
+
+pytestmark = pytest.mark.ros
+
+MAP_ODOM = np.array([-2.0, 2.0, math.pi / 2])   # the course scene's start
+POSTS = load_map_file(str(default_world_path()))  # the 16 posts of the default world
+DT = 0.05                                        # [s] odometry period
+T0 = 100.0                                       # [s] first stamp
+TRUE_TWIST = np.array([0.4, 0.15, 0.25])         # base_link [m/s, m/s, rad/s]
+ODOM_SCALE = np.array([0.8, 0.8, 1.2])           # odometry / truth: a biased odometry
+
+
+def detections_from(pose_map, posts=POSTS, count=4, max_range=5.0):
+    """Exact (range, bearing) in base_link of the `count` nearest posts, float32 as on the wire."""
+    d = posts - pose_map[:2]
+    ranges = np.hypot(d[:, 0], d[:, 1])
+    order = [i for i in np.argsort(ranges) if ranges[i] < max_range][:count]
+    bearings = wrap_angle(np.arctan2(d[order, 1], d[order, 0]) - pose_map[2])
+    return np.array(np.column_stack([ranges[order], bearings]), dtype=np.float32).astype(float)
+
+
+class Path:
+    """Truth and biased odometry (both in odom) at odometry stamps, and scans in between."""
+
+    def __init__(self, twist=TRUE_TWIST, scale=ODOM_SCALE):
+        self.true_twist = np.asarray(twist, float)
+        self.odom_twist = self.true_twist * scale
+        self.truth = np.zeros(3)
+        self.odom = np.zeros(3)
+        self.stamp = T0
+
+    def step(self):
+        self.truth = compose(self.truth, self.true_twist * DT)
+        self.odom = compose(self.odom, self.odom_twist * DT)
+        self.stamp = round(self.stamp + DT, 9)
+
+    def scan(self, map_odom=MAP_ODOM, posts=POSTS):
+        """A scan half a period after the current stamp, from the true pose then."""
+        stamp = round(self.stamp + DT / 2, 9)
+        truth = compose(map_odom, compose(self.truth, self.true_twist * DT / 2))
+        return stamp, detections_from(truth, posts)
+
+
+def odom_msg(stamp, pose, twist=(0.0, 0.0, 0.0), frame='odom'):
+    msg = Odometry()
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.header.frame_id = frame
+    msg.child_frame_id = 'base_link'
+    msg.pose.pose = pose_msg(pose)
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(twist[0]), float(twist[1])
+    msg.twist.twist.angular.z = float(twist[2])
+    return msg
+
+
+def wire_pose(pose):
+    """The pose as the node reads it back from the message (quaternion round trip)."""
+    return pose2d_of(pose_msg(pose))
+
+
+class Probe:
+    """The other side of the node: publishes its inputs, records its outputs."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.node = ros.add(rclpy.create_node('probe', context=ros.context))
+        n = self.node
+        self.odom_pub = n.create_publisher(Odometry, '/robot/odometry', qos.DEFAULT)
+        self.landmarks_pub = n.create_publisher(LandmarkArray, '/landmarks', qos.DEFAULT)
+        self.posts_pub = n.create_publisher(PoseArray, '/posts', qos.LATCHED)
+        self.tf_static_pub = n.create_publisher(TFMessage, '/tf_static', qos.TF_STATIC)
+        self.ekf = []
+        self.tf = []
+        self.diagnostics = []
+        n.create_subscription(Odometry, '/robot/odometry_ekf', self.ekf.append, qos.DEFAULT)
+        self.tf_sub = n.create_subscription(TFMessage, '/tf', self.tf.append, qos.TF)
+        n.create_subscription(DiagnosticArray, '/ekf/diagnostics', self.diagnostics.append,
+                              qos.DEFAULT)
+
+    def transforms(self, child):
+        return [t for m in self.tf for t in m.transforms if t.child_frame_id == child]
+
+    def map_to_odom(self, node, pose=MAP_ODOM):
+        self.tf_static_pub.publish(TFMessage(transforms=[
+            transform_stamped('map', 'odom', pose, seconds_to_stamp(0.0))]))
+        assert self.ros.spin_until(lambda: node.tf.lookup('map', 'odom') is not None)
+
+    def posts(self, node, posts, frame='map'):
+        msg = PoseArray()
+        msg.header.frame_id = frame
+        msg.poses = [pose_msg((x, y, 0.0)) for x, y in posts]
+        self.posts_pub.publish(msg)
+        assert self.ros.spin_until(lambda: node.posts is not None
+                                   and np.array_equal(node.posts, np.asarray(posts, float)))
+
+    def odometry(self, stamp, pose, twist=(0.0, 0.0, 0.0), expect=True, **kw):
+        """Publish one odometry message; with expect, wait for the estimate it produces."""
+        count = len(self.ekf)
+        self.odom_pub.publish(odom_msg(stamp, pose, twist, **kw))
+        if expect:
+            self.ros.spin_for_messages(self.ekf, count + 1)
+            assert self.ekf[-1].header.stamp == seconds_to_stamp(stamp)
+
+    def landmarks(self, stamp, detections, frame='base_link'):
+        msg = LandmarkArray()
+        msg.header.stamp = seconds_to_stamp(stamp)
+        msg.header.frame_id = frame
+        msg.landmarks = [Landmark(range=float(r), bearing=float(b)) for r, b in detections]
+        self.landmarks_pub.publish(msg)
+
+    def scan(self, stamp, detections):
+        """Publish a scan and wait for the estimate it produces."""
+        count = len(self.ekf)
+        self.landmarks(stamp, detections)
+        self.ros.spin_for_messages(self.ekf, count + 1)
+
+    def last_diagnostic(self):
+        status = self.diagnostics[-1].status[0]
+        return status, {kv.key: kv.value for kv in status.values}
+
+
+def start(ros, **overrides):
+    node = EkfNode(context=ros.context,
+                   parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+    ros.add(node)
+    probe = Probe(ros)
+    assert ros.spin_until(lambda: probe.odom_pub.get_subscription_count() > 0
+                          and probe.landmarks_pub.get_subscription_count() > 0
+                          and probe.posts_pub.get_subscription_count() > 0
+                          and probe.tf_static_pub.get_subscription_count() > 0
+                          and node.odom_pub.get_subscription_count() > 0
+                          and node.diagnostics_pub.get_subscription_count() > 0
+                          and probe.tf_sub.get_publisher_count() > 0)
+    return node, probe
+
+
+def started(ros, **overrides):
+    """A node with the posts and map -> odom, started by a first odometry at the odom origin."""
+    node, probe = start(ros, **overrides)
+    probe.posts(node, POSTS)
+    probe.map_to_odom(node)
+    path = Path()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    return node, probe, path
+
+
+# --- initial pose -------------------------------------------------------------------------------
+
+def test_initial_pose_is_map_to_odom_composed_with_the_first_odometry(ros):
+    node, probe = start(ros)
+    probe.map_to_odom(node)
+    first = np.array([0.3, -0.2, 0.4])
+    probe.odometry(T0, first)
+    expected = compose(MAP_ODOM, wire_pose(first))
+    msg = probe.ekf[0]
+    assert msg.header.frame_id == 'map' and msg.child_frame_id == 'base_link_ekf'
+    np.testing.assert_allclose(pose2d_of(msg.pose.pose), expected, atol=1e-9)
+    assert np.linalg.norm(pose2d_of(msg.pose.pose)[:2]) > 1.0          # not the origin
+    np.testing.assert_allclose(covariance_3x3(msg.pose.covariance),
+                               np.diag(EkfConfig().initial_covariance_diagonal), atol=1e-15)
+    assert ros.spin_until(lambda: probe.transforms('base_link_ekf'))
+    tf = probe.transforms('base_link_ekf')[0]
+    assert tf.header.frame_id == 'map' and tf.header.stamp == seconds_to_stamp(T0)
+    np.testing.assert_allclose(pose2d_of_transform(tf.transform), expected, atol=1e-9)
+
+
+def test_without_map_to_odom_it_waits_and_then_starts_from_it(ros):
+    node, probe = start(ros, diagnostics_rate=50.0)
+    probe.odometry(T0, np.zeros(3), expect=False)
+    assert ros.spin_until(lambda: node.counters()['odometry_waiting'] == 1)
+    assert node.localizer is None
+    assert ros.spin_until(lambda: probe.diagnostics
+                          and probe.last_diagnostic()[0].level == DiagnosticStatus.WARN
+                          and 'waiting' in probe.last_diagnostic()[0].message)
+    probe.map_to_odom(node)
+    second = np.array([0.1, 0.05, -0.2])
+    probe.odometry(T0 + DT, second)     # in order: had the first one produced output, it'd be first
+    assert len(probe.ekf) == 1
+    np.testing.assert_allclose(pose2d_of(probe.ekf[0].pose.pose),
+                               compose(MAP_ODOM, wire_pose(second)), atol=1e-9)
+
+
+def test_initial_pose_from_the_parameter_needs_no_tf(ros):
+    node, probe = start(ros, initial_pose_source='parameter', initial_pose=[1.0, -0.5, 0.3])
+    probe.odometry(T0, np.array([5.0, 5.0, 1.0]))   # odom -> base_link does not matter here
+    np.testing.assert_allclose(pose2d_of(probe.ekf[0].pose.pose), [1.0, -0.5, 0.3], atol=1e-9)
+
+
+# --- estimate -----------------------------------------------------------------------------------
+
+def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
+    node, probe, path = started(ros)
+    reference = EkfLocalizer(EkfConfig(), compose(MAP_ODOM, wire_pose(path.odom)), posts=POSTS)
+    reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
+    for k in range(60):
+        path.step()
+        probe.odometry(path.stamp, path.odom, path.odom_twist)
+        reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
+        if k % 2 == 0:
+            stamp, detections = path.scan()
+            probe.scan(stamp, detections)
+            assert probe.ekf[-1].header.stamp == seconds_to_stamp(stamp)
+            reference.on_landmarks(stamp, detections)
+        np.testing.assert_allclose(pose2d_of(probe.ekf[-1].pose.pose), reference.pose, atol=1e-9)
+        np.testing.assert_allclose(covariance_3x3(probe.ekf[-1].pose.covariance),
+                                   reference.covariance, atol=1e-12)
+    truth = compose(MAP_ODOM, path.truth)
+    odometry_error = np.linalg.norm(compose(MAP_ODOM, path.odom)[:2] - truth[:2])
+    ekf_error = np.linalg.norm(node.localizer.pose[:2] - truth[:2])
+    assert odometry_error > 0.2, odometry_error        # the bias is visible
+    assert ekf_error < 0.2 * odometry_error, (ekf_error, odometry_error)   # mostly removed
+    assert abs(wrap_angle(node.localizer.pose[2] - truth[2])) < 0.05
+    assert node.counters()['accepted'] == reference.counters.accepted > 100
+    # 6x6 covariance: the (x, y, yaw) block is the filter's, z/roll/pitch are "unknown".
+    cov = np.asarray(probe.ekf[-1].pose.covariance).reshape(6, 6)
+    np.testing.assert_allclose(cov[np.ix_([0, 1, 5], [0, 1, 5])], node.localizer.covariance,
+                               atol=1e-12)
+    assert cov[2, 2] == cov[3, 3] == cov[4, 4] == 1e6
+    # The twist is the odometry's.
+    twist = probe.ekf[-1].twist.twist
+    np.testing.assert_allclose([twist.linear.x, twist.linear.y, twist.angular.z],
+                               path.odom_twist, atol=1e-12)
+    # TF: one map -> base_link_ekf per new stamp, stamped as the input.
+    assert ros.spin_until(lambda: len(probe.transforms('base_link_ekf')) == len(probe.ekf))
+    for tf, msg in zip(probe.transforms('base_link_ekf'), probe.ekf):
+        assert tf.header.frame_id == 'map' and tf.header.stamp == msg.header.stamp
+        np.testing.assert_allclose(pose2d_of_transform(tf.transform), pose2d_of(msg.pose.pose),
+                                   atol=1e-9)
+
+
+def test_diagnostics_count_accepted_and_rejected(ros):
+    node, probe, path = started(ros, diagnostics_rate=50.0)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    stamp, detections = path.scan()
+    bogus = [0.5, 0.0]                  # no post half a metre ahead
+    probe.scan(stamp, np.vstack([detections[:1], [bogus]]))
+
+    def counted():
+        if not probe.diagnostics:
+            return False
+        status, values = probe.last_diagnostic()
+        return values['accepted'] == '1' and values['rejected'] == '1'
+    assert ros.spin_until(counted)
+    status, values = probe.last_diagnostic()
+    assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.OK
+    assert float(values['last_nis']) >= 0.0
+    assert values['late'] == values['dropped'] == '0' and values['posts'] == '16'
+
+
+def test_diagnostics_warn_when_no_landmark_is_accepted_for_a_while(ros):
+    node, probe, path = started(ros, diagnostics_rate=50.0, landmark_timeout=0.1)
+    assert ros.spin_until(lambda: probe.diagnostics
+                          and probe.last_diagnostic()[0].level == DiagnosticStatus.WARN
+                          and 'no landmark accepted' in probe.last_diagnostic()[0].message)
+
+
+# --- refused input ------------------------------------------------------------------------------
+
+def test_nan_odometry_and_backwards_stamps_are_refused_and_the_node_keeps_going(ros):
+    node, probe, path = started(ros)
+    before = node.localizer.pose
+    probe.odometry(path.stamp + DT, [math.nan, 0.0, 0.0], expect=False)
+    probe.odometry(path.stamp, np.zeros(3), expect=False)               # the same stamp again
+    probe.odometry(path.stamp - 5.0, np.zeros(3), expect=False)         # older than the buffer
+    probe.odometry(path.stamp + 2 * DT, np.zeros(3), (0.1, 0.0, 0.0), frame='world', expect=False)
+    path.step()
+    path.step()
+    # One publisher, reliable, one executor: estimates come in input order, so had a refused
+    # message produced one, it would come before this one.
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    assert len(probe.ekf) == 2
+    assert node.counters()['odometry_refused'] == 4
+    assert np.all(np.isfinite(node.localizer.pose))
+    assert np.all(np.isfinite(node.localizer.covariance))
+    assert np.linalg.norm(node.localizer.pose[:2] - before[:2]) < 0.2
+
+
+def test_nan_landmarks_are_refused_one_by_one(ros):
+    node, probe, path = started(ros)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    stamp, detections = path.scan()
+    probe.scan(stamp, np.vstack([[[math.nan, 0.1]], detections[:1], [[0.4, math.nan]]]))
+    counters = node.counters()
+    assert counters['invalid'] == 2 and counters['accepted'] == 1
+    assert all(np.isfinite(pose2d_of(m.pose.pose)).all() for m in probe.ekf)
+    assert np.all(np.isfinite(node.localizer.covariance))
+
+
+def test_landmarks_before_any_map_are_refused(ros):
+    node, probe = start(ros)
+    probe.landmarks(T0, [[1.0, 0.0]])                    # not even started
+    assert ros.spin_until(lambda: node.counters()['scans_refused'] == 1)
+    probe.map_to_odom(node)
+    probe.odometry(T0, np.zeros(3))
+    probe.landmarks(T0 + DT / 2, [[1.0, 0.0]])           # started, but still no map
+    assert ros.spin_until(lambda: node.counters()['scans_refused'] == 2)
+    probe.odometry(T0 + DT, np.zeros(3))
+    assert len(probe.ekf) == 2                           # the refused scans published nothing
+    probe.posts(node, POSTS)
+    truth = compose(MAP_ODOM, np.zeros(3))
+    probe.scan(T0 + 1.5 * DT, detections_from(truth))
+    assert node.counters()['accepted'] == 4
+
+
+def test_posts_change_replaces_the_map_and_an_empty_one_is_refused(ros):
+    node, probe, path = started(ros)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    probe.scan(*path.scan())
+    assert node.counters()['accepted'] == 4
+
+    empty = PoseArray()
+    empty.header.frame_id = 'map'
+    probe.posts_pub.publish(empty)
+    assert ros.spin_until(lambda: node.posts_refused == 1)
+    np.testing.assert_array_equal(node.posts, POSTS)
+
+    moved = POSTS[::2] + np.array([0.7, -0.4])           # another layout: 8 posts, shifted
+    probe.posts(node, moved)
+    np.testing.assert_array_equal(node.localizer.filter.posts, moved)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    probe.scan(*path.scan(posts=moved))                  # seen from the new layout: accepted
+    counters = node.counters()
+    assert counters['accepted'] == 8 and counters['rejected'] == 0
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    probe.scan(*path.scan(posts=POSTS))                  # the old layout no longer matches
+    counters = node.counters()
+    assert counters['accepted'] == 8 and counters['rejected'] + counters['ambiguous'] == 4
+
+
+# --- REP 105 ------------------------------------------------------------------------------------
+
+def test_rep105_mode_publishes_map_to_odom_consistent_with_the_estimate(ros):
+    start_pose = [1.0, -0.5, 0.3]
+    node, probe = start(ros, publish_map_to_odom=True, initial_pose_source='parameter',
+                        initial_pose=start_pose)
+    probe.posts(node, POSTS)
+    path = Path()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    sent = {path.stamp: wire_pose(path.odom)}
+    for k in range(10):
+        path.step()
+        probe.odometry(path.stamp, path.odom, path.odom_twist)
+        sent[path.stamp] = wire_pose(path.odom)
+        probe.scan(*path.scan(map_odom=np.array(start_pose)))
+    assert node.counters()['accepted'] > 0
+    assert ros.spin_until(lambda: len(probe.transforms('odom')) == len(probe.ekf))
+    assert probe.transforms('base_link_ekf') == []
+    estimates = {stamp_to_seconds(m.header.stamp): pose2d_of(m.pose.pose) for m in probe.ekf}
+    checked = 0
+    for tf in probe.transforms('odom'):
+        t = stamp_to_seconds(tf.header.stamp)
+        assert tf.header.frame_id == 'map'
+        if t in sent:      # at odometry stamps: (map -> base_link_ekf) o (odom -> base_link)^-1
+            np.testing.assert_allclose(pose2d_of_transform(tf.transform),
+                                       compose(estimates[t], inverse(sent[t])), atol=1e-9)
+            checked += 1
+    assert checked == 11
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+def test_invalid_parameter_change_is_rejected_with_a_reason(ros):
+    node, probe, path = started(ros)
+    for name, value in [('gate_probability', 1.5), ('association', 'nearest'),
+                        ('range_std', 0.0), ('process_noise', 'huge')]:
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and name in result.reason, (name, result.reason)
+    result = node.set_parameters([Parameter('ekf_frame', value='other')])[0]
+    assert not result.successful and 'read-only' in result.reason
+    assert node.localizer.config == EkfConfig()
+
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    before, accepted = node.localizer.pose, node.counters()['odometry_accepted']
+    result = node.set_parameters([Parameter('gate_probability', value=0.9)])[0]
+    assert result.successful
+    assert node.localizer.config.gate_probability == 0.9
+    np.testing.assert_allclose(node.localizer.pose, before, atol=1e-12)   # restarted in place
+    assert node.counters()['odometry_accepted'] == accepted
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)                # and it carries on
+    probe.scan(*path.scan())
+    assert node.counters()['accepted'] == 4
+
+
+def test_preset_seed_is_exactly_the_seed_filter(ros):
+    node, probe = start(ros, preset='seed')
+    assert node.params.config.ekf == EkfConfig.seed()
+    result = node.set_parameters([Parameter('preset', value='default')])[0]
+    assert result.successful and node.params.config.ekf == EkfConfig()
+
+
+def test_bad_start_up_parameters_stop_the_node(ros, tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('- [1.0, nan]\n')
+    for name, value in [('gate_probability', 1.5), ('process_noise', 'huge'),
+                        ('initial_pose', [0.0, 1.0]), ('ekf_frame', 'base_link'),
+                        ('map_file', str(tmp_path / 'missing.yaml')), ('map_file', str(bad))]:
+        with pytest.raises(ParameterError, match=name):
+            EkfNode(context=ros.context, parameter_overrides=[Parameter(name, value=value)])
+
+
+# --- map file and YAML --------------------------------------------------------------------------
+
+def test_map_file_as_a_list_or_a_world_file(ros, tmp_path):
+    listed = tmp_path / 'posts.yaml'
+    listed.write_text('- [1.0, 2.0]\n- [-3.0, 0.5, 0.1]\n')
+    np.testing.assert_array_equal(load_map_file(str(listed)), [[1.0, 2.0], [-3.0, 0.5]])
+    node = ros.add(EkfNode(context=ros.context,
+                           parameter_overrides=[Parameter('map_file',
+                                                          value=str(default_world_path()))]))
+    np.testing.assert_array_equal(node.posts, POSTS)
+    assert len(POSTS) == 16
+
+
+def test_config_yaml_holds_the_declared_defaults():
+    path = os.path.join(os.path.dirname(__file__), '..', '..', 'config', 'ekf.yaml')
+    with open(path) as f:
+        values = yaml.safe_load(f)['ekf_localizer']['ros__parameters']
+    assert values == {p.name: p.default for p in PARAMS}
+    config = EkfConfig()
+    assert values['gate_probability'] == config.gate_probability
+    assert values['bearing_std'] == config.bearing_std
