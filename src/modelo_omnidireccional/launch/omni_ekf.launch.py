@@ -1,0 +1,114 @@
+"""The whole system on a full ROS 2 install: the simulator and the four nodes.
+
+    ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
+        [pose_source:=odom|ekf] [params_file:=FILE] [real_time_factor:=X] [rviz:=true]
+
+- use_sim (default true): start omni_sim_node (the stand-in for the course's CoppeliaSim scene,
+  which publishes /clock) and run every other node with use_sim_time. With use_sim:=false the
+  scene or a robot provides the topics and the nodes run on wall time.
+- pose_source: the trajectory follower's pose (odom or ekf); empty (default) keeps the
+  parameters files' value (odom).
+- params_file: an extra ROS 2 parameters file applied to every node after its defaults
+  (config/<node>.yaml); `node_name: ros__parameters:` or `/**: ros__parameters:` entries.
+- real_time_factor: the simulator's; empty (default) keeps its parameters' value (1.0).
+- rviz (default false): also start RViz with config/omni_ekf.rviz.
+
+If any node exits, the launch shuts down (as `./omni up` stops the others). `./omni up` starts
+the same set in environments without `launch` (modelo_omnidireccional/launching.py); keep the
+two tables below in step with it (test/system/test_up.py checks them).
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = 'modelo_omnidireccional'
+# (executable, parameters file under share/<pkg>/config; used when it exists)
+SIMULATOR = ('omni_sim_node', 'omni_sim.yaml')
+NODES = (
+    ('omni_odometry_node', 'omni_odometry.yaml'),
+    ('laser_detector_node', 'laser_detector.yaml'),
+    ('ekf_node', 'ekf.yaml'),
+    ('trajectory_follower_node', 'trajectory_follower.yaml'),
+)
+POSE_SOURCES = ('odom', 'ekf')
+POSE_SOURCE_NODES = ('trajectory_follower_node',)
+RVIZ_CONFIG = 'omni_ekf.rviz'
+
+
+def _flag(context, name):
+    value = LaunchConfiguration(name).perform(context).strip().lower()
+    if value in ('true', '1', 'yes', 'on'):
+        return True
+    if value in ('false', '0', 'no', 'off'):
+        return False
+    raise ValueError(f'launch argument {name} must be true or false, got {value!r}')
+
+
+def _text(context, name):
+    return LaunchConfiguration(name).perform(context).strip()
+
+
+def _nodes(context, *args, **kwargs):
+    share = get_package_share_directory(PACKAGE)
+    use_sim = _flag(context, 'use_sim')
+    pose_source = _text(context, 'pose_source')
+    params_file = _text(context, 'params_file')
+    rtf = _text(context, 'real_time_factor')
+    if pose_source and pose_source not in POSE_SOURCES:
+        raise ValueError(f'pose_source must be one of {POSE_SOURCES}, got {pose_source!r}')
+    if params_file and not os.path.isfile(params_file):
+        raise ValueError(f'params_file {params_file} does not exist')
+    if rtf and not use_sim:
+        raise ValueError('real_time_factor needs the simulator (use_sim:=true)')
+    real_time_factor = float(rtf) if rtf else None
+    if real_time_factor is not None and not real_time_factor > 0:
+        raise ValueError(f'real_time_factor must be positive, got {rtf}')
+
+    actions = []
+    for executable, config in ([SIMULATOR] if use_sim else []) + list(NODES):
+        parameters = []
+        defaults = os.path.join(share, 'config', config)
+        if os.path.isfile(defaults):
+            parameters.append(defaults)
+        if params_file:
+            parameters.append(os.path.abspath(params_file))
+        overrides = {}
+        if executable == SIMULATOR[0]:
+            # The simulator is the clock: it always runs on wall time.
+            if real_time_factor is not None:
+                overrides['real_time_factor'] = real_time_factor
+        elif use_sim:
+            overrides['use_sim_time'] = True
+        if pose_source and executable in POSE_SOURCE_NODES:
+            overrides['pose_source'] = pose_source
+        if overrides:
+            parameters.append(overrides)
+        actions.append(Node(package=PACKAGE, executable=executable, output='screen',
+                            emulate_tty=True, parameters=parameters,
+                            on_exit=Shutdown(reason=f'{executable} exited')))
+    if _flag(context, 'rviz'):
+        actions.append(Node(package='rviz2', executable='rviz2', output='screen',
+                            arguments=['-d', os.path.join(share, 'config', RVIZ_CONFIG)],
+                            parameters=[{'use_sim_time': use_sim}]))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('use_sim', default_value='true',
+                              description='start omni_sim_node and run the nodes on its /clock'),
+        DeclareLaunchArgument('pose_source', default_value='',
+                              description="trajectory follower's pose: odom or ekf (empty: the "
+                                          "parameters files' value)"),
+        DeclareLaunchArgument('params_file', default_value='',
+                              description='extra parameters file applied to every node after '
+                                          'its defaults'),
+        DeclareLaunchArgument('real_time_factor', default_value='',
+                              description="simulator's real-time factor (empty: its default)"),
+        DeclareLaunchArgument('rviz', default_value='false', description='also start RViz'),
+        OpaqueFunction(function=_nodes),
+    ])

@@ -1,0 +1,70 @@
+"""./omni up: the simulator and the four nodes, each its own process over DDS, as
+`ros2 launch modelo_omnidireccional omni_ekf.launch.py` starts them on a full ROS 2 install.
+
+Each child gets `--ros-args --params-file <its config/*.yaml> [--params-file FILE]
+[-p use_sim_time:=true] [-p pose_source:=...] [-p real_time_factor:=X]`; its output is prefixed
+with its name. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
+bounded waits; a second Ctrl-C skips the waits). When a child exits on its own the others are
+stopped too. Exit status 0 when every node ran until asked to stop and stopped cleanly, 1
+otherwise (a node crashed, died early or had to be killed).
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+POSE_SOURCES = ('odom', 'ekf')   # as launching.POSE_SOURCES; kept here so --help stays light
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--pose-source', choices=POSE_SOURCES, default=None,
+                        help='pose the trajectory follower closes its loop on (default: the '
+                             "parameters files', odom)")
+    parser.add_argument('--rtf', type=float, default=None, metavar='X',
+                        help="simulator's real-time factor, simulated seconds per wall second "
+                             '(default: its parameters, 1.0)')
+    parser.add_argument('--params', metavar='FILE', default=None,
+                        help='extra ROS 2 parameters file applied to every node after its '
+                             'defaults (node_name: ros__parameters: ..., or /**: for all)')
+    parser.add_argument('--no-sim', action='store_true',
+                        help='do not start the simulator (the course scene or a robot provides '
+                             'its topics); nodes then run on wall time')
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..launching import NodeSet, system_specs
+
+    specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
+                         real_time_factor=args.rtf, params_file=args.params)
+    nodes = NodeSet(specs)
+    requested: list[str] = []
+
+    def on_signal(signum, _frame):
+        if requested:
+            nodes.hurry()
+        requested.append(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        nodes.start()
+        print(f'omni up: started {", ".join(s.name for s in specs)}; Ctrl-C stops them',
+              file=sys.stderr, flush=True)
+        gone: list[str] = []
+        while not requested and not gone:
+            gone = nodes.wait(timeout=0.2)
+        if gone:
+            print(f'omni up: {", ".join(gone)} exited; stopping the others', file=sys.stderr,
+                  flush=True)
+        else:
+            print(f'omni up: {requested[0]}: stopping', file=sys.stderr, flush=True)
+    finally:
+        nodes.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    failures = nodes.failures()
+    for line in failures:
+        print(f'omni up: {line}', file=sys.stderr)
+    if not failures:
+        print('omni up: every node stopped cleanly', file=sys.stderr)
+    return 1 if failures else 0

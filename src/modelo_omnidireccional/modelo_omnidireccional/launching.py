@@ -1,0 +1,361 @@
+"""The project's node set as separate processes over DDS, as `ros2 launch` would start it.
+
+    specs = system_specs(pose_source='ekf', real_time_factor=2.0)
+    with NodeSet(specs) as nodes:        # start(); stop() on leaving, whatever happened
+        nodes.wait()                     # until a child exits (or wait(timeout=...))
+    nodes.ok                             # False if a child crashed, died early or had to be killed
+
+`./omni up` is a thin CLI over this module; experiments add their own processes (e.g. a bag
+recorder) with `ProcessSpec`. launch/omni_ekf.launch.py starts the same set on a full ROS 2
+install; keep the two in step (test_up checks the executables and config files they name).
+
+Supervision:
+- every child runs in a process group of its own and gets PR_SET_PDEATHSIG(SIGKILL), so it dies
+  if the supervising process dies, even by SIGKILL. Linux ties that signal to the THREAD that
+  started the child: call start() from a thread that outlives the set (normally the main one);
+- each line a child writes is copied to our stdout/stderr prefixed `[name] `;
+- stop() sends SIGINT to each group, waits up to `stop_timeout`, then SIGTERM, waits up to
+  `term_timeout`, then SIGKILL; nothing is left running when it returns.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import IO, Iterable, Mapping, Sequence
+
+from .core.errors import OmniError
+
+PACKAGE = 'modelo_omnidireccional'
+
+SIMULATOR = 'omni_sim_node'
+# Start order after the simulator. Each executable's parameters file is named after its node.
+NODES = ('omni_odometry_node', 'laser_detector_node', 'ekf_node', 'trajectory_follower_node')
+CONFIG_FILES = {
+    'omni_sim_node': 'omni_sim.yaml',
+    'omni_odometry_node': 'omni_odometry.yaml',
+    'laser_detector_node': 'laser_detector.yaml',
+    'ekf_node': 'ekf.yaml',
+    'trajectory_follower_node': 'trajectory_follower.yaml',
+}
+# The node name each executable gives itself (what `ros2 node list` shows, and the key of its
+# parameters file); used to tell when a set is up.
+NODE_NAMES = {
+    'omni_sim_node': 'omni_sim',
+    'omni_odometry_node': 'omni_odometry',
+    'laser_detector_node': 'laser_detector',
+    'ekf_node': 'ekf_localizer',
+    'trajectory_follower_node': 'trajectory_follower',
+}
+POSE_SOURCES = ('odom', 'ekf')
+# Nodes that take pose_source; the simulator is the clock and never runs on sim time.
+POSE_SOURCE_NODES = ('trajectory_follower_node',)
+
+_PR_SET_PDEATHSIG = 1
+
+
+class LaunchError(OmniError):
+    """A node set that cannot be started as asked (missing executable, bad argument)."""
+
+
+# --- what to start ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One child process: `name` prefixes its output and names it in reports."""
+    name: str
+    argv: tuple[str, ...]
+    env: Mapping[str, str] | None = None    # added to the supervisor's environment
+
+
+def install_prefix() -> str:
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        return get_package_prefix(PACKAGE)
+    except PackageNotFoundError:
+        raise LaunchError(f'package {PACKAGE} is not in the ament index: was the workspace '
+                          'built and sourced (./omni does both)?') from None
+
+
+def executable_path(executable: str) -> str:
+    """Where `ros2 run modelo_omnidireccional EXECUTABLE` finds it."""
+    path = os.path.join(install_prefix(), 'lib', PACKAGE, executable)
+    if not os.access(path, os.X_OK):
+        raise LaunchError(f'executable {executable} is not installed ({path}): is it listed '
+                          'in setup.py and was the workspace rebuilt?')
+    return path
+
+
+def config_path(executable: str) -> str | None:
+    """The executable's installed parameters file (share/<pkg>/config), None if it has none."""
+    from ament_index_python.packages import get_package_share_directory
+    name = CONFIG_FILES.get(executable)
+    if name is None:
+        return None
+    path = os.path.join(get_package_share_directory(PACKAGE), 'config', name)
+    return path if os.path.isfile(path) else None
+
+
+def ros_value(value) -> str:
+    """A Python value as `-p name:=VALUE` text (YAML)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def node_spec(executable: str, *, params_files: Sequence[str] = (),
+              overrides: Mapping[str, object] | None = None,
+              ros_args: Sequence[str] = ()) -> ProcessSpec:
+    """`EXE --ros-args --params-file <its yaml> [--params-file F]... [-p k:=v]... [ros_args]`:
+    later files override earlier ones, `-p` overrides every file (rcl applies them in order)."""
+    argv = [executable_path(executable), '--ros-args']
+    default = config_path(executable)
+    for path in ([default] if default else []) + list(params_files):
+        argv += ['--params-file', path]
+    for key, value in (overrides or {}).items():
+        argv += ['-p', f'{key}:={ros_value(value)}']
+    argv += list(ros_args)
+    return ProcessSpec(executable, tuple(argv))
+
+
+def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
+                 real_time_factor: float | None = None, params_file: str | None = None,
+                 executables: Iterable[str] | None = None) -> list[ProcessSpec]:
+    """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
+    every node but the simulator when use_sim. pose_source / real_time_factor override the
+    parameters files only when given; params_file applies to every node after its defaults.
+    `executables` restricts the set (default: all)."""
+    if pose_source is not None and pose_source not in POSE_SOURCES:
+        raise LaunchError(f'pose_source must be one of {", ".join(POSE_SOURCES)}, '
+                          f'got {pose_source!r}')
+    if real_time_factor is not None:
+        if not use_sim:
+            raise LaunchError('a real-time factor needs the simulator (drop --no-sim)')
+        if not (math.isfinite(real_time_factor) and real_time_factor > 0):
+            raise LaunchError(f'the real-time factor must be positive, got {real_time_factor!r}')
+    if params_file is not None and not os.path.isfile(params_file):
+        raise LaunchError(f'parameters file {params_file} does not exist')
+    chosen = list((SIMULATOR,) if use_sim else ()) + list(NODES)
+    if executables is not None:
+        wanted = list(executables)
+        unknown = set(wanted) - set(chosen)
+        if unknown:
+            raise LaunchError(f'not part of the system: {", ".join(sorted(unknown))}')
+        chosen = [exe for exe in chosen if exe in wanted]
+    files = [os.path.abspath(params_file)] if params_file else []
+    specs = []
+    for exe in chosen:
+        overrides: dict[str, object] = {}
+        if exe == SIMULATOR:
+            if real_time_factor is not None:
+                overrides['real_time_factor'] = float(real_time_factor)
+        elif use_sim:
+            overrides['use_sim_time'] = True
+        if pose_source is not None and exe in POSE_SOURCE_NODES:
+            overrides['pose_source'] = pose_source
+        specs.append(node_spec(exe, params_files=files, overrides=overrides))
+    return specs
+
+
+# --- supervision --------------------------------------------------------------------------------
+def _pdeathsig_preexec():
+    """A preexec_fn that makes the child die with its parent (Linux); a no-op elsewhere."""
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def preexec():
+        prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() != parent:      # the parent died before prctl: nobody would stop us
+            os._exit(1)
+    return preexec
+
+
+@dataclass
+class _Child:
+    spec: ProcessSpec
+    proc: subprocess.Popen
+    readers: list[threading.Thread] = field(default_factory=list)
+    early: bool = False       # exited before stop() began
+    killed: bool = False      # needed SIGKILL
+    signalled: bool = False   # we sent it a stop signal
+
+
+class NodeSet:
+    """Starts ProcessSpecs as children, copies their output with a prefix, stops them all."""
+
+    def __init__(self, specs: Sequence[ProcessSpec], *, stdout: IO[str] | None = None,
+                 stderr: IO[str] | None = None, stop_timeout: float = 10.0,
+                 term_timeout: float = 5.0, env: Mapping[str, str] | None = None):
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names):
+            raise LaunchError(f'process names must be unique: {names}')
+        self.specs = list(specs)
+        self.stdout = stdout
+        self.stderr = stderr
+        self.stop_timeout = stop_timeout
+        self.term_timeout = term_timeout
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault('PYTHONUNBUFFERED', '1')
+        self.children: list[_Child] = []
+        self._lock = threading.Lock()
+        self._stopping = False
+        self._hurry = False
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> 'NodeSet':
+        if self.children:
+            raise LaunchError('this node set was started already')
+        out = self.stdout or sys.stdout
+        err = self.stderr or sys.stderr
+        env = dict(self.env)
+        if hasattr(out, 'isatty') and out.isatty():
+            env.setdefault('RCUTILS_COLORIZED_OUTPUT', '1')
+        preexec = _pdeathsig_preexec()
+        try:
+            for spec in self.specs:
+                proc = subprocess.Popen(
+                    spec.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE, env={**env, **(spec.env or {})},
+                    process_group=0, preexec_fn=preexec, close_fds=True)
+                child = _Child(spec, proc)
+                self.children.append(child)
+                for pipe, sink in ((proc.stdout, out), (proc.stderr, err)):
+                    reader = threading.Thread(target=self._copy, args=(spec.name, pipe, sink),
+                                              name=f'output of {spec.name}', daemon=True)
+                    reader.start()
+                    child.readers.append(reader)
+        except OSError as exc:
+            self.stop()
+            raise LaunchError(f'cannot start {spec.name}: {exc}') from None
+        return self
+
+    def _copy(self, name: str, pipe, sink) -> None:
+        prefix = f'[{name}] '
+        with pipe:
+            for raw in iter(pipe.readline, b''):
+                line = raw.decode('utf-8', errors='replace').rstrip('\n')
+                with self._lock:
+                    try:
+                        sink.write(prefix + line + '\n')
+                        sink.flush()
+                    except (OSError, ValueError):    # closed or broken sink: keep draining
+                        pass
+
+    def exited(self) -> list[str]:
+        """Names of the children that are no longer running."""
+        return [c.spec.name for c in self.children if c.proc.poll() is not None]
+
+    def running(self) -> list[str]:
+        return [c.spec.name for c in self.children if c.proc.poll() is None]
+
+    def wait(self, timeout: float | None = None, poll_period: float = 0.05) -> list[str]:
+        """Until a child exits (returns the names of those that did) or `timeout` passes ([])."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            gone = self.exited()
+            if gone or not self.children:
+                return gone
+            if deadline is not None and time.monotonic() >= deadline:
+                return []
+            time.sleep(poll_period if deadline is None
+                       else max(0.0, min(poll_period, deadline - time.monotonic())))
+
+    def hurry(self) -> None:
+        """Make a stop() in progress skip its remaining grace periods (a second Ctrl-C)."""
+        self._hurry = True
+
+    def stop(self) -> None:
+        """SIGINT to every child, bounded waits, then SIGTERM and SIGKILL; reaps them all."""
+        if not self._stopping:
+            self._stopping = True
+            for child in self.children:
+                if child.proc.poll() is not None:
+                    child.early = True
+        alive = [c for c in self.children if c.proc.poll() is None]
+        for sig, grace in ((signal.SIGINT, self.stop_timeout),
+                           (signal.SIGTERM, self.term_timeout)):
+            for child in alive:
+                child.signalled = True
+                self._signal(child, sig)
+            alive = self._wait_all(alive, grace)
+            if not alive:
+                break
+        for child in alive:
+            child.killed = True
+            self._signal(child, signal.SIGKILL)
+        for child in self.children:
+            child.proc.wait()
+            # Anything the child left in its group (it was the leader) goes with it.
+            self._signal(child, signal.SIGKILL)
+            for reader in child.readers:
+                reader.join(timeout=2.0)
+
+    def _wait_all(self, children: list[_Child], grace: float) -> list[_Child]:
+        deadline = time.monotonic() + grace
+        alive = children
+        while alive and time.monotonic() < deadline and not self._hurry:
+            time.sleep(0.02)
+            alive = [c for c in alive if c.proc.poll() is None]
+        return [c for c in alive if c.proc.poll() is None]
+
+    @staticmethod
+    def _signal(child: _Child, sig: int) -> None:
+        try:
+            os.killpg(child.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    # --- results --------------------------------------------------------------------------------
+    @property
+    def pids(self) -> dict[str, int]:
+        return {c.spec.name: c.proc.pid for c in self.children}
+
+    @property
+    def returncodes(self) -> dict[str, int | None]:
+        return {c.spec.name: c.proc.poll() for c in self.children}
+
+    def failures(self) -> list[str]:
+        """One line per child that did not end well: crashed, died early, or had to be killed."""
+        lines = []
+        stop_signals = {-signal.SIGINT, -signal.SIGTERM}
+        for c in self.children:
+            code = c.proc.poll()
+            if code is None:
+                lines.append(f'{c.spec.name} is still running')
+            elif c.killed:
+                lines.append(f'{c.spec.name} did not stop within '
+                             f'{self.stop_timeout + self.term_timeout:g} s and was killed')
+            elif c.early:
+                lines.append(f'{c.spec.name} exited early with status {_status(code)}')
+            elif code != 0 and not (c.signalled and code in stop_signals):
+                lines.append(f'{c.spec.name} exited with status {_status(code)}')
+        return lines
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures()
+
+    def __enter__(self) -> 'NodeSet':
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _status(code: int) -> str:
+    if code < 0:
+        try:
+            return f'{code} ({signal.Signals(-code).name})'
+        except ValueError:
+            return str(code)
+    return str(code)
