@@ -42,9 +42,14 @@ PARAMS = [
           read_only=True),
     Param('seed', -1, 'Random seed; -1: the world file\'s', (-1, 2**31 - 1), read_only=True),
     Param('real_time_factor', 1.0, 'Simulated seconds per wall second', (0.01, 1000.0)),
-    Param('step_period', 0.005, 'Wall period of the stepping timer [s]', (1e-4, 0.1),
-          read_only=True),
-    Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth and odom -> base_link_gt [Hz]',
+    # Each tick publishes /clock to every node: 100 Hz of wall time keeps that load low while
+    # the clock still advances in 4 x 10 ms = 40 ms steps at a real-time factor of 4.
+    Param('step_period', 0.01, 'Wall period of the stepping timer, and of /clock [s]',
+          (1e-4, 0.1), read_only=True),
+    Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth (true pose in map) [Hz]',
+          (1.0, 1000.0), read_only=True),
+    # Every /tf subscriber receives this one too, so it is kept at the encoder rate.
+    Param('ground_truth_tf_rate', 20.0, 'Rate of the TF odom -> base_link_gt [Hz]',
           (1.0, 1000.0), read_only=True),
     Param('publish_map_to_odom', True,
           'Publish map -> odom (the start pose) on /tf_static, as the course scene does; '
@@ -64,6 +69,7 @@ class SimNodeConfig:
     real_time_factor: float
     step_period: float
     ground_truth_rate: float
+    ground_truth_tf_rate: float
     publish_map_to_odom: bool
     frames: dict
 
@@ -78,7 +84,7 @@ def build_config(v: dict) -> SimNodeConfig:
         raise ConfigError(f"real_time_factor must be positive, got {v['real_time_factor']!r}")
     return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'],
                          v['real_time_factor'], v['step_period'], v['ground_truth_rate'],
-                         v['publish_map_to_odom'], frames)
+                         v['ground_truth_tf_rate'], v['publish_map_to_odom'], frames)
 
 
 class OmniSimNode(Node):
@@ -123,6 +129,7 @@ class OmniSimNode(Node):
         self.posts_pub.publish(posts)
 
         self.truth_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_rate))
+        self.truth_tf_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_tf_rate))
         self.anchor_wall = time.monotonic()
         self.anchor_sim = self.sim.time
         self.report_wall, self.report_sim = self.anchor_wall, self.anchor_sim
@@ -182,9 +189,10 @@ class OmniSimNode(Node):
             self.encoder_pub.publish(msg)
         if out.scan is not None:
             self.scan_pub.publish(self.scan_msg(out.scan))
-        if round(out.time / self.sim.dt) % self.truth_every == 0:
-            gt = out.ground_truth
-            stamp = seconds_to_stamp(gt.stamp)
+        step = round(out.time / self.sim.dt)
+        gt = out.ground_truth
+        stamp = seconds_to_stamp(gt.stamp)
+        if step % self.truth_every == 0:
             odom = Odometry()
             odom.header.stamp = stamp
             odom.header.frame_id = f['map_frame']
@@ -194,6 +202,7 @@ class OmniSimNode(Node):
             odom.twist.twist.linear.y = float(gt.twist_body[1])
             odom.twist.twist.angular.z = float(gt.twist_body[2])
             self.truth_pub.publish(odom)
+        if step % self.truth_tf_every == 0:
             self.tf_pub.publish(TFMessage(transforms=[
                 transform_stamped(f['odom_frame'], f['ground_truth_frame'], gt.pose_odom, stamp)]))
 
