@@ -1,0 +1,228 @@
+"""Issue 5, measured on the in-process pipeline: the landmark EKF on the simulator (default
+slip: ground truth / odometry 0.98 x, 0.90 y, 1.10 yaw plus random slip; 16 posts; circle-fit
+detections), the robot driven open loop by constant twists for 60 s.
+
+The twists are chosen so the TRUE path (slip included) is a circle through the start pose
+(-2, 2) facing +y, moving 45 degrees to the right of its heading: about 2.4 m around
+(-0.3, 0.3) (even runs) or 2.0 m around (-0.6, 0.6) (odd runs), ~0.25 m/s, among the posts.
+
+Consistency: for each run the NEES (3 DoF) is averaged over the run (20 Hz rows) and the NIS
+(2 DoF) over its accepted updates; the mean of those over the 20 runs is compared with the
+two-sided 95 % bounds of the mean of 20 independent chi^2 samples (chi2(20 d) / 20). Time
+averages of a consistent filter vary less than single samples, so these bounds are on the
+wide side: they catch a covariance that is wrong by a factor (the usual failure) rather than
+by a few per cent.
+"""
+import numpy as np
+import pytest
+
+from modelo_omnidireccional.core import metrics
+from modelo_omnidireccional.core.ekf import (EkfConfig, measurement_jacobian, measurement_model,
+                                             motion_jacobian, motion_model)
+from modelo_omnidireccional.core.geometry import wrap_angle
+from modelo_omnidireccional.core.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
+                                                  run_pipeline)
+from modelo_omnidireccional.core.simulator import FaultConfig, SimConfig
+
+RUNS = 20
+DURATION = 60.0   # [s]
+# Commanded (vx [m/s], vy [m/s], wz [rad/s]); slip turns (0.180, -0.196) into ~(0.177, -0.177).
+CIRCLE_2_4 = (0.180, -0.196, -0.0947)
+CIRCLE_2_0 = (0.180, -0.196, -0.1136)
+# The measurement and process noise that match the simulator's circle-fit detections
+# (range error std ~5 mm, bearing ~2 mrad, measured against the truth on these runs) and
+# its systematic slip (noise_per_distance 0.15x the default: NEES ~3 on these runs).
+MATCHED = dict(range_std=0.005, bearing_std=0.002, noise_per_distance=(0.0045, 0.015, 0.015))
+ESTIMATORS = (
+    EstimatorSpec('matched', EkfConfig(**MATCHED)),
+    EstimatorSpec('seed', EkfConfig.seed()),
+)
+ORIGIN_RUNS = 5   # the seed's filter started at the map origin, replayed on the first runs
+NEES_BOUNDS = metrics.averaged_chi2_bounds(RUNS, 3)   # (2.02, 4.16)
+NIS_BOUNDS = metrics.averaged_chi2_bounds(RUNS, 2)    # (1.22, 2.97)
+
+
+def circle_config(run: int, **changes) -> PipelineConfig:
+    twist = CIRCLE_2_4 if run % 2 == 0 else CIRCLE_2_0
+    values = dict(seed=run, control='schedule', twist_schedule=((0.0,) + twist,),
+                  duration=DURATION, extra_estimators=ESTIMATORS)
+    values.update(changes)
+    return PipelineConfig(**values)
+
+
+@pytest.fixture(scope='module')
+def runs():
+    return [run_pipeline(circle_config(run)) for run in range(RUNS)]
+
+
+def inside_post_ring(xy, posts):
+    """Whether each point lies inside the polygon of the posts taken in order of angle
+    about the map origin (even-odd rule)."""
+    ring = posts[np.argsort(np.arctan2(posts[:, 1], posts[:, 0]))]
+    a, b = ring, np.roll(ring, -1, axis=0)
+    x, y = xy[:, None, 0], xy[:, None, 1]
+    straddles = (a[:, 1] > y) != (b[:, 1] > y)
+    crossing_x = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return np.count_nonzero(straddles & (x < crossing_x), axis=1) % 2 == 1
+
+
+def time_averaged_nees(trace, name):
+    estimate = trace.estimates[name]
+    return float(np.mean(metrics.nees(estimate.pose, trace.truth, estimate.covariance)))
+
+
+def run_average(runs, statistic):
+    return float(np.mean([statistic(trace) for trace in runs]))
+
+
+def test_the_circles_stay_among_the_posts_and_see_them(runs):
+    """Precondition of every figure below: the robot neither leaves the posts nor drives
+    through one, and sees several posts in every scan."""
+    for trace in runs:
+        xy = trace.truth[:, :2]
+        clearance = np.min(np.hypot(xy[:, None, 0] - trace.posts[None, :, 0],
+                                    xy[:, None, 1] - trace.posts[None, :, 1]))
+        assert clearance > 0.45
+        assert np.all(inside_post_ring(xy, trace.posts))
+        assert trace.duration == pytest.approx(DURATION)
+        assert np.mean(trace.scan_detections) > 4.0 and np.min(trace.scan_detections) >= 2
+
+
+def test_ekf_rmse_meets_issue_5_while_odometry_drifts(runs):
+    """Default EkfConfig: position RMSE <= 0.05 m and yaw RMSE <= 0.03 rad in EVERY run
+    (measured: 0.009-0.011 m, 0.0065-0.008 rad); odometry alone drifts by ~1 m RMSE."""
+    for trace in runs:
+        ekf = trace.ekf.pose
+        assert metrics.position_rmse(ekf, trace.truth) <= 0.05
+        assert metrics.yaw_rmse(ekf, trace.truth) <= 0.03
+        odometry = metrics.position_rmse(trace.odom_map, trace.truth)
+        assert odometry > 0.5
+        assert odometry > 20.0 * metrics.position_rmse(ekf, trace.truth)
+
+
+def test_the_seed_filter_works_from_the_start_pose_and_fails_from_the_origin(runs):
+    """EkfConfig.seed() on the same runs. From the right start pose it tracks (its huge Q
+    makes it follow the accurate detections; measured 0.004 m RMSE). Started at the map
+    origin, as the seed's node did, its unguarded L1 association never recovers (measured
+    4.0-4.7 m RMSE; the seed's recording reported 2.6 m)."""
+    for trace in runs:
+        assert metrics.position_rmse(trace.estimates['seed'].pose, trace.truth) <= 0.05
+        np.testing.assert_allclose(trace.estimates['seed'].initial_pose[:2], (-2.0, 2.0),
+                                   atol=0.01)
+    for trace in runs[:ORIGIN_RUNS]:
+        # The recorded odometry and landmarks of the run, fed to the seed's filter offline
+        # (replay_estimator reproduces an in-run estimator exactly: test_pipeline.py).
+        origin = replay_estimator(trace, EkfConfig.seed(), initial_pose=(0.0, 0.0, 0.0))
+        np.testing.assert_array_equal(origin.initial_pose, 0.0)
+        assert metrics.position_rmse(origin.pose, trace.truth) > 1.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'measured run-averaged NEES 0.41 vs 95% bounds [2.02, 4.16]: the default R is the '
+    "seed's (0.1 m, 5 deg), ~20x the circle-fit error, so P is ~7x too large; MATCHED "
+    'passes, but its R cannot become the default while EkfConfig.seed() takes R from the '
+    'defaults'))
+def test_default_ekf_nees_is_consistent(runs):
+    nees = run_average(runs, lambda trace: time_averaged_nees(trace, 'ekf'))
+    assert NEES_BOUNDS[0] <= nees <= NEES_BOUNDS[1]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured run-averaged NIS 0.015 vs 95% bounds [1.22, 2.97]: the default R is the seed's "
+    '(0.1 m, 5 deg) against detections good to ~5 mm / 2 mrad'))
+def test_default_ekf_nis_is_consistent(runs):
+    nis = run_average(runs, lambda trace: float(np.mean(trace.ekf.nis)))
+    assert NIS_BOUNDS[0] <= nis <= NIS_BOUNDS[1]
+
+
+def test_matched_noise_ekf_is_consistent_and_accurate(runs):
+    """The filter's structure is consistent once R and Q match the simulator (measured: NEES
+    3.03, NIS 1.71; a 99 % gate alone lowers the expected NIS of a consistent filter to 1.91),
+    and then even more accurate (measured 0.0034 m, 0.0029 rad)."""
+    nees = run_average(runs, lambda trace: time_averaged_nees(trace, 'matched'))
+    nis = run_average(runs, lambda trace: float(np.mean(trace.estimates['matched'].nis)))
+    assert NEES_BOUNDS[0] <= nees <= NEES_BOUNDS[1]
+    assert NIS_BOUNDS[0] <= nis <= NIS_BOUNDS[1]
+    for trace in runs:
+        matched = trace.estimates['matched']
+        assert metrics.position_rmse(matched.pose, trace.truth) <= 0.01
+        assert metrics.yaw_rmse(matched.pose, trace.truth) <= 0.01
+        # About the 1 % a 99 % gate should refuse, not a filter fighting its measurements.
+        refused = matched.rejected + matched.ambiguous
+        assert refused <= 0.03 * (refused + matched.nis.size)
+
+
+def test_the_seed_q_is_far_from_consistent(runs):
+    """The seed's Q (0.05 m, 2 deg per 20 Hz step) is ~1000x the real slip: NEES ~0.01."""
+    nees = run_average(runs, lambda trace: time_averaged_nees(trace, 'seed'))
+    assert nees < 0.1 * NEES_BOUNDS[0]
+
+
+def test_covariance_grows_without_posts_and_shrinks_on_reacquisition():
+    """No scan from 20 s to 25 s (sim fault): P grows every step of the gap, the estimate
+    drifts with odometry only, and the first scans after it pull both back."""
+    sim = SimConfig(faults=FaultConfig(scan_dropouts=((20.0, 25.0),)))
+    trace = run_pipeline(circle_config(0, sim=sim, duration=30.0, extra_estimators=()))
+    ekf = trace.ekf
+    assert not np.any((ekf.update_t >= 20.0) & (ekf.update_t <= 25.0))
+    spread = np.trace(ekf.covariance[:, :2, :2], axis1=1, axis2=2)   # [m^2]
+    t = trace.t
+    gap = (t > 20.0 - 1e-9) & (t < 25.1 - 1e-9)
+    assert np.all(np.diff(spread[gap]) > 0.0)
+    before = spread[np.searchsorted(t, 19.95)]
+    worst = spread[gap].max()
+    assert worst > 10.0 * before
+    after = spread[np.searchsorted(t, 26.0)]
+    assert after < 2.0 * before
+    errors = metrics.position_errors(ekf.pose, trace.truth)
+    assert errors[gap].max() > 3.0 * errors[t < 20.0].max()     # odometry-only drift
+    assert errors[t >= 26.0].max() < 0.03
+
+
+def test_seed_filter_matches_filterpy_on_a_recorded_sequence(runs):
+    """The seed's filter as run by the pipeline (odometry twist x dt, per-step Q, L1
+    association, scans on arrival) against filterpy's ExtendedKalmanFilter replaying the
+    same recorded odometry and landmarks: same posterior at every odometry row, to 1e-9."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    trace = runs[0]
+    seed = trace.estimates['seed']
+    config = EkfConfig.seed()
+    posts = trace.posts
+    theirs = ExtendedKalmanFilter(dim_x=3, dim_z=2)
+    theirs.x = np.array(seed.initial_pose, dtype=float).reshape(3, 1)
+    theirs.P = np.diag(config.initial_covariance_diagonal)
+    theirs.R = config.measurement_covariance
+
+    def predict_x(u):
+        theirs.x = motion_model(theirs.x.ravel(), u).reshape(3, 1)
+    theirs.predict_x = predict_x
+
+    def residual(a, b):
+        y = a - b
+        y[1] = wrap_angle(y[1])
+        return y
+
+    scans = {round(stamp, 6): landmarks for stamp, landmarks in zip(trace.scan_t, trace.landmarks)}
+    updates = 0
+    for row, stamp in enumerate(trace.t):
+        if row > 0:
+            delta = trace.odom_twist[row] * (stamp - trace.t[row - 1])
+            theirs.F = motion_jacobian(theirs.x.ravel(), delta)
+            theirs.Q = config.step_covariance
+            theirs.predict(u=delta)
+        for z in scans.get(round(stamp, 6), ()):
+            x = theirs.x.ravel()
+            expected = np.array([measurement_model(x, p) for p in posts])
+            score = np.abs(z[0] - expected[:, 0]) + np.abs(wrap_angle(z[1] - expected[:, 1]))
+            post = posts[int(np.argmin(score))]
+            theirs.update(z.reshape(2, 1), lambda x, p: measurement_jacobian(x.ravel(), p),
+                          lambda x, p: measurement_model(x.ravel(), p).reshape(2, 1),
+                          R=config.measurement_covariance, args=(post,), hx_args=(post,),
+                          residual=residual)
+            updates += 1
+        x = theirs.x.ravel()
+        np.testing.assert_allclose(seed.pose[row, :2], x[:2], atol=1e-9, rtol=0)
+        assert abs(wrap_angle(seed.pose[row, 2] - x[2])) < 1e-9
+        np.testing.assert_allclose(seed.covariance[row], theirs.P, atol=1e-9, rtol=0)
+    assert updates == seed.nis.size > 3000
