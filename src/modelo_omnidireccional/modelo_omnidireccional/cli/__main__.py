@@ -9,6 +9,8 @@ from ..core.errors import OmniError
 # name -> (module under cli/, one-line help); each module offers add_arguments(parser), main(args).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'up': ('up', 'start the simulator and the four nodes, each its own process (as the launch file)'),
+    'demo': ('demo', 'the main job: the square with the EKF in the loop, figures and report'),
+    'experiment': ('experiment', 'run one of the course experiments (real nodes, bag, report)'),
     'bag': ('bag', 'record topics to a rosbag2 MCAP bag, or play a rosbag2 bag (sqlite3 or MCAP)'),
 }
 

@@ -1,0 +1,65 @@
+"""./omni experiment NAME [--out DIR] [--seed N] [--rtf X] [...]: one of the course's
+experiments with the real nodes and the simulator; writes DIR/bag (MCAP), DIR/metrics.json,
+DIR/report.md and PNG plots. Names: see EXPERIMENTS."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+# name -> (module under experiments/, one line)
+EXPERIMENTS = {
+    'ik': ('ik', 'constant Twist: commanded vs achieved vs odometry velocities, wheel speeds'),
+    'odometry': ('odometry', 'pure x, pure y, pure rotation, combined: odometry vs truth'),
+    'kp-sweep': ('kp_sweep', 'linear and angular gains low/medium/high: step responses'),
+    'ekf': ('ekf', 'constant twists, no controller: odometry vs EKF vs truth, covariance'),
+    'square': ('square', 'the whole system on the square, --pose-source odom|ekf'),
+}
+
+
+def _twist(text: str) -> tuple:
+    try:
+        values = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f'expected vx,vy,wz (three numbers), got {text!r}')
+    return values
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('name', choices=sorted(EXPERIMENTS), metavar='NAME',
+                        help='; '.join(f'{k}: {v[1]}' for k, v in EXPERIMENTS.items()))
+    parser.add_argument('--out', '-o', metavar='DIR', default=None,
+                        help='output directory (default: results/NAME)')
+    parser.add_argument('--seed', type=int, default=0, help="simulator's random seed (0)")
+    parser.add_argument('--rtf', type=float, default=4.0, metavar='X',
+                        help='real-time factor of the simulator (default 4)')
+    parser.add_argument('--pose-source', choices=('odom', 'ekf'), default='ekf',
+                        help='square: the pose the follower closes its loop on (ekf)')
+    parser.add_argument('--twist', type=_twist, default=None, metavar='VX,VY,WZ',
+                        help='ik: the constant command [m/s, m/s, rad/s] (the seed\'s '
+                             '-0.5,-0.5,0)')
+    parser.add_argument('--quick', action='store_true',
+                        help='a shorter form of the experiment (what the tests run)')
+
+
+def main(args: argparse.Namespace) -> int:
+    import importlib
+
+    from ..core.errors import OmniError
+    if not (args.rtf > 0):
+        raise OmniError(f'--rtf must be positive, got {args.rtf}')
+    module = importlib.import_module(f'..experiments.{EXPERIMENTS[args.name][0]}', __package__)
+    out = Path(args.out or Path('results') / args.name)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = module.main(out, args)
+    print(json.dumps(summary(metrics), indent=2))
+    print(f'omni experiment {args.name}: report {out / "report.md"}', file=sys.stderr)
+    return 0
+
+
+def summary(metrics: dict) -> dict:
+    """The top-level figures (lists and nested tables stay in metrics.json)."""
+    return {k: v for k, v in metrics.items() if not isinstance(v, (list, dict))} or metrics

@@ -1,0 +1,335 @@
+"""One experiment run: the real nodes as processes over DDS, recorded to a real bag.
+
+    LiveRun(RunSpec(...)).execute()  ->  RunRecord (the bag, the start time, the parameters)
+
+What happens, in order:
+1. The run's parameters are written to `OUT/params.yaml` (one section per node, applied after
+   each node's config/*.yaml) and, when the experiment changes the world, `OUT/world.yaml`:
+   the run can be repeated by hand with `./omni up --params OUT/params.yaml`.
+2. The nodes start as `./omni up` starts them (launching.NodeSet), the simulator at a crawl
+   (real-time factor 0.01), so that nothing of interest happens before this process has found
+   every publisher and subscribed: DDS discovery takes a second or two, and a recorder that
+   joins late loses the start of the run.
+3. When every required topic is recorded (subscribed and matched), the simulator's
+   `real_time_factor` is set to the run's factor through its parameter service; that sim time
+   is the run's start `t0` (seconds of sim time in the bag are absolute, `t0` is small).
+4. An optional twist schedule is published on /robot/cmd_vel at 20 Hz of sim time (the
+   odometry node's input, as the follower's); the run ends at `t0 + duration` or when
+   `stop_when` says so, then the last messages are drained into the bag and every node is
+   stopped (SIGINT first).
+The bag's timestamps are this process's ROS time (/clock) at reception, as
+`ros2 bag record --use-sim-time` writes them.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import yaml
+
+from ..core.errors import OmniError
+
+SIMULATOR_NODE = 'omni_sim'
+CRAWL_RTF = 0.01                 # the simulator's factor while the graph connects
+DRIVER_RATE = 20.0               # [Hz] of sim time, the follower's default control rate
+CONNECT_TIMEOUT = 45.0           # [s] of wall time for discovery and subscription matching
+
+# Topics every run records (those that exist in it); experiments add their own.
+BASE_TOPICS = ('/tf', '/tf_static', '/robot/ground_truth', '/robot/odometry', '/robot/cmd_vel',
+               '/robot/encoders', '/posts', '/clock')
+
+
+class ExperimentError(OmniError):
+    """A run could not be carried out (a node died, the graph never connected, ...)."""
+
+
+@dataclass
+class RunSpec:
+    out_dir: Path
+    executables: Sequence[str]                 # the nodes of the run (launching names)
+    record_topics: Sequence[str]               # recorded; each must appear, or the run fails
+    duration: float                            # [s] of sim time after t0 (an upper bound)
+    real_time_factor: float = 4.0
+    pose_source: Optional[str] = None
+    params: dict = field(default_factory=dict)   # node name -> {parameter: value}
+    world: Optional[dict] = None               # a world file's content, written to world.yaml
+    # (t_from_t0 [s], vx [m/s], vy [m/s], wz [rad/s]) rows; each holds until the next one.
+    twist_schedule: Sequence[tuple] = ()
+    # Called at each driver tick with (sim seconds since t0, latest messages by topic); True
+    # ends the run early.
+    stop_when: Optional[Callable[[float, dict], bool]] = None
+    watch_topics: dict = field(default_factory=dict)   # topic -> message class, for stop_when
+    label: str = 'run'
+    progress_every: float = 10.0               # [s] of sim time between progress lines
+
+
+@dataclass
+class RunRecord:
+    bag: Path
+    t0: float                    # [s] sim time at the start of the run
+    t_end: float                 # [s] sim time at its end
+    wall_s: float
+    spec: RunSpec
+    counts: dict                 # topic -> messages recorded
+
+
+def default_world() -> dict:
+    from ..core.simulator.world import default_world_path
+    with open(default_world_path(), encoding='utf-8') as f:
+        return yaml.safe_load(f)
+
+
+def twist_at(schedule: Sequence[tuple], t: float) -> tuple:
+    """The (vx, vy, wz) of the last row that started at or before t; zero before the first."""
+    current = (0.0, 0.0, 0.0)
+    for row in schedule:
+        if t + 1e-9 >= row[0]:
+            current = tuple(float(v) for v in row[1:4])
+    return current
+
+
+class LiveRun:
+    def __init__(self, spec: RunSpec, log=None):
+        self.spec = spec
+        self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+
+    def _write_inputs(self) -> Optional[str]:
+        out = Path(self.spec.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        params = {node: {'ros__parameters': dict(values)}
+                  for node, values in self.spec.params.items()}
+        if self.spec.world is not None:
+            world_path = out / 'world.yaml'
+            world_path.write_text(yaml.safe_dump(self.spec.world, sort_keys=False))
+            params.setdefault(SIMULATOR_NODE, {'ros__parameters': {}})
+            params[SIMULATOR_NODE]['ros__parameters']['world'] = str(world_path.resolve())
+        if not params:
+            return None
+        path = out / 'params.yaml'
+        path.write_text('# Parameters of this run, applied after each node\'s config/*.yaml.\n'
+                        + yaml.safe_dump(params, sort_keys=True))
+        return str(path)
+
+    def execute(self) -> RunRecord:
+        import rclpy
+        import rclpy.logging
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import QoSProfile
+
+        from geometry_msgs.msg import Twist
+
+        from ..bags import McapBagWriter
+        from ..cli.bag import Recorder
+        from ..launching import NodeSet, system_specs
+
+        spec = self.spec
+        params_file = self._write_inputs()
+        bag_path = Path(spec.out_dir) / 'bag'
+        if bag_path.exists():
+            import shutil
+            shutil.rmtree(bag_path)
+        specs = system_specs(use_sim=True, pose_source=spec.pose_source,
+                             real_time_factor=CRAWL_RTF, params_file=params_file,
+                             executables=spec.executables)
+        stop_requested: list[str] = []
+
+        def on_signal(signum, _frame):
+            stop_requested.append(signal.Signals(signum).name)
+
+        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        context = rclpy.Context()
+        rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        node = writer = None
+        node_log = open(Path(spec.out_dir) / 'nodes.log', 'w', encoding='utf-8')
+        nodes = NodeSet(specs, stdout=node_log, stderr=node_log)
+        wall_start = time.monotonic()
+        try:
+            node = rclpy.create_node(f'omni_experiment_{os.getpid()}', context=context,
+                                     parameter_overrides=[Parameter('use_sim_time', value=True)])
+            # The recorder's "recording TOPIC" lines are noise here; warnings still show.
+            node.get_logger().set_level(rclpy.logging.LoggingSeverity.WARN)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            writer = McapBagWriter(bag_path)
+            recorder = Recorder(node, writer, list(spec.record_topics), use_sim_time=True)
+            # Its graph polling runs on wall time here: a sim-time timer would crawl with
+            # the simulator until the graph is connected.
+            recorder.timer.cancel()
+            next_poll = [0.0]
+            latest: dict = {}
+            for topic, msg_class in spec.watch_topics.items():
+                node.create_subscription(msg_class, topic,
+                                         lambda m, t=topic: latest.__setitem__(t, m),
+                                         QoSProfile(depth=10))
+            cmd_pub = node.create_publisher(Twist, '/robot/cmd_vel', 10)
+            nodes.start()
+
+            def spin_until(done: Callable[[], bool], timeout: float, what: str) -> None:
+                deadline = time.monotonic() + timeout
+                while not done():
+                    self._check(nodes, stop_requested)
+                    wall = time.monotonic()
+                    if wall > deadline:
+                        raise ExperimentError(f'{spec.label}: {what()} after {timeout:.0f} s')
+                    if wall >= next_poll[0]:
+                        next_poll[0] = wall + Recorder.POLL_PERIOD
+                        recorder.poll()
+                    executor.spin_once(timeout_sec=0.005)
+
+            def connected() -> bool:
+                subs = recorder.subscriptions
+                return all(t in subs and subs[t].get_publisher_count() > 0
+                           for t in spec.record_topics) and (
+                    not spec.twist_schedule or cmd_pub.get_subscription_count() > 0)
+
+            def missing() -> str:
+                gone = [t for t in spec.record_topics if t not in recorder.subscriptions]
+                return 'never published: ' + ', '.join(gone) if gone else 'not matched'
+
+            spin_until(connected, CONNECT_TIMEOUT, missing)
+            t0 = self._set_rate(node, executor, spin_until, spec.real_time_factor)
+            self.log(f'{spec.label}: running {spec.duration:.0f} s of sim time at '
+                     f'{spec.real_time_factor:g}x real time')
+
+            state = {'next_tick': t0, 'next_report': t0 + spec.progress_every, 'done': False}
+
+            def sim_now() -> float:
+                return node.get_clock().now().nanoseconds * 1e-9
+
+            def tick() -> bool:
+                now = sim_now()
+                if now + 1e-9 < state['next_tick']:
+                    return False
+                state['next_tick'] = now + 1.0 / DRIVER_RATE
+                elapsed = now - t0
+                if spec.twist_schedule:
+                    vx, vy, wz = twist_at(spec.twist_schedule, elapsed)
+                    msg = Twist()
+                    msg.linear.x, msg.linear.y, msg.angular.z = vx, vy, wz
+                    cmd_pub.publish(msg)
+                if now >= state['next_report']:
+                    state['next_report'] += spec.progress_every
+                    self.log(f'{spec.label}: {elapsed:5.0f} / {spec.duration:.0f} s')
+                if elapsed >= spec.duration or (spec.stop_when and
+                                                spec.stop_when(elapsed, latest)):
+                    state['done'] = True
+                return state['done']
+
+            wall_budget = spec.duration / spec.real_time_factor * 4.0 + 60.0
+            spin_until(tick, wall_budget,
+                       lambda: f'sim time reached {sim_now() - t0:.1f} of {spec.duration:.0f} s')
+            t_end = sim_now()
+            if spec.twist_schedule:
+                cmd_pub.publish(Twist())
+            recorder.drain(executor)
+        finally:
+            try:
+                if writer is not None:
+                    writer.close()
+            finally:
+                nodes.stop()
+                if node is not None:
+                    node.destroy_node()
+                rclpy.try_shutdown(context=context)
+                node_log.close()
+                for s, handler in previous.items():
+                    signal.signal(s, handler)
+        failures = [n for n in nodes.failures() if n]
+        if failures:
+            raise ExperimentError(f'{spec.label}: node(s) failed: {", ".join(failures)} '
+                                  f'(see {Path(spec.out_dir) / "nodes.log"})')
+        record = RunRecord(bag_path, t0, t_end, time.monotonic() - wall_start, spec,
+                           dict(writer.counts))
+        (Path(spec.out_dir) / 'run.json').write_text(json.dumps(
+            {'t0_s': t0, 't_end_s': t_end, 'wall_s': record.wall_s,
+             'real_time_factor': spec.real_time_factor, 'executables': list(spec.executables),
+             'pose_source': spec.pose_source, 'messages': record.counts}, indent=2) + '\n')
+        return record
+
+    @staticmethod
+    def _check(nodes, stop_requested) -> None:
+        if stop_requested:
+            raise KeyboardInterrupt
+        gone = nodes.exited()
+        if gone:
+            raise ExperimentError(f'node(s) exited during the run: {", ".join(gone)}')
+
+    def _set_rate(self, node, executor, spin_until, rtf: float) -> float:
+        """Sets the simulator's real-time factor; returns the sim time it took effect."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        client = node.create_client(SetParameters, f'/{SIMULATOR_NODE}/set_parameters')
+        spin_until(client.service_is_ready, CONNECT_TIMEOUT,
+                   lambda: 'the simulator\'s parameter service is not available')
+        request = SetParameters.Request()
+        request.parameters = [Parameter('real_time_factor', value=float(rtf)).to_parameter_msg()]
+        future = client.call_async(request)
+        spin_until(future.done, CONNECT_TIMEOUT, lambda: 'the simulator did not answer')
+        result = future.result().results[0]
+        if not result.successful:
+            raise ExperimentError(f'the simulator refused real_time_factor {rtf}: '
+                                  f'{result.reason}')
+        return node.get_clock().now().nanoseconds * 1e-9
+
+
+# --- reading a run back ------------------------------------------------------------------------
+@dataclass
+class BagData:
+    """A bag's messages, deserialized (rosbags objects), by topic: lists of (t [s], msg)."""
+    topics: dict
+
+    def get(self, topic: str) -> list:
+        return self.topics.get(topic, [])
+
+    def timeline(self):
+        from .timeline import Timeline
+        timeline = Timeline()
+        for topic in ('/tf_static', '/tf', '/robot/ground_truth', '/robot/odometry_ekf'):
+            for _, msg in self.get(topic):
+                timeline.add(topic, msg)
+        return timeline
+
+
+def read_bag(path, topics: Optional[Sequence[str]] = None) -> BagData:
+    from ..bags import bag_messages, deserialize, typestore
+    store = typestore()
+    by_topic: dict = {}
+    for m in bag_messages(path, topics):
+        by_topic.setdefault(m.topic, []).append((m.timestamp * 1e-9,
+                                                 deserialize(store, m.raw, m.msgtype)))
+    return BagData(by_topic)
+
+
+def posts_of(data: BagData):
+    """(N, 2) post positions from the recorded /posts (PoseArray), or None."""
+    import numpy as np
+    msgs = data.get('/posts')
+    if not msgs:
+        return None
+    return np.array([[p.position.x, p.position.y] for p in msgs[-1][1].poses]).reshape(-1, 2)
+
+
+def stamp_of(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def finite_or_none(value):
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def twists_of(data: BagData, topic: str):
+    """(t [s] header stamps, (N, 3) body twists vx, vy, wz) of a nav_msgs/Odometry topic."""
+    import numpy as np
+    msgs = data.get(topic)
+    t = np.array([stamp_of(m) for _, m in msgs], dtype=float)
+    v = np.array([[m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.angular.z]
+                  for _, m in msgs], dtype=float).reshape(-1, 3)
+    return t, v
