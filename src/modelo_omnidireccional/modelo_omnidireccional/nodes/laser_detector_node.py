@@ -132,6 +132,13 @@ class LaserDetectorNode(Node):
             self.get_logger().warn(f'scan refused: {reason}', throttle_duration_sec=2.0)
             return
         self.scans_processed += 1
+        if result.valid_beams == 0:
+            # Still published (empty): downstream learns the scan was processed. But a scanner
+            # that sees nothing at all in the arena is blind or broken, so say so.
+            self.get_logger().warn(
+                f'scan has no valid beam: all {len(msg.ranges)} ranges are NaN, inf or outside '
+                f'[{msg.range_min:g}, {msg.range_max:g}] m; no post can be seen',
+                throttle_duration_sec=2.0)
         if result.rejected:
             self.get_logger().debug(f'clusters rejected: {result.rejected_counts}',
                                     throttle_duration_sec=5.0)

@@ -119,7 +119,17 @@ class OmniOdometryNode(Node):
             self.send_wheels(np.zeros(4))
             return
         cfg = self.params.config
-        command = feasible_wheel_speeds(cfg.odometry.geometry, twist, cfg.max_wheel_speed)
+        with np.errstate(over='ignore', invalid='ignore'):   # an overflow is refused below
+            command = feasible_wheel_speeds(cfg.odometry.geometry, twist, cfg.max_wheel_speed)
+        if not all_finite(command.wheel_speeds):
+            # Finite but so large (|v| ~ 1e307) that the wheel speeds overflow to inf, and
+            # scaling inf to the limit gives NaN: no direction can be kept, so stop.
+            self.get_logger().warn(
+                f'cmd_vel refused: ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) overflows the '
+                'wheel speeds; wheels stopped', throttle_duration_sec=2.0)
+            self.last_cmd_time = None
+            self.send_wheels(np.zeros(4))
+            return
         if command.saturated:
             self.get_logger().warn(
                 f'cmd_vel ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) exceeds the wheel limit '
