@@ -12,6 +12,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'demo': ('demo', 'the main job: the square with the EKF in the loop, figures and report'),
     'experiment': ('experiment', 'run one of the course experiments (real nodes, bag, report)'),
     'bag': ('bag', 'record topics to a rosbag2 MCAP bag, or play a rosbag2 bag (sqlite3 or MCAP)'),
+    'replay': ('replay', 're-process a recorded bag offline through the odometry, detector and/or EKF logic'),
+    'report': ('report', 'metrics.json, report.md and plots from any bag (course-scene /tf-only bags too)'),
 }
 
 

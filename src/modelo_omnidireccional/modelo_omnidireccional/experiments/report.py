@@ -132,3 +132,44 @@ def write_report(out_dir: Path, title: str, metrics: dict, plots: list[str],
     lines.append('')
     lines += [f'![{p}]({p})' for p in plots]
     (out_dir / 'report.md').write_text('\n'.join(lines) + '\n')
+
+
+def timeline_from_bag(bag) -> Timeline:
+    """The Timeline of a bag's REPORT_TOPICS that it holds (a course-scene bag: /tf only).
+    Messages that cannot be deserialized are skipped; the count is in `skipped`."""
+    from .. import bags
+    store = bags.typestore()
+    reader = bags.open_bag(bag)
+    timeline = Timeline()
+    timeline.skipped = 0
+    try:
+        connections = [c for c in reader.connections if c.topic in REPORT_TOPICS]
+        for connection, _, raw in reader.messages(connections=connections):
+            try:
+                msg = bags.deserialize(store, bytes(raw), connection.msgtype)
+            except Exception:   # a truncated or alien message must not cost the whole report
+                timeline.skipped += 1
+                continue
+            timeline.add(connection.topic, msg)
+    finally:
+        reader.close()
+    return timeline
+
+
+def report_from_bag(bag, out_dir) -> dict:
+    """metrics.json, report.md and the plots of any bag into out_dir; returns the metrics.
+
+    Ground truth is odom -> base_link_gt (or /robot/ground_truth), odometry odom -> base_link,
+    the EKF map -> base_link_ekf (or /robot/odometry_ekf), all in map through map -> odom."""
+    out_dir = Path(out_dir)
+    timeline = timeline_from_bag(bag)
+    metrics = timeline_metrics(timeline)
+    if timeline.skipped:
+        metrics['messages_skipped'] = timeline.skipped
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plots = plot_timeline(timeline, out_dir, title=Path(bag).name)
+    found = [name for name, present in metrics['frames'].items() if present]
+    notes = (f'Rebuilt from the bag `{bag}`. Pose sources found: '
+             f'{", ".join(found) if found else "none"}. Positions compared in map.')
+    write_report(out_dir, f'Report of {Path(bag).name}', metrics, plots, notes)
+    return metrics

@@ -32,22 +32,23 @@ class Lookup:
     stamp: float          # [s] oldest stamp among the dynamic edges used (inf if all static)
 
 
-class TransformCache:
-    def __init__(self, node: Node, on_update=None):
+class TransformTree:
+    """The store and the lookups, fed by `store(msg, static)`; no node (offline replay uses it).
+
+    `warn(text)` is told about each transform ignored."""
+
+    def __init__(self, warn, on_update=None):
         self._edges: dict[str, _Edge] = {}
         self._on_update = on_update
-        self._node = node
-        node.create_subscription(TFMessage, '/tf', lambda m: self._store(m, False), qos.TF)
-        node.create_subscription(TFMessage, '/tf_static', lambda m: self._store(m, True),
-                                 qos.TF_STATIC)
+        self._warn = warn
 
-    def _store(self, msg: TFMessage, static: bool) -> None:
+    def store(self, msg, static: bool) -> None:
+        """Keep the transforms of a TFMessage (rclpy's or a rosbags-deserialised one)."""
         for t in msg.transforms:
             pose = pose2d_of_transform(t.transform)
             if not all_finite(pose) or not t.child_frame_id or not t.header.frame_id:
-                self._node.get_logger().warn(
-                    f'ignoring a transform {t.header.frame_id!r} -> {t.child_frame_id!r}: '
-                    'non-finite values or empty frame names', throttle_duration_sec=5.0)
+                self._warn(f'ignoring a transform {t.header.frame_id!r} -> {t.child_frame_id!r}: '
+                           'non-finite values or empty frame names')
                 continue
             self._edges[t.child_frame_id] = _Edge(t.header.frame_id, pose,
                                                   stamp_to_seconds(t.header.stamp), static)
@@ -82,3 +83,15 @@ class TransformCache:
         source_in_common = pose_in_common(up_source)
         target_in_common = pose_in_common(up_target)
         return Lookup(compose(inverse(target_in_common), source_in_common), stamp)
+
+
+class TransformCache(TransformTree):
+    """A TransformTree fed by the node's /tf and /tf_static subscriptions."""
+
+    def __init__(self, node: Node, on_update=None):
+        super().__init__(lambda text: node.get_logger().warn(text, throttle_duration_sec=5.0),
+                         on_update)
+        self._node = node
+        node.create_subscription(TFMessage, '/tf', lambda m: self.store(m, False), qos.TF)
+        node.create_subscription(TFMessage, '/tf_static', lambda m: self.store(m, True),
+                                 qos.TF_STATIC)
