@@ -1,0 +1,156 @@
+"""./omni bench [--json] [--quick] [--no-graph]: the measured speed of the core and of the node
+graph (issue 8), each figure against its goal, and the checks of the outputs it timed.
+
+The measurements live in modelo_omnidireccional.bench (importable; see its docstring for what
+each figure is). Benchmarks report: the exit status is 1 only when a check of the outputs
+failed (a fast path that changes results is a bug), never because of a timing.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+# key -> (label, unit, digits) for the table; the order is bench.KEYS'.
+_LABELS = {
+    'pipeline_rtf': ('pipeline, one lap with EKF feedback: sim s / wall s', '', 1),
+    'ekf_predict_us': ('EKF predict (seed model)', 'us', 1),
+    'ekf_update_us': ('EKF update per landmark, with association', 'us', 1),
+    'filterpy_update_us': ('filterpy EKF update per landmark, post given', 'us', 1),
+    'filterpy_speed_ratio': ('ours / filterpy, update', '', 2),
+    'filterpy_max_abs_diff': ('max |ours - filterpy| posterior', '', None),
+    'detector_us_683': ('detector circle fit per scan, 683 beams', 'us', 0),
+    'detector_us_2880': ('detector circle fit per scan, 2880 beams', 'us', 0),
+    'centroid_us_683': ('detector centroid per scan, 683 beams', 'us', 0),
+    'graph_latency_ms_p50': ('DDS scan -> EKF output at 4x, median', 'ms', 1),
+    'graph_latency_ms_p99': ('DDS scan -> EKF output at 4x, 99th percentile', 'ms', 1),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--json', action='store_true',
+                        help='print one JSON object (the figures, checks and machine) instead '
+                             'of the table')
+    parser.add_argument('--quick', action='store_true',
+                        help='fewer repeats and a shorter DDS run (seconds instead of a minute)')
+    parser.add_argument('--no-graph', action='store_true',
+                        help='skip the DDS part (starting the five node processes)')
+    parser.add_argument('--graph-seconds', type=float, default=None, metavar='S',
+                        help='wall seconds of DDS collection (default 20, 8 with --quick)')
+
+
+def _format(value, unit: str = '', digits=None) -> str:
+    if value is None:
+        return '-'
+    if digits is None:
+        text = f'{value:.3g}'
+    else:
+        text = f'{value:.{digits}f}'
+    return f'{text} {unit}'.strip()
+
+
+def _goal_text(key: str) -> str:
+    from ..bench import GOALS
+    if key not in GOALS:
+        return ''
+    comparison, goal = GOALS[key]
+    return f'{comparison} {goal:g}'
+
+
+def table(results: dict) -> str:
+    """The human-readable report of bench.run()'s results."""
+    from ..bench import KEYS, goal_met
+
+    rows = [('figure', 'value', 'goal', 'met')]
+    for key in KEYS:
+        if key in _LABELS:
+            label, unit, digits = _LABELS[key]
+            met = goal_met(key, results.get(key))
+            rows.append((f'{label} [{key}]', _format(results.get(key), unit, digits),
+                         _goal_text(key), '' if met is None else ('met' if met else 'NOT MET')))
+        elif key == 'scaling':
+            for item, figures in results['scaling'].items():
+                times = ', '.join(f'{n}: {_format(us, "us", 0)}'
+                                  for n, us in figures['us'].items())
+                rows.append((f'{item} vs posts [scaling]', times,
+                             f'exponent {figures["exponent"]:.2f}', ''))
+        elif key == 'rss_mb':
+            memory = results.get('rss_mb') or {}
+            for name, mb in memory.items():
+                rows.append((f'resident memory {name} [rss_mb]', _format(mb, 'MiB', 1), '', ''))
+            if not memory:
+                rows.append(('resident memory per node [rss_mb]', '-', '', ''))
+    extra = [('ekf_update_known_post_us', 'EKF update per landmark, post given (as filterpy)',
+              'us', 1),
+             ('filterpy_speed_ratio_known_post', 'ours / filterpy, both post given', '', 2),
+             ('filterpy_predict_us', 'filterpy EKF predict', 'us', 1)]
+    for key, label, unit, digits in extra:
+        if key in results:
+            rows.append((f'{label} [{key}]', _format(results[key], unit, digits), '', ''))
+    graph = results.get('graph')
+    if graph:
+        rows.append(('DDS: EKF output after the scan\'s /landmarks, median / p99',
+                     f'{_format(graph["latency_landmarks_ms_p50"], "ms", 1)} / '
+                     f'{_format(graph["latency_landmarks_ms_p99"], "ms", 1)}', '', ''))
+        rows.append(('DDS: real-time factor seen / scans answered',
+                     f'{_format(graph["real_time_factor_seen"], "", 2)} / '
+                     f'{graph["answered"]} of {graph["scans"]}', '', ''))
+    widths = [max(len(row[i]) for row in rows) for i in range(4)]
+    lines = ['  '.join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip()
+             for row in rows]
+    lines.insert(1, '  '.join('-' * width for width in widths))
+    lines.append('')
+    profile = results.get('pipeline_profile')
+    if profile:
+        lines.append(f'where a lap\'s time goes (cProfile, cumulative, {profile["total_s"]:.2f} s '
+                     'profiled):')
+        for label, seconds, share in profile['stages']:
+            lines.append(f'  {label:<52} {seconds:6.2f} s  {share * 100:4.0f} %')
+        lines.append('')
+    failed = [(name, c['detail']) for name, c in results['checks'].items() if not c['passed']]
+    lines.append(f'output checks: {len(results["checks"]) - len(failed)} of '
+                 f'{len(results["checks"])} passed')
+    for name, detail in failed:
+        lines.append(f'  FAILED {name}: {detail}')
+    machine = results['machine']
+    lines.append(f'machine: {machine["cpus"]} CPUs, Python {machine["python"]}, numpy '
+                 f'{machine["numpy"]}, filterpy {machine["filterpy"]}, load average '
+                 f'{machine["load_average"][0]:.2f} at start, '
+                 f'{machine["load_average_end"][0]:.2f} at end; medians of '
+                 f'{results["settings"]["repeats"]} repeats '
+                 f'({results["settings"]["pipeline_repeats"]} for the pipeline)')
+    return '\n'.join(lines)
+
+
+def _json_safe(value):
+    """NaN/inf are not JSON: written as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from .. import bench
+
+    settings = bench.Settings.quick() if args.quick else bench.Settings()
+    if args.graph_seconds is not None:
+        if not (math.isfinite(args.graph_seconds) and args.graph_seconds > 0):
+            print(f'omni bench: --graph-seconds must be positive, got {args.graph_seconds!r}',
+                  file=sys.stderr)
+            return 2
+        settings = dataclasses.replace(settings, graph_seconds=args.graph_seconds)
+    results = bench.run(settings, graph=not args.no_graph,
+                        progress=lambda text: print(f'omni bench: {text}', file=sys.stderr,
+                                                    flush=True))
+    if args.json:
+        print(json.dumps(_json_safe(results), indent=2, allow_nan=False))
+    else:
+        print(table(results))
+    return 0 if results['checks_passed'] else 1
