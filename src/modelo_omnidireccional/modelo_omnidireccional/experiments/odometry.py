@@ -26,7 +26,7 @@ from .runner import BASE_TOPICS, LiveRun, RunSpec, read_bag
 MOTIONS = {
     'pure_x': (0.2, 0.0, 0.0, 10.0),
     'pure_y': (0.0, 0.2, 0.0, 10.0),
-    'rotation': (0.0, 0.0, 0.5, 4.0 * np.pi),      # two turns
+    'rotation': (0.0, 0.0, 0.5, 4.0 * np.pi),      # one turn, as the wheels count it
     'combined': (0.15, 0.10, 0.2, 15.0),
 }
 
@@ -69,7 +69,8 @@ def analyse_motion(out: Path, t0: float, t_end: float, twist, duration: float) -
     data = read_bag(out / 'bag')
     timeline = data.timeline()
     truth, odom = timeline.ground_truth(), timeline.odometry()
-    keep = (odom.t >= t0) & (odom.t <= t_end)
+    # The last odometry sample the ground truth covers (truth is interpolated at its stamp).
+    keep = (odom.t >= t0) & (odom.t <= min(t_end, truth.t[-1]))
     last = np.flatnonzero(keep)[-1]
     truth_end = truth.at([odom.t[last]])[0]
     gt = truth.pose[(truth.t >= t0) & (truth.t <= t_end)]

@@ -52,9 +52,9 @@ def run(out: Path, *, seed: int = 0, rtf: float = 4.0, pose_source: str = 'ekf',
 
 
 def main(out: Path, args) -> dict:
-    if args.quick:   # two sides of a smaller square: the same system, a fraction of the time
+    if args.quick:   # the same square with 5 waypoints a side (0.8 m apart): half the time
         return run(out, seed=args.seed, rtf=args.rtf, pose_source=args.pose_source,
-                   duration=60.0, half_side=1.0, waypoints_per_side=5)
+                   duration=90.0, waypoints_per_side=5)
     return run(out, seed=args.seed, rtf=args.rtf, pose_source=args.pose_source)
 
 

@@ -14,6 +14,26 @@ from rclpy.node import Node
 from .params import ParameterError
 
 
+# rclpy raises this from the executor when a received message cannot be turned into its
+# Python type (seen once under heavy load; cf. ros2/rclpy#848, ros/joint_state_publisher#117).
+# The message is lost either way; the node must not be.
+_UNTAKEABLE = 'to Python object'
+
+
+def _spin(executor, node) -> None:
+    dropped = 0
+    while True:
+        try:
+            executor.spin()
+            return
+        except RuntimeError as exc:
+            if _UNTAKEABLE not in str(exc):
+                raise
+            dropped += 1
+            node.get_logger().warning(f'a received message could not be read and was dropped '
+                                      f'({dropped} so far): {exc}', throttle_duration_sec=5.0)
+
+
 def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
     rclpy.init(args=args)
     node = None
@@ -25,7 +45,7 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        _spin(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

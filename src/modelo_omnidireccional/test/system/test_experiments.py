@@ -1,0 +1,114 @@
+"""Each experiment in a short form: the real nodes over DDS with the simulator, a real bag,
+then its metrics, checked against closed forms of the simulator's slip where one exists.
+
+Simulator defaults used below (worlds/default.yaml): body slip ground truth / odometry
+x 0.98, y 0.90, yaw 1.10; motor saturation 10.4 rad/s; r = 0.05 m, lx + ly = 0.35 m.
+"""
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from modelo_omnidireccional.experiments import ekf, ik, kp_sweep, odometry, square
+from modelo_omnidireccional.experiments.runner import read_bag
+
+pytestmark = [pytest.mark.ros, pytest.mark.system]
+
+SCALE_X, SCALE_Y, SCALE_YAW = 0.98, 0.90, 1.10
+
+
+def quick_args(**changes):
+    values = dict(seed=0, rtf=4.0, quick=True, twist=None, pose_source='ekf')
+    values.update(changes)
+    return SimpleNamespace(**values)
+
+
+def stored_metrics(out):
+    return json.loads((out / 'metrics.json').read_text())
+
+
+def test_ik_scales_the_seed_twist_to_the_wheel_limit_and_the_body_slips(tmp_path):
+    m = ik.run(tmp_path, duration=3.0)
+    # T+ of (-0.5, -0.5, 0): wheels (0, -20, -20, 0) rad/s; the limit 10.4 gives 0.52.
+    assert m['saturated'] is True
+    assert m['scale'] == pytest.approx(10.4 / 20.0, abs=1e-6)
+    assert m['wheel_speeds_sent'] == pytest.approx([0.0, -10.4, -10.4, 0.0], abs=1e-6)
+    # Achieved = slip scale * feasible command, once the motors have settled.
+    assert m['achieved_vx'] == pytest.approx(SCALE_X * -0.26, abs=0.005)
+    assert m['achieved_vy'] == pytest.approx(SCALE_Y * -0.26, abs=0.005)
+    assert m['rmse_vy'] == pytest.approx((1 - SCALE_Y) * 0.26, abs=0.005)
+    assert m['rmse_wz'] < 0.01
+    for axis in ('vx', 'vy', 'wz'):   # the transient only adds error
+        assert m[f'rmse_{axis}_all'] >= m[f'rmse_{axis}'] - 1e-12
+    assert stored_metrics(tmp_path) == json.loads(json.dumps(m))
+    assert {'velocities.png', 'wheel_speeds.png'} <= {p.name for p in tmp_path.glob('*.png')}
+
+
+def test_feasible_twist_is_not_scaled(tmp_path):
+    m = ik.run(tmp_path, twist=(0.1, 0.0, 0.0), duration=2.0)
+    assert m['saturated'] is False
+    assert m['scale'] == pytest.approx(1.0, abs=1e-6)
+    assert m['achieved_vx'] == pytest.approx(SCALE_X * 0.1, abs=0.003)
+
+
+def test_odometry_drift_follows_the_slip_of_each_motion(tmp_path):
+    m = odometry.run(tmp_path, time_scale=0.4)['motions']
+    assert set(m) == {'pure_x', 'pure_y', 'rotation', 'combined'}
+    for figures in m.values():
+        assert {'final_position_error_m', 'final_yaw_error_rad', 'path_length_m'} <= set(figures)
+    # Pure y for 4 s at 0.2 m/s: odometry says 0.8 m, the body went 0.9 of it.
+    assert m['pure_y']['final_position_error_m'] == pytest.approx((1 - SCALE_Y) * 0.8, abs=0.04)
+    assert m['pure_y']['path_length_m'] == pytest.approx(SCALE_Y * 0.8, abs=0.05)
+    # Pure x slips least: 2 % of 0.8 m plus random slip.
+    assert m['pure_x']['final_position_error_m'] < m['pure_y']['final_position_error_m']
+    # Rotation: odometry yaw = true yaw / 1.1, so the error is -(1 - 1/1.1) of the true angle.
+    turned = m['rotation']['path_angle_rad']
+    assert turned == pytest.approx(SCALE_YAW * 0.5 * 0.4 * 4 * math.pi, rel=0.05)
+    assert m['rotation']['final_yaw_error_rad'] == pytest.approx(-(1 - 1 / SCALE_YAW) * turned,
+                                                                 abs=0.06)
+    assert m['rotation']['path_length_m'] < 0.1
+
+
+def test_kp_sweep_higher_linear_gain_converges_sooner(tmp_path):
+    m = kp_sweep.run(tmp_path, quick=True)
+    runs = m['runs']
+    assert [(r['kp_x'], r['kp_theta']) for r in runs] == [(kp_sweep.LOW, kp_sweep.MEDIUM),
+                                                          (kp_sweep.HIGH, kp_sweep.MEDIUM)]
+    for r in runs:
+        assert {'kp_x', 'kp_y', 'kp_theta', 'overshoot_m', 'steady_state_error_m',
+                'convergence_time_s'} <= set(r)
+        assert r['convergence_time_s'] is not None
+        assert 0.0 <= r['overshoot_m'] < 0.05
+        assert r['steady_state_error_m'] < kp_sweep.BAND_M
+    low, high = runs
+    assert high['convergence_time_s'] < low['convergence_time_s']
+
+
+def test_ekf_removes_the_odometry_drift(tmp_path):
+    m = ekf.run(tmp_path, duration=25.0)
+    assert {'odom_position_rmse_m', 'ekf_position_rmse_m', 'ekf_yaw_rmse_rad',
+            'nees_mean'} <= set(m)
+    assert m['ekf_position_rmse_m'] < 0.1
+    assert m['ekf_position_rmse_m'] < m['odom_position_rmse_m'] / 2
+    assert np.isfinite(m['nees_mean']) and m['nees_mean'] > 0
+    assert m['posts_in_world'] == 9   # the 7 east of x = 0.5 m removed from the 16
+    assert (tmp_path / 'world.yaml').is_file() and (tmp_path / 'covariance.png').is_file()
+
+
+def test_square_on_the_ekf_reaches_every_waypoint(tmp_path):
+    m = square.main(tmp_path, quick_args())
+    assert m['pose_source'] == 'ekf'
+    assert m['waypoints_total'] == 20
+    assert m['waypoints_reached'] == 20
+    assert m['lap_time_s'] is not None and m['lap_time_s'] > 0
+    assert m['path_rmse_m'] < 0.08
+    assert m['ate_rmse_m'] < 0.05
+    assert m['heading_rmse_rad'] < 0.2
+    # The bag is real: every node's output is in it, and the follower's commands.
+    topics = read_bag(tmp_path / 'bag').topics
+    for topic in ('/robot/cmd_vel', '/robot/odometry', '/landmarks', '/robot/odometry_ekf',
+                  '/trajectory/waypoints_reached', '/robot/ground_truth'):
+        assert topics.get(topic), topic
+    assert (tmp_path / 'report.md').read_text().startswith('# Square trajectory')
