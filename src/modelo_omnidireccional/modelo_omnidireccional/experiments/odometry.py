@@ -78,12 +78,19 @@ def analyse_motion(out: Path, t0: float, t_end: float, twist, duration: float) -
         'final_position_error_m': float(np.hypot(*(odom.pose[last, :2] - truth_end[:2]))),
         'final_yaw_error_rad': float(wrap_angle(odom.pose[last, 2] - truth_end[2])),
         # Sampled every PATH_SAMPLE s: the random slip's 50 Hz jitter is not distance travelled.
-        'path_length_m': float(np.sum(np.hypot(*np.diff(gt[::PATH_STRIDE, :2], axis=0).T))),
+        'path_length_m': _length(gt[np.r_[0:len(gt):PATH_STRIDE, len(gt) - 1]]),
         'path_angle_rad': float(np.sum(np.abs(np.diff(np.unwrap(gt[:, 2]))))),
+        # What the encoders say, over the same span: the ratio to the truth is the slip.
+        'odometry_path_length_m': _length(odom.pose[keep]),
+        'odometry_path_angle_rad': float(np.sum(np.abs(np.diff(np.unwrap(odom.pose[keep, 2]))))),
         'duration_s': float(duration),
     }
     return {'figures': figures, 'truth': truth, 'odom': odom, 't0': t0, 't_end': t_end,
             'twist': tuple(float(v) for v in twist)}
+
+
+def _length(poses) -> float:
+    return float(np.sum(np.hypot(*np.diff(poses[:, :2], axis=0).T)))
 
 
 def _plane(out: Path, motions: dict) -> str:

@@ -58,15 +58,20 @@ def test_odometry_drift_follows_the_slip_of_each_motion(tmp_path):
     assert set(m) == {'pure_x', 'pure_y', 'rotation', 'combined'}
     for figures in m.values():
         assert {'final_position_error_m', 'final_yaw_error_rad', 'path_length_m'} <= set(figures)
-    # Pure y for 4 s at 0.2 m/s: odometry says 0.8 m, the body went 0.9 of it.
-    assert m['pure_y']['final_position_error_m'] == pytest.approx((1 - SCALE_Y) * 0.8, abs=0.04)
-    assert m['pure_y']['path_length_m'] == pytest.approx(SCALE_Y * 0.8, abs=0.05)
-    # Pure x slips least: 2 % of 0.8 m plus random slip.
+    # Pure y: the body goes 0.9 of what the encoders say (about 0.8 m in 4 s at 0.2 m/s; the
+    # lengths are compared, not the command, since DDS decides when the first Twist lands).
+    rolled = m['pure_y']['odometry_path_length_m']
+    assert rolled == pytest.approx(0.8, abs=0.15)
+    assert m['pure_y']['path_length_m'] == pytest.approx(SCALE_Y * rolled, abs=0.03)
+    assert m['pure_y']['final_position_error_m'] == pytest.approx((1 - SCALE_Y) * rolled,
+                                                                  abs=0.03)
+    # Pure x slips least: 2 % of the distance plus random slip.
     assert m['pure_x']['final_position_error_m'] < m['pure_y']['final_position_error_m']
-    # Rotation: odometry yaw = true yaw / 1.1, so the error is -(1 - 1/1.1) of the true angle.
-    turned = m['rotation']['path_angle_rad']
-    assert turned == pytest.approx(SCALE_YAW * 0.5 * 0.4 * 4 * math.pi, rel=0.05)
-    assert m['rotation']['final_yaw_error_rad'] == pytest.approx(-(1 - 1 / SCALE_YAW) * turned,
+    # Rotation: the body turns 1.1 times what odometry says, so the error is -0.1 of that.
+    counted = m['rotation']['odometry_path_angle_rad']
+    assert counted == pytest.approx(0.5 * 0.4 * 4 * math.pi, abs=0.4)
+    assert m['rotation']['path_angle_rad'] == pytest.approx(SCALE_YAW * counted, rel=0.03)
+    assert m['rotation']['final_yaw_error_rad'] == pytest.approx(-(SCALE_YAW - 1) * counted,
                                                                  abs=0.06)
     assert m['rotation']['path_length_m'] < 0.1
 
