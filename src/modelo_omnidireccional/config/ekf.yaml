@@ -4,8 +4,9 @@
 # read-only.
 #
 # The seed's filter exactly (EkfConfig.seed()): preset: seed with the rest as below; or, by
-# hand, motion_model: velocity, process_noise: per_step, association: l1, scan_timing: arrival
-# (the numbers below are already the seed's Q per step, R and Sigma0).
+# hand, motion_model: velocity, process_noise: per_step, association: l1, scan_timing: arrival,
+# estimate_odometry_scale: false, range_std: 0.1, bearing_std: 0.0872664626 (5 deg) (the
+# other numbers below are already the seed's Q per step and Sigma0).
 ekf_localizer:
   ros__parameters:
     preset: default               # default | seed (sets the four choices above to the seed's)
@@ -17,11 +18,18 @@ ekf_localizer:
     noise_density_x: 0.01         # [m/sqrt(s)] body frame (per_second)
     noise_density_y: 0.006        # [m/sqrt(s)]
     noise_density_yaw: 0.02       # [rad/sqrt(s)]
-    noise_per_distance_x: 0.03    # [sqrt(m)] body frame (per_second)
-    noise_per_distance_y: 0.1     # [sqrt(m)]
-    noise_per_distance_yaw: 0.1   # [sqrt(rad)]
-    range_std: 0.1                # [m] landmark range noise
-    bearing_std: 0.08726646259971647   # [rad] (5 deg) landmark bearing noise
+    noise_per_distance_x: 0.0045  # [sqrt(m)] body frame (per_second)
+    noise_per_distance_y: 0.015   # [sqrt(m)]
+    noise_per_distance_yaw: 0.015  # [sqrt(rad)]
+    estimate_odometry_scale: true  # estimate the odometry's scale factors x, y, yaw as states
+    initial_scale_std_x: 0.1      # [-] prior std of each scale factor around 1
+    initial_scale_std_y: 0.1      # [-]
+    initial_scale_std_yaw: 0.1    # [-]
+    scale_noise_density_x: 0.001  # [1/sqrt(s)] random walk of the scale factors
+    scale_noise_density_y: 0.001  # [1/sqrt(s)]
+    scale_noise_density_yaw: 0.001  # [1/sqrt(s)]
+    range_std: 0.005              # [m] landmark range noise (the circle fit's, measured)
+    bearing_std: 0.002            # [rad] landmark bearing noise
     association: mahalanobis      # mahalanobis (chi^2-gated nearest neighbour) | l1 (the seed's)
     gate_probability: 0.99        # chi^2 (2 DoF) gate probability, in (0, 1)
     ambiguity_margin: 9.210340371976184   # [-] 2 ln 100: the runner-up is 100x less likely

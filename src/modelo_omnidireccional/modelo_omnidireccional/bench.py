@@ -240,8 +240,8 @@ def run_ours(seq: EkfSequence, config: EkfConfig, given_posts=None):
             t_update += clock() - start
             used.append(result.post)
             statuses.append(result.status)
-        poses.append(ekf.x.copy())
-        covariances.append(ekf.P.copy())
+        poses.append(ekf.x[:3].copy())
+        covariances.append(ekf.P[:3, :3].copy())
     return t_predict, t_update, np.array(poses), np.array(covariances), used, statuses
 
 
@@ -525,7 +525,7 @@ def extra_posts(count: int, keep_clear, rng, base=np.zeros((0, 2)), separation: 
 def reference_association(ekf: LandmarkEkf, z) -> tuple[str, int]:
     """The gated nearest-neighbour rule of EkfConfig (mahalanobis), by brute force with
     matrices: S = H P H^T + R and d2 = y^T S^-1 y for every post."""
-    config, x, P = ekf.config, ekf.x, ekf.P
+    config, x, P = ekf.config, ekf.x[:3], ekf.P[:3, :3]   # H is zero on any scale states
     R = config.measurement_covariance
     d2 = np.full(len(ekf.posts), math.inf)
     for i, post in enumerate(ekf.posts):
@@ -585,7 +585,7 @@ def bench_scaling(trace: Trace, settings: Settings, checks: Checks) -> dict:
             statuses.clear()
             total = 0.0
             for x, P, z in cases:
-                ekf.set_state(x, P)
+                ekf.reset(x, P)   # pads any odometry-scale states with their prior
                 start = time.perf_counter()
                 result = ekf.update_landmark(z)
                 total += time.perf_counter() - start
@@ -594,7 +594,7 @@ def bench_scaling(trace: Trace, settings: Settings, checks: Checks) -> dict:
 
         ekf_us[n] = _median_of_repeats(once, settings.repeats, settings.warmup) * 1e6
         for (x, P, z), (status, post) in zip(cases, statuses):
-            ekf.set_state(x, P)
+            ekf.reset(x, P)
             want_status, want_post = reference_association(ekf, z)
             if status != want_status or (status != REJECTED and post != want_post):
                 mismatches += 1

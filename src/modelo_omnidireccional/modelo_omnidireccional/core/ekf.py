@@ -20,6 +20,19 @@ Measurement of a post p (map) from the pose, in base_link:
     H    = [[-dx/rho,   -dy/rho,    0],
             [ dy/rho^2, -dx/rho^2, -1]]
 
+Odometry scale estimation (``estimate_odometry_scale``, default on): the state is augmented
+with the odometry's systematic scale factors s = (s_x, s_y, s_theta) (ground truth /
+odometry, body frame), x = (x, y, theta, s_x, s_y, s_theta), and the motion composes the
+scaled increment, f(x, delta) = pose (+) (s_x dx, s_y dy, s_theta dtheta), s unchanged but
+for a small random walk (scale_noise_density). A slip that is a fixed fraction of the
+distance grows linearly with it, which a random-walk Q (sigma ~ sqrt(distance)) cannot
+describe; with s in the state the error it leaves is the random part only, and the
+filter's uncertainty about s makes P grow with the square of the distance driven without a
+post, as the error does. F is then 6x6 (blocks below), H is padded with zeros for s, and
+the node publishes the (x, y, theta) block.
+
+    F_pose,s = [[c dx, -s dy, 0], [s dx, c dy, 0], [0, 0, dtheta]]  (c, s: cos, sin theta)
+
 Seed baseline (``EkfConfig.seed()``): Q = diag(0.05^2, 0.05^2, (2 deg)^2) per odometry step,
 R = diag(0.1^2, (5 deg)^2), association by min |d range| + |d bearing| (no gate),
 sequential updates, Sigma0 = 0.01 I.
@@ -84,6 +97,26 @@ def motion_jacobian(x, delta) -> np.ndarray:
     return np.array([[1.0, 0.0, -delta[0] * s - delta[1] * c],
                      [0.0, 1.0, delta[0] * c - delta[1] * s],
                      [0.0, 0.0, 1.0]])
+
+
+def scaled_motion_model(x, delta) -> np.ndarray:
+    """f for the scale-augmented state x = (x, y, theta, s_x, s_y, s_theta): the pose composed
+    with the scaled increment (s_x dx, s_y dy, s_theta dtheta); the scales are carried over."""
+    scaled = (x[3] * delta[0], x[4] * delta[1], x[5] * delta[2])
+    return np.concatenate((motion_model(x, scaled), x[3:6]))
+
+
+def scaled_motion_jacobian(x, delta) -> np.ndarray:
+    """F = df/dx (6x6) of scaled_motion_model at (x, delta)."""
+    c, s = math.cos(x[2]), math.sin(x[2])
+    dx, dy, dth = delta[0], delta[1], delta[2]
+    ex, ey = x[3] * dx, x[4] * dy          # the scaled body increment
+    F = np.eye(6)
+    F[0, 2], F[1, 2] = -ex * s - ey * c, ex * c - ey * s
+    F[0, 3], F[0, 4] = c * dx, -s * dy
+    F[1, 3], F[1, 4] = s * dx, c * dy
+    F[2, 5] = dth
+    return F
 
 
 def velocity_increment(twist, dt: float) -> np.ndarray:
@@ -176,16 +209,27 @@ class EkfConfig:
     # rad/sqrt(s)]. Measured on the scene 0.009, 0.005, 0.017; ~1.15x margin.
     noise_density: tuple = (0.010, 0.006, 0.020)
     # Per-distance term, body frame: sigma^2 grows by k^2 |delta_i| per axis [sqrt(m), sqrt(m),
-    # sqrt(rad)]. For the scene's systematic scale errors (ground truth / odometry 0.98 x,
-    # 0.90 y, 1.10 yaw), unknown to odometry: an error e |D| is covered by k sqrt(|D|) up to
-    # |D| = k^2 / e^2, so k ~ |1 - scale| covers ~1 m (1 rad) without a fix; x gets 0.03.
-    # Without this term the filter is badly overconfident (NEES ~10-100 on a simulation).
-    noise_per_distance: tuple = (0.03, 0.10, 0.10)
+    # sqrt(rad)]. The systematic scale errors (ground truth / odometry 0.98 x, 0.90 y, 1.10
+    # yaw on the scene) are estimated as states (estimate_odometry_scale), so this only
+    # covers what the scale model misses; 0.15x the values that covered unestimated scales
+    # (0.03, 0.10, 0.10). Measured on 20 runs: NEES 2.49 with it, 2.71 without.
+    noise_per_distance: tuple = (0.0045, 0.015, 0.015)
+
+    # --- odometry scale estimation ------------------------------------------------------------
+    # Augment the state with the odometry's scale factors (s_x, s_y, s_theta): see the module doc.
+    estimate_odometry_scale: bool = True
+    # Prior std of each scale factor around 1 [-]: the scene's 0.98 / 0.90 / 1.10 are 0.2-1 sigma.
+    initial_scale_std: tuple = (0.1, 0.1, 0.1)
+    # Random walk of the scales, sigma^2 grows by q^2 per second [1/sqrt(s)]: the simulator's
+    # are constant, a real floor's are not quite; small so the estimate still averages slip.
+    scale_noise_density: tuple = (0.001, 0.001, 0.001)
 
     # --- measurement ------------------------------------------------------------------------
     measurement_noise: str = 'config'         # 'config': R below; 'detector': one R per detection
-    range_std: float = 0.1                    # [m] seed
-    bearing_std: float = math.radians(5.0)    # [rad] seed
+    # The circle-fit detector's error on the simulator, measured against the truth (~5 mm,
+    # ~2 mrad; the seed's 0.1 m / 5 deg are ~20x that and made the NIS ~0.015).
+    range_std: float = 0.005                  # [m]
+    bearing_std: float = 0.002                # [rad]
 
     # --- data association ---------------------------------------------------------------------
     association: str = 'mahalanobis'          # 'mahalanobis' (chi^2-gated NN) or 'l1' (seed)
@@ -211,7 +255,15 @@ class EkfConfig:
         _check_choice('association', self.association, ASSOCIATIONS)
         _check_choice('scan_timing', self.scan_timing, SCAN_TIMINGS)
         # Normalise sequences to tuples of floats so the frozen config stays hashable.
-        for name in ('step_noise_std', 'noise_density', 'noise_per_distance'):
+        if not isinstance(self.estimate_odometry_scale, (bool, np.bool_)):
+            raise ConfigError('estimate_odometry_scale must be true or false, got '
+                              f'{self.estimate_odometry_scale!r}')
+        object.__setattr__(self, 'estimate_odometry_scale', bool(self.estimate_odometry_scale))
+        object.__setattr__(self, 'initial_scale_std',
+                           _check_vector('initial_scale_std', self.initial_scale_std, 3,
+                                         positive=True))
+        for name in ('step_noise_std', 'noise_density', 'noise_per_distance',
+                     'scale_noise_density'):
             object.__setattr__(self, name, _check_vector(name, getattr(self, name), 3))
         object.__setattr__(self, 'initial_covariance_diagonal',
                            _check_vector('initial_covariance_diagonal',
@@ -231,9 +283,22 @@ class EkfConfig:
     @classmethod
     def seed(cls, **overrides) -> 'EkfConfig':
         """The seed's filter, exactly: velocity x dt, per-step Q, L1 association, update on
-        arrival, R = diag(0.1^2, (5 deg)^2), Sigma0 = 0.01 I."""
-        values = dict(motion_model='velocity', process_noise='per_step', association='l1',
-                      measurement_noise='config', scan_timing='arrival')
+        arrival, R = diag(0.1^2, (5 deg)^2), Sigma0 = 0.01 I, three states. Every field is
+        set here, so changing a default never changes the seed. (noise_density,
+        noise_per_distance, gate and scale parameters are unused by it; set to the values
+        the seed's baseline was first run with.)"""
+        values = dict(motion_model='velocity', process_noise='per_step',
+                      step_noise_std=(0.05, 0.05, math.radians(2.0)),
+                      noise_density=(0.010, 0.006, 0.020),
+                      noise_per_distance=(0.03, 0.10, 0.10),
+                      estimate_odometry_scale=False,
+                      initial_scale_std=(0.1, 0.1, 0.1),
+                      scale_noise_density=(0.001, 0.001, 0.001),
+                      measurement_noise='config', range_std=0.1, bearing_std=math.radians(5.0),
+                      association='l1', gate_probability=0.99,
+                      ambiguity_margin=2.0 * math.log(100.0),
+                      initial_covariance_diagonal=(0.01, 0.01, 0.01),
+                      scan_timing='arrival', buffer_duration=1.0)
         values.update(overrides)
         return cls(**values)
 
@@ -246,6 +311,19 @@ class EkfConfig:
             raise ConfigError(f'unknown EKF parameter(s) {", ".join(unknown)}; '
                               f'known: {", ".join(sorted(known))}')
         return cls(**dict(values))
+
+    @property
+    def state_dimension(self) -> int:
+        """3 (x, y, theta), or 6 with the odometry scales."""
+        return 6 if self.estimate_odometry_scale else 3
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """Sigma0 (state_dimension square): the pose diagonal, then the scales' prior."""
+        diagonal = list(self.initial_covariance_diagonal)
+        if self.estimate_odometry_scale:
+            diagonal += [v * v for v in self.initial_scale_std]
+        return np.diag(diagonal)
 
     @property
     def gate_threshold(self) -> float:
@@ -274,6 +352,10 @@ class EkfConfig:
                 qy * qy * dt + ky * ky * abs(delta[1]),
                 qt * qt * dt + kt * kt * abs(delta[2]))
         return body_to_map_noise(theta, body)
+
+    def scale_process_variances(self, dt: float) -> tuple:
+        """Variance added to each scale factor over dt [s] (its random walk)."""
+        return tuple(q * q * dt for q in self.scale_noise_density)
 
 
 # ---------------------------------------------------------------------------------------
@@ -354,7 +436,17 @@ def _innovation_terms(P, R, dx: float, dy: float, y_range: float, y_bearing: flo
 
 
 def _positive_definite(P) -> bool:
-    """Sylvester's criterion on a symmetric 3x3 (False for NaN/inf too)."""
+    """Sylvester's criterion on a symmetric 3x3, Cholesky on larger ones (False for NaN/inf
+    too)."""
+    if P.shape[0] != 3:
+        # numpy's Cholesky does not refuse every NaN/inf entry: check them first.
+        if not np.isfinite(P).all():
+            return False
+        try:
+            np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            return False
+        return True
     (a, b, c), (_, d, e), (_, _, f) = P.tolist()
     minor2 = a * d - b * b
     det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
@@ -371,9 +463,12 @@ def _as_arrays(terms, R):
 
 
 class LandmarkEkf:
-    """EKF on (x, y, theta) in map with range/bearing updates on known posts.
+    """EKF on (x, y, theta) in map, optionally with the odometry scales (s_x, s_y, s_theta),
+    with range/bearing updates on known posts.
 
-    Attributes follow filterpy: ``x`` (3,), ``P`` (3, 3); after ``predict``: ``F``, ``Q``,
+    Attributes follow filterpy: ``x`` (n,), ``P`` (n, n), n = config.state_dimension (3, or
+    6 with estimate_odometry_scale); ``pose``/``pose_covariance`` are the (x, y, theta)
+    block and ``scales``/``scale_covariance`` the scale block; after ``predict``: ``F``, ``Q``,
     ``x_prior``, ``P_prior``; after an update: ``H``, ``R``, ``S``, ``K``, ``y``, ``nis``,
     ``x_post``, ``P_post``. As in filterpy the prior is the last prediction, so for the
     sequential updates of one scan it is the scan's prior; x/P are always the latest.
@@ -388,7 +483,8 @@ class LandmarkEkf:
         self.config = config
         self._gate = config.gate_threshold
         self._R_config = config.measurement_covariance
-        self._I = np.eye(3)
+        self.dim = config.state_dimension
+        self._I = np.eye(self.dim)
         self.posts: Optional[np.ndarray] = None
         if posts is not None:
             self.set_posts(posts)
@@ -397,30 +493,42 @@ class LandmarkEkf:
     # --- state ------------------------------------------------------------------------------
 
     def reset(self, pose, covariance=None) -> None:
-        """Start again from pose (x, y, theta) in map, covariance 3x3 (default Sigma0).
+        """Start again from pose (x, y, theta) in map, covariance 3x3 (default Sigma0). With
+        scale estimation the scales start at 1 with initial_scale_std, uncorrelated with the
+        pose; pose and covariance may also be the whole state (6, 6x6) to carry scales over.
         There is no default pose on purpose: starting at the origin was the seed's bug.
         Raises ConfigError on a non-finite pose or a non-PD covariance."""
+        n = self.dim
         x = np.array(pose, dtype=float).reshape(-1)
-        if x.shape != (3,) or not np.isfinite(x).all():
+        if x.shape not in ((3,), (n,)) or not np.isfinite(x).all():
             raise ConfigError(f'initial pose must be 3 finite numbers (x, y, theta), got {pose!r}')
+        if x.shape != (n,):
+            x = np.concatenate((x, np.ones(n - 3)))   # scales: no slip until measured
+        sigma0 = self.config.initial_covariance
         if covariance is None:
-            P = np.diag(self.config.initial_covariance_diagonal)
+            P = sigma0
         else:
             P = np.array(covariance, dtype=float)
-            if P.shape != (3, 3) or not np.isfinite(P).all() or not np.allclose(P, P.T):
-                raise ConfigError('initial covariance must be a finite symmetric 3x3 matrix')
+            if P.shape not in ((3, 3), (n, n)) or not np.isfinite(P).all() \
+                    or not np.allclose(P, P.T):
+                raise ConfigError(f'initial covariance must be a finite symmetric 3x3 (or {n}x{n}) '
+                                  'matrix')
             if np.linalg.eigvalsh(P).min() <= 0.0:
                 raise ConfigError('initial covariance must be positive definite')
+            if P.shape != (n, n):
+                full = sigma0.copy()
+                full[:3, :3] = P
+                P = full
         x[2] = _wrap(x[2])
         self.set_state(x, P)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
-        self.F = np.eye(3)
-        self.Q = np.zeros((3, 3))
-        self.H = np.zeros((2, 3))
+        self.F = np.eye(n)
+        self.Q = np.zeros((n, n))
+        self.H = np.zeros((2, n))
         self.R = self._R_config.copy()
         self.S = np.zeros((2, 2))
-        self.K = np.zeros((3, 2))
+        self.K = np.zeros((n, 2))
         self.y = np.zeros(2)
         self.nis: Optional[float] = None
 
@@ -428,6 +536,27 @@ class LandmarkEkf:
         """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
         self.x = np.array(x, dtype=float)
         self.P = np.array(P, dtype=float)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(x [m], y [m], theta [rad]) of base_link in map (a view of x)."""
+        return self.x[:3]
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """The 3x3 (x, y, theta) block of P (a view)."""
+        return self.P[:3, :3]
+
+    @property
+    def scales(self) -> np.ndarray:
+        """Estimated odometry scales (s_x, s_y, s_theta) [-] (ground truth / odometry); ones
+        when they are not estimated."""
+        return self.x[3:6].copy() if self.dim == 6 else np.ones(3)
+
+    @property
+    def scale_covariance(self) -> np.ndarray:
+        """3x3 covariance of the scales; zeros when they are not estimated."""
+        return self.P[3:6, 3:6].copy() if self.dim == 6 else np.zeros((3, 3))
 
     def set_posts(self, posts) -> None:
         """Replace the map: (N, 2) post centres in map [m]. Raises ConfigError if invalid."""
@@ -452,14 +581,23 @@ class LandmarkEkf:
         if not (math.isfinite(dt) and dt >= 0.0):
             return PredictResult(False, f'dt must be finite and >= 0, got {dt!r}')
         x = self.x
-        F = motion_jacobian(x, (d0, d1, d2))
-        Q = self.config.process_covariance(x[2], (d0, d1, d2), dt, count_as_step)
+        delta = (d0, d1, d2)
+        Q_pose = self.config.process_covariance(x[2], delta, dt, count_as_step)
+        if self.dim == 3:
+            F, Q = motion_jacobian(x, delta), Q_pose
+            x_new = motion_model(x, delta)
+        else:
+            F = scaled_motion_jacobian(x, delta)
+            Q = np.zeros((6, 6))
+            Q[:3, :3] = Q_pose
+            Q[3, 3], Q[4, 4], Q[5, 5] = self.config.scale_process_variances(dt)
+            x_new = scaled_motion_model(x, delta)
         P = F @ self.P @ F.T + Q
         P = 0.5 * (P + P.T)
         if not _positive_definite(P):
             return PredictResult(False, 'covariance would overflow')
         self.F, self.Q = F, Q
-        self.x = motion_model(x, (d0, d1, d2))
+        self.x = x_new
         self.P = P
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         return PredictResult(True)
@@ -522,7 +660,7 @@ class LandmarkEkf:
         if problem:
             return Association(INVALID, reason=problem), None
         z_range, z_bearing = float(z[0]), float(z[1])
-        x0, x1, th = self.x.tolist()
+        x0, x1, th = self.x[:3].tolist()
         # Innovations to every post at once: the cheap part, vectorised over the map.
         d = self.posts - (x0, x1)
         dx, dy = d[:, 0], d[:, 1]
@@ -530,7 +668,8 @@ class LandmarkEkf:
         y_range = z_range - np.sqrt(q)
         # (a + pi) mod 2 pi - pi is in [-pi, pi); the matched post's is re-wrapped to (-pi, pi].
         y_bearing = np.mod((z_bearing + th + math.pi) - np.arctan2(dy, dx), TWO_PI) - math.pi
-        P, min_q = self.P.tolist(), MIN_POST_DISTANCE ** 2
+        # H is zero on the scales, so S and d2 depend on the pose block of P only.
+        P, min_q = self.P[:3, :3].tolist(), MIN_POST_DISTANCE ** 2
         R_list = R.tolist()
 
         if self.config.association == 'l1':
@@ -578,21 +717,30 @@ class LandmarkEkf:
     # --- update -----------------------------------------------------------------------------------
 
     def _apply(self, y, H, S, R, post: int) -> UpdateResult:
-        """The Kalman update for innovation y (2,), Jacobian H (2, 3), S = H P H^T + R."""
+        """The Kalman update for innovation y (2,), Jacobian H (2, 3) of the pose (zero on the
+        scales), S = H P H^T + R."""
         det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
         if not (det > 0.0 and math.isfinite(det)):
             return UpdateResult(INVALID, 'innovation covariance is singular', post)
         SI = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det   # closed-form S^-1
         P = self.P
-        K = P @ H.T @ SI
+        # P H^T = P[:, :3] H_pose^T: only the pose columns of P meet H (zero on the scales).
+        K = P[:, :3] @ H.T @ SI
         x = self.x + K @ y
-        if not math.isfinite(x[0] + x[1] + x[2]):
+        if not math.isfinite(float(np.sum(x))):
             return UpdateResult(INVALID, 'update would make the state non-finite', post)
         x[2] = _wrap(x[2])
         # Joseph form (I-KH) P (I-KH)^T + K R K^T: a sum of PSD terms, so P stays symmetric
         # positive definite under round-off, and it is right for any gain K, where the short
         # form (I-KH) P holds only for the exact optimal gain and drifts over many updates.
-        I_KH = self._I - K @ H
+        if self.dim == 3:
+            I_KH = self._I - K @ H
+        else:
+            I_KH = self._I.copy()
+            I_KH[:, :3] -= K @ H
+            H_full = np.zeros((2, self.dim))
+            H_full[:, :3] = H
+            H = H_full
         P = I_KH @ P @ I_KH.T + K @ R @ K.T
         P = 0.5 * (P + P.T)
         if not _positive_definite(P):
@@ -627,7 +775,7 @@ class LandmarkEkf:
         H = measurement_jacobian(self.x, position)
         hx = measurement_model(self.x, position)
         y = np.array([z[0] - hx[0], _wrap(z[1] - hx[1])], dtype=float)
-        S = H @ self.P @ H.T + R
+        S = H @ self.P[:3, :3] @ H.T + R
         return self._apply(y, H, S, R, index)
 
     def update_landmark(self, z, R=None) -> UpdateResult:

@@ -160,18 +160,29 @@ class EkfLocalizer:
     @property
     def pose(self) -> np.ndarray:
         """Current estimate (x, y, theta) of base_link in map."""
-        return self.filter.x.copy()
+        return self.filter.x[:3].copy()
 
     @property
     def covariance(self) -> np.ndarray:
-        """Current 3x3 covariance [m^2, m rad, rad^2] (map frame)."""
-        return self.filter.P.copy()
+        """Current 3x3 covariance [m^2, m rad, rad^2] (map frame) of the pose (the scales'
+        rows, when estimated, are left out)."""
+        return self.filter.P[:3, :3].copy()
+
+    @property
+    def scales(self) -> np.ndarray:
+        """Estimated odometry scales (s_x, s_y, s_theta) [-]; ones when not estimated."""
+        return self.filter.scales
+
+    @property
+    def scale_covariance(self) -> np.ndarray:
+        """3x3 covariance of the scales; zeros when not estimated."""
+        return self.filter.scale_covariance
 
     def map_to_odom(self) -> Optional[np.ndarray]:
         """The map->odom correction (x, y, theta) implied by the estimate: pose (+) odom^-1."""
         if self._now is None:
             return None
-        return compose(self.filter.x, inverse(self._now.odom_pose))
+        return compose(self.filter.x[:3], inverse(self._now.odom_pose))
 
     @property
     def counters(self) -> LocalizerCounters:

@@ -207,6 +207,9 @@ class EstimatorTrace:
     ambiguous: int
     invalid: int
     initial_pose: np.ndarray   # (3,) the pose the filter started from [m, m, rad]
+    # (N, 3) estimated odometry scales (ground truth / odometry: x, y, yaw) [-] per row; ones
+    # when the filter does not estimate them.
+    scales: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -278,7 +281,7 @@ class _Estimator:
         self.name, self.config, self.initial_pose = name, config, initial_pose
         self.localizer: Optional[EkfLocalizer] = None
         self.start_pose = np.full(3, np.nan)   # what the filter started from, once started
-        self.poses, self.covariances = [], []
+        self.poses, self.covariances, self.scales = [], [], []
         self.update_t, self.nis, self.update_post = [], [], []
         self.counts = {REJECTED: 0, AMBIGUOUS: 0, INVALID: 0}
 
@@ -299,8 +302,9 @@ class _Estimator:
 
     def record(self) -> None:
         filt = self.localizer.filter   # the current state, without the copies of .pose
-        self.poses.append(filt.x.copy())
-        self.covariances.append(filt.P.copy())
+        self.poses.append(filt.x[:3].copy())
+        self.covariances.append(filt.P[:3, :3].copy())
+        self.scales.append(filt.scales)
 
     def trace(self) -> EstimatorTrace:
         return EstimatorTrace(
@@ -309,7 +313,8 @@ class _Estimator:
             update_t=np.array(self.update_t, dtype=float), nis=np.array(self.nis, dtype=float),
             update_post=np.array(self.update_post, dtype=int),
             rejected=self.counts[REJECTED], ambiguous=self.counts[AMBIGUOUS],
-            invalid=self.counts[INVALID], initial_pose=self.start_pose.copy())
+            invalid=self.counts[INVALID], initial_pose=self.start_pose.copy(),
+            scales=_stack(self.scales, (3,)))
 
 
 def _stack(rows, shape) -> np.ndarray:
@@ -385,7 +390,7 @@ class Pipeline:
         if source == 'odom':
             return None if self._odom_map is None else self._odom_map.copy()
         localizer = self._primary.localizer
-        return None if localizer is None else localizer.filter.x.copy()
+        return None if localizer is None else localizer.filter.x[:3].copy()
 
     # ------------------------------------------------------------------ stepping
     def step(self):

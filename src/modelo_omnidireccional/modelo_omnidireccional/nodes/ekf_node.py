@@ -10,7 +10,8 @@ Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_m
               covariance in the (x, y, yaw) block of the 6x6 pose covariance, twist = the
               latest odometry twist)
             /ekf/diagnostics (diagnostic_msgs/DiagnosticArray, diagnostics_rate on the node
-              clock): one status 'ekf_localizer' with the filter's counters and last NIS
+              clock): one status 'ekf_localizer' with the filter's counters and last NIS, and
+              with estimate_odometry_scale the scale estimates scale_x/_y/_yaw and their std
 
 The filter is core.localizer.EkfLocalizer (core.ekf.LandmarkEkf): odometry predicts, each scan
 updates at its stamp (rewinding over newer odometry when late). The estimate is published
@@ -36,11 +37,12 @@ list of [x, y] (or [x, y, diameter]) in map [m], or a mapping whose `posts` is s
 world file's `posts: {positions: [...]}` (so worlds/*.yaml work as they are).
 
 Filter parameters mirror core.ekf.EkfConfig (defaults read from it; triples as _x, _y, _yaw).
-preset 'seed' sets the fields that EkfConfig.seed() changes (motion_model velocity,
-process_noise per_step, association l1, scan_timing arrival) whatever those parameters say;
-with every other parameter at its default the filter is exactly EkfConfig.seed(). Filter
-parameters may change at run time: the filter restarts from its current estimate and
-covariance (the replay buffer is forgotten; the counters carry on). Frames, the initial-pose
+preset 'seed' sets the fields in which EkfConfig.seed() differs from the defaults (motion_model
+velocity, process_noise per_step, association l1, scan_timing arrival, the seed's R and no
+scale estimation) whatever those parameters say; with every other parameter at its default
+the filter is exactly EkfConfig.seed(). Filter parameters may change at run time: the filter
+restarts from its current estimate and covariance, scale estimates included when both
+filters estimate them (the replay buffer is forgotten; the counters carry on). Frames, the initial-pose
 source, map_file and diagnostics_rate are read-only.
 """
 from __future__ import annotations
@@ -86,9 +88,12 @@ SEED_OVERRIDES = {f.name: getattr(_SEED, f.name) for f in fields(EkfConfig)
 # EkfConfig triples -> parameter prefix (one parameter per axis: prefix_x, prefix_y, prefix_yaw).
 TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_density',
                  'noise_per_distance': 'noise_per_distance',
-                 'initial_covariance_diagonal': 'initial_variance'}
-SCALAR_FIELDS = ('motion_model', 'process_noise', 'range_std', 'bearing_std', 'association',
-                 'gate_probability', 'ambiguity_margin', 'scan_timing', 'buffer_duration')
+                 'initial_covariance_diagonal': 'initial_variance',
+                 'initial_scale_std': 'initial_scale_std',
+                 'scale_noise_density': 'scale_noise_density'}
+SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
+                 'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
+                 'scan_timing', 'buffer_duration')
 
 
 def _triple(prefix: str, values, description: str, units: tuple, value_range) -> list[Param]:
@@ -99,8 +104,8 @@ def _triple(prefix: str, values, description: str, units: tuple, value_range) ->
 PARAMS = [
     Param('preset', 'default',
           "'seed': the seed's filter (EkfConfig.seed(): velocity model, per-step Q, L1 "
-          "association, update on arrival), overriding those four parameters; 'default': the "
-          'parameters as given', choices=PRESETS),
+          "association, update on arrival, R 0.1 m / 5 deg, three states), overriding the "
+          "parameters it differs in; 'default': the parameters as given", choices=PRESETS),
     Param('motion_model', _D.motion_model,
           'Prediction increment: the odometry pose increment, or the seed\'s twist * dt',
           choices=MOTION_MODELS),
@@ -117,6 +122,15 @@ PARAMS = [
     *_triple('noise_per_distance', _D.noise_per_distance,
              'Noise per distance travelled (process_noise per_second), body frame',
              ('sqrt(m)', 'sqrt(m)', 'sqrt(rad)'), (0.0, 100.0)),
+    Param('estimate_odometry_scale', _D.estimate_odometry_scale,
+          'Estimate the odometry\'s systematic scale factors (ground truth / odometry, body x, '
+          'y, yaw) as three extra states'),
+    *_triple('initial_scale_std', _D.initial_scale_std,
+             'Prior std of the odometry scale factor around 1 (estimate_odometry_scale)',
+             ('-', '-', '-'), (1e-9, 10.0)),
+    *_triple('scale_noise_density', _D.scale_noise_density,
+             'Random walk density of the odometry scale factor (estimate_odometry_scale)',
+             ('1/sqrt(s)', '1/sqrt(s)', '1/sqrt(s)'), (0.0, 10.0)),
     Param('range_std', float(_D.range_std), 'Landmark range noise, 1 sigma [m]', (0.0, 100.0)),
     Param('bearing_std', float(_D.bearing_std), 'Landmark bearing noise, 1 sigma [rad]',
           (0.0, math.pi)),
@@ -317,7 +331,8 @@ class EkfNode(Node):
                                         if e.association == 'mahalanobis' else '')
         return (f'preset {cfg.preset}: motion {e.motion_model}, process noise {e.process_noise}, '
                 f'association {association}, scan timing {e.scan_timing}, '
-                f'range std {e.range_std:g} m, bearing std {e.bearing_std:g} rad')
+                f'range std {e.range_std:g} m, bearing std {e.bearing_std:g} rad, '
+                f'odometry scale {"estimated" if e.estimate_odometry_scale else "fixed at 1"}')
 
     # --- parameters -----------------------------------------------------------------------------
     def on_parameters(self, cfg: EkfNodeConfig, changed: set[str]) -> None:
@@ -334,8 +349,13 @@ class EkfNode(Node):
         old = self.localizer
         correction = old.map_to_odom()
         pose = compose(correction, self.last_odom.pose) if correction is not None else old.pose
+        covariance = old.covariance
+        if old.config.estimate_odometry_scale and cfg.ekf.estimate_odometry_scale:
+            # Keep what was learnt about the odometry's scales (and their correlations).
+            pose = np.concatenate((pose, old.scales))
+            covariance = old.filter.P.copy()
         try:
-            new = EkfLocalizer(cfg.ekf, pose, old.covariance, self.posts)
+            new = EkfLocalizer(cfg.ekf, pose, covariance, self.posts)
         except ConfigError as error:
             log.error(f'filter not restarted, keeping the previous parameters: {error}')
             return
@@ -562,6 +582,11 @@ class EkfNode(Node):
                 values[axis] = f'{value:.6g}'
                 values[f'std_{axis}'] = f'{sigma:.6g}'
             values['stamp'] = f'{self.localizer.stamp:.9f}'
+            if self.localizer.config.estimate_odometry_scale:
+                scale_std = np.sqrt(np.clip(np.diag(self.localizer.scale_covariance), 0.0, None))
+                for axis, value, sigma in zip(AXES, self.localizer.scales, scale_std):
+                    values[f'scale_{axis}'] = f'{value:.6g}'
+                    values[f'std_scale_{axis}'] = f'{sigma:.6g}'
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = now.to_msg()

@@ -1,4 +1,6 @@
 """Tests of the landmark EKF (core/ekf.py) and its time handling (core/localizer.py)."""
+import dataclasses
+import inspect
 import math
 
 import numpy as np
@@ -7,12 +9,16 @@ from scipy.stats import chi2
 
 from modelo_omnidireccional.core.ekf import (
     ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf, body_to_map_noise,
-    chi2_threshold_2dof, measurement_jacobian, measurement_model, motion_jacobian, motion_model)
+    chi2_threshold_2dof, measurement_jacobian, measurement_model, motion_jacobian, motion_model,
+    scaled_motion_jacobian, scaled_motion_model)
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
 from modelo_omnidireccional.core.localizer import EkfLocalizer
 
 START = (-2.0, 2.0, math.pi / 2)   # the scene's start pose (map -> odom)
+THREE_STATES = dict(estimate_odometry_scale=False)   # the filter on (x, y, theta) only
+# The seed's R: wide enough for the hand-made detections of the logic tests below to gate.
+SEED_R = dict(range_std=0.1, bearing_std=math.radians(5.0))
 
 
 def seeded_posts(rng, n=16, half_side=4.0):
@@ -34,9 +40,27 @@ def test_config_defaults_and_seed_preset():
     np.testing.assert_allclose(np.diag(seed.measurement_covariance),
                                [0.1 ** 2, math.radians(5.0) ** 2])
     np.testing.assert_allclose(seed.initial_covariance_diagonal, [0.01] * 3)
+    assert not seed.estimate_odometry_scale and seed.state_dimension == 3
     default = EkfConfig()
     assert (default.process_noise, default.association, default.gate_probability) == (
         'per_second', 'mahalanobis', 0.99)
+    assert default.estimate_odometry_scale and default.state_dimension == 6
+
+
+def test_seed_does_not_follow_the_defaults():
+    """seed() sets every field itself: its value is the same whatever the defaults are."""
+    seed = EkfConfig.seed()
+    expected = dict(motion_model='velocity', process_noise='per_step',
+                    step_noise_std=(0.05, 0.05, math.radians(2.0)), estimate_odometry_scale=False,
+                    measurement_noise='config', range_std=0.1, bearing_std=math.radians(5.0),
+                    association='l1', initial_covariance_diagonal=(0.01, 0.01, 0.01),
+                    scan_timing='arrival')
+    for name, value in expected.items():
+        assert getattr(seed, name) == value, name
+    # Every field is set by seed() itself, so no change of a default can reach it.
+    source = inspect.getsource(EkfConfig.seed)
+    missing = [f.name for f in dataclasses.fields(EkfConfig) if f'{f.name}=' not in source]
+    assert not missing, missing
 
 
 @pytest.mark.parametrize('field, value', [
@@ -45,7 +69,9 @@ def test_config_defaults_and_seed_preset():
     ('noise_per_distance', (0, -1, 0)),
     ('association', 'nearest'), ('process_noise', 'per_hour'), ('motion_model', 'magic'),
     ('initial_covariance_diagonal', (0.0, 0.01, 0.01)), ('buffer_duration', 0.0),
-    ('ambiguity_margin', -1.0), ('measurement_noise', 'sensor'), ('scan_timing', 'never')])
+    ('ambiguity_margin', -1.0), ('measurement_noise', 'sensor'), ('scan_timing', 'never'),
+    ('estimate_odometry_scale', 'yes'), ('initial_scale_std', (0.1, 0.0, 0.1)),
+    ('scale_noise_density', (0.001, float('nan'), 0.001))])
 def test_config_rejects_invalid_values_naming_the_field(field, value):
     with pytest.raises(ConfigError) as error:
         EkfConfig(**{field: value})
@@ -81,6 +107,94 @@ def test_motion_jacobian_matches_central_differences():
             diff[2] = wrap_angle(diff[2])
             numeric[:, j] = diff / (2 * eps)
         np.testing.assert_allclose(motion_jacobian(x, delta), numeric, atol=1e-8)
+
+
+def test_scaled_motion_jacobian_matches_central_differences():
+    """F (6x6) of the scale-augmented model, scales included, against finite differences."""
+    rng = np.random.default_rng(11)
+    eps = 1e-6
+    for _ in range(50):
+        x = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi),
+                      *rng.uniform(0.7, 1.3, 3)])
+        delta = rng.normal(0.0, [0.2, 0.2, 0.3])
+        numeric = np.empty((6, 6))
+        for j in range(6):
+            step = np.zeros(6)
+            step[j] = eps
+            diff = scaled_motion_model(x + step, delta) - scaled_motion_model(x - step, delta)
+            diff[2] = wrap_angle(diff[2])
+            numeric[:, j] = diff / (2 * eps)
+        np.testing.assert_allclose(scaled_motion_jacobian(x, delta), numeric, atol=1e-8)
+
+
+def test_scaled_motion_is_the_pose_composed_with_the_scaled_increment():
+    x = np.array([1.0, -0.5, 0.7, 0.98, 0.90, 1.10])
+    delta = np.array([0.02, -0.01, 0.03])
+    c, s = math.cos(0.7), math.sin(0.7)
+    expected = [1.0 + 0.98 * 0.02 * c + 0.90 * 0.01 * s, -0.5 + 0.98 * 0.02 * s - 0.90 * 0.01 * c,
+                0.7 + 1.10 * 0.03, 0.98, 0.90, 1.10]
+    np.testing.assert_allclose(scaled_motion_model(x, delta), expected, atol=1e-15)
+    # Unit scales: exactly the three-state model.
+    unit = np.array([1.0, -0.5, 0.7, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(scaled_motion_model(unit, delta)[:3], motion_model(unit, delta))
+    np.testing.assert_array_equal(scaled_motion_jacobian(unit, delta)[:3, :3],
+                                  motion_jacobian(unit, delta))
+
+
+def test_closed_form_single_predict_with_scales():
+    """Heading 0, scales and pose uncorrelated: P' = F P F^T + Q written out by hand."""
+    sigma_pose, sigma_scale = 0.01, 0.1
+    config = EkfConfig(noise_density=(0.01, 0.006, 0.02), noise_per_distance=(0.0, 0.0, 0.0),
+                       initial_covariance_diagonal=(sigma_pose,) * 3,
+                       initial_scale_std=(sigma_scale,) * 3,
+                       scale_noise_density=(0.001, 0.002, 0.003))
+    ekf = LandmarkEkf(config, (1.0, 2.0, 0.0))
+    dx, dy, dth, dt = 0.02, -0.01, 0.03, 0.05
+    assert ekf.predict((dx, dy, dth), dt).accepted
+    np.testing.assert_allclose(ekf.x, [1.0 + dx, 2.0 + dy, dth, 1.0, 1.0, 1.0], atol=1e-15)
+    v2 = sigma_scale ** 2
+    q = np.square(config.noise_density) * dt
+    # With theta = 0 and s = 1: x' = x + s_x dx - theta dy ..., so
+    # var x' = Pxx + dy^2 Ptt + dx^2 v2 + qx, cov(x', y') = -dy dx Ptt, var th' = Ptt + dth^2 v2 + qt
+    expected = np.zeros((6, 6))
+    expected[0, 0] = sigma_pose + dy * dy * sigma_pose + dx * dx * v2 + q[0]
+    expected[1, 1] = sigma_pose + dx * dx * sigma_pose + dy * dy * v2 + q[1]
+    expected[0, 1] = expected[1, 0] = -dy * dx * sigma_pose
+    expected[0, 2] = expected[2, 0] = -dy * sigma_pose
+    expected[1, 2] = expected[2, 1] = dx * sigma_pose
+    expected[2, 2] = sigma_pose + dth * dth * v2 + q[2]
+    expected[0, 3] = expected[3, 0] = dx * v2
+    expected[1, 4] = expected[4, 1] = dy * v2
+    expected[2, 5] = expected[5, 2] = dth * v2
+    for i, density in enumerate(config.scale_noise_density):
+        expected[3 + i, 3 + i] = v2 + density ** 2 * dt
+    np.testing.assert_allclose(ekf.P, expected, atol=1e-15)
+    np.testing.assert_array_equal(ekf.pose_covariance, ekf.P[:3, :3])
+
+
+def test_landmark_update_with_scales_pads_h_and_moves_the_scales_only_through_correlation():
+    """H is zero on the scales; the same detection moves the pose exactly as the three-state
+    filter does when the pose and the scales are uncorrelated, and the scales not at all;
+    after a prediction they are correlated and the update corrects them too."""
+    posts = [[2.0, 0.5]]
+    z = (2.1, 0.3)
+    six = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=posts)
+    three = LandmarkEkf(EkfConfig(**THREE_STATES), (0.0, 0.0, 0.0), posts=posts)
+    assert six.update(z, 0).accepted and three.update(z, 0).accepted
+    np.testing.assert_array_equal(six.H[:, 3:], 0.0)
+    np.testing.assert_allclose(six.x[:3], three.x, atol=1e-15)
+    np.testing.assert_allclose(six.P[:3, :3], three.P, atol=1e-15)
+    np.testing.assert_array_equal(six.x[3:], 1.0)
+    assert six.nis == pytest.approx(three.nis, rel=1e-12)
+    # Driving forward correlates x with s_x: a post closer than predicted lowers s_x.
+    ekf = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=[[3.0, 0.0]])
+    for _ in range(20):
+        ekf.predict((0.05, 0.0, 0.0), 0.05)            # odometry says 1 m
+    assert ekf.P[0, 3] > 0.0
+    truth = (0.9, 0.0, 0.0)                            # the body went 0.9 m
+    assert ekf.update(measurement_model(truth, (3.0, 0.0)), 0).accepted
+    assert ekf.scales[0] < 0.99 and ekf.x[0] < 0.99
+    assert np.linalg.eigvalsh(ekf.P).min() > 0.0 and np.array_equal(ekf.P, ekf.P.T)
 
 
 def test_motion_model_is_the_seed_euler_step_and_the_se2_composition():
@@ -128,7 +242,7 @@ def test_partial_steps_add_the_per_step_noise_once():
     """Predicting to a scan stamp between odometry messages (count_as_step=False) adds no
     per-step Q: the seed's Q stays once per odometry message. per_second ignores the flag."""
     delta, dt = np.array([0.01, 0.0, 0.02]), 0.03
-    for config, expect_q in ((EkfConfig.seed(), False), (EkfConfig(), True)):
+    for config, expect_q in ((EkfConfig.seed(), False), (EkfConfig(**THREE_STATES), True)):
         ekf = LandmarkEkf(config, START)
         P0 = ekf.P.copy()
         F = motion_jacobian(ekf.x, delta)
@@ -150,7 +264,7 @@ def test_per_second_noise_does_not_depend_on_the_odometry_rate():
         ekf = LandmarkEkf(config, START)
         for _ in range(rate):
             ekf.predict_velocity(twist, 1.0 / rate)
-        return ekf.P - np.diag(config.initial_covariance_diagonal)
+        return ekf.P - config.initial_covariance
 
     per_second = [covariance_after_one_second(EkfConfig(), rate) for rate in (10, 100)]
     assert np.trace(per_second[0]) == pytest.approx(np.trace(per_second[1]), rel=0.03)
@@ -162,7 +276,7 @@ def test_per_second_noise_does_not_depend_on_the_odometry_rate():
 
 def test_closed_form_update_with_one_post_straight_ahead():
     sigma2, d = 0.04, 2.0
-    config = EkfConfig(range_std=0.1, bearing_std=0.05)
+    config = EkfConfig(range_std=0.1, bearing_std=0.05, **THREE_STATES)
     r2, b2 = 0.1 ** 2, 0.05 ** 2
     ekf = LandmarkEkf(config, (0.0, 0.0, 0.0), initial_covariance=sigma2 * np.eye(3),
                       posts=[[d, 0.0]])
@@ -209,7 +323,7 @@ def test_joseph_form_keeps_the_covariance_symmetric_positive_definite():
     config = EkfConfig(range_std=1e-5, bearing_std=1e-6, association='l1')
     ekf = LandmarkEkf(config, (0.1, -0.2, 0.3), initial_covariance=np.diag([1e4, 1e4, 10.0]),
                       posts=posts)
-    P_short = ekf.P.copy()
+    P_short = ekf.P[:3, :3].copy()   # the reference short form, on the pose block
     short_form_failed = False
     for i in range(300):
         post = posts[i % 3]
@@ -255,7 +369,7 @@ def test_far_outlier_is_rejected_and_state_untouched():
 def test_gate_follows_the_mahalanobis_distance():
     # Post straight ahead, diagonal P, no bearing error: d2 = dr^2 / (P_xx + R_rr) exactly.
     ekf = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=[[2.0, 0.0]])
-    s_range = ekf.P[0, 0] + 0.1 ** 2
+    s_range = ekf.P[0, 0] + EkfConfig().range_std ** 2
     gate = EkfConfig().gate_threshold
     inside = math.sqrt(gate * s_range) * 0.99
     outside = math.sqrt(gate * s_range) * 1.01
@@ -267,7 +381,7 @@ def test_two_equally_compatible_posts_are_ambiguous():
     ekf = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=[[2.0, 0.05], [2.0, -0.05]])
     result = ekf.update_landmark((math.hypot(2.0, 0.05), 0.0))
     assert result.status == AMBIGUOUS and '0' in result.reason and '1' in result.reason
-    np.testing.assert_array_equal(ekf.x, (0.0, 0.0, 0.0))
+    np.testing.assert_array_equal(ekf.pose, (0.0, 0.0, 0.0))
     # A clearly worse runner-up is not ambiguous.
     ekf.set_posts([[2.0, 0.0], [2.0, -1.5]])
     assert ekf.update_landmark((2.0, 0.0)).status == ACCEPTED
@@ -275,7 +389,7 @@ def test_two_equally_compatible_posts_are_ambiguous():
 
 def test_a_post_matched_twice_in_one_scan_is_ambiguous():
     detections = [(2.0, 0.0), (2.01, 0.01), (2.5, math.pi / 2)]
-    ekf = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=[[2.0, 0.0], [0.0, 2.5]])
+    ekf = LandmarkEkf(EkfConfig(**SEED_R), (0.0, 0.0, 0.0), posts=[[2.0, 0.0], [0.0, 2.5]])
     results = ekf.update_scan(detections)
     assert [r.status for r in results] == [ACCEPTED, AMBIGUOUS, ACCEPTED]
     assert [r.post for r in results] == [0, 0, 1]
@@ -291,7 +405,7 @@ def _brute_force(ekf, z, R):
         y = np.array(z) - measurement_model(ekf.x, post)
         y[1] = wrap_angle(y[1])
         H = measurement_jacobian(ekf.x, post)
-        S = H @ ekf.P @ H.T + R
+        S = H @ ekf.P[:3, :3] @ H.T + R    # H is zero on any scale states
         d2.append(float(y @ np.linalg.solve(S, y)))
         l1.append(abs(y[0]) + abs(y[1]))
     return np.array(d2), np.array(l1)
@@ -480,7 +594,7 @@ def _delay_scans(in_order, by):
 def test_late_scan_gives_the_in_order_posterior(motion_model, arrival):
     rng = np.random.default_rng(6)
     posts = np.array([[0.0, 4.0], [-4.0, 2.0], [-1.0, 0.0], [1.0, 3.0]])
-    config = EkfConfig(motion_model=motion_model, buffer_duration=2.0)
+    config = EkfConfig(motion_model=motion_model, buffer_duration=2.0, **SEED_R)
     odometry = _odometry_sequence(rng)
     # Scans stamped between odometry messages, with plausible detections and one clutter.
     scans = []
@@ -512,6 +626,9 @@ def test_late_scan_gives_the_in_order_posterior(motion_model, arrival):
     assert delayed.counters.scans_late == len(scans)
     np.testing.assert_allclose(delayed.pose, reference.pose, atol=1e-9, rtol=0)
     np.testing.assert_allclose(delayed.covariance, reference.covariance, atol=1e-9, rtol=0)
+    # The whole state too: the odometry scales are rewound and replayed with the pose.
+    np.testing.assert_allclose(delayed.filter.x, reference.filter.x, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(delayed.filter.P, reference.filter.P, atol=1e-9, rtol=0)
     # Replays re-apply buffered scans: the landmark counters must not count them twice.
     for field in ('accepted', 'rejected', 'ambiguous', 'invalid'):
         assert getattr(delayed.counters, field) == getattr(reference.counters, field)
@@ -672,7 +789,12 @@ def _simulate_circle(seed, config, duration=40.0, odometry_rate=20.0, scan_every
                      max_range=5.0, field_of_view=math.radians(240.0)):
     """A kinematic robot on a circle of radius 2 m among 16 posts; odometry and detections
     with noise drawn from the filter's own models. Returns NEES samples every 2 s and the
-    position errors of the EKF and of dead reckoning."""
+    position errors of the EKF and of dead reckoning. With estimate_odometry_scale the true
+    scales are drawn from the filter's prior and random walk, the body moving by
+    s * (odometry increment) + noise; NEES is then on the whole state (6 DoF)."""
+    if config.estimate_odometry_scale:
+        return _simulate_scaled_circle(seed, config, duration, odometry_rate, scan_every,
+                                       max_range, field_of_view)
     rng = np.random.default_rng(seed)
     angles = np.linspace(0.0, 2 * math.pi, 8, endpoint=False)
     posts = np.vstack([np.c_[3.5 * np.cos(angles), 3.5 * np.sin(angles)],
@@ -714,11 +836,58 @@ def _simulate_circle(seed, config, duration=40.0, odometry_rate=20.0, scan_every
     return np.array(nees), np.array(ekf_errors), np.array(odometry_errors), localizer.counters
 
 
+def _simulate_scaled_circle(seed, config, duration, odometry_rate, scan_every, max_range,
+                            field_of_view):
+    rng = np.random.default_rng(seed)
+    angles = np.linspace(0.0, 2 * math.pi, 8, endpoint=False)
+    posts = np.vstack([np.c_[3.5 * np.cos(angles), 3.5 * np.sin(angles)],
+                       np.c_[0.8 * np.cos(angles + 0.4), 0.8 * np.sin(angles + 0.4)]])
+    twist = np.array([0.3, 0.05, 0.15])          # as the odometry reports it
+    dt = 1.0 / odometry_rate
+    truth = np.array([2.0, 0.0, math.pi / 2])
+    P0 = config.initial_covariance
+    # Truth (pose, scales) drawn around the filter's initial estimate (pose, ones).
+    true_state = np.concatenate((truth, np.ones(3))) + rng.multivariate_normal(np.zeros(6), P0)
+    truth, scales = true_state[:3], true_state[3:]
+    localizer = EkfLocalizer(config, (2.0, 0.0, math.pi / 2), posts=posts)
+    odometry = np.zeros(3)
+    localizer.on_odometry(0.0, odometry, twist)
+    R_std = np.array([config.range_std, config.bearing_std])
+    q2 = np.square(config.noise_density)
+    k2 = np.square(config.noise_per_distance)
+    scale_step_std = np.array(config.scale_noise_density) * math.sqrt(dt)
+    nees, ekf_errors, odometry_errors = [], [], []
+    for k in range(1, int(duration * odometry_rate) + 1):
+        measured_delta = twist * dt
+        odometry = compose(odometry, measured_delta)
+        true_delta = scales * measured_delta + rng.normal(
+            0.0, np.sqrt(q2 * dt + k2 * np.abs(measured_delta)))
+        truth = compose(truth, true_delta)
+        scales = scales + rng.normal(0.0, scale_step_std)
+        assert localizer.on_odometry(k * dt, odometry, twist).accepted
+        if k % scan_every == 0:
+            detections = []
+            for post in posts:
+                z = measurement_model(truth, post)
+                if z[0] <= max_range and abs(z[1]) <= field_of_view / 2:
+                    detections.append(z + rng.normal(0.0, R_std))
+            assert localizer.on_landmarks(k * dt, detections).accepted
+        error = np.concatenate((localizer.pose - truth, localizer.scales - scales))
+        error[2] = wrap_angle(error[2])
+        ekf_errors.append(math.hypot(error[0], error[1]))
+        dead_reckoning = compose((2.0, 0.0, math.pi / 2), odometry)
+        odometry_errors.append(math.hypot(*(dead_reckoning[:2] - truth[:2])))
+        if k % int(2.0 * odometry_rate) == 0:
+            nees.append(float(error @ np.linalg.solve(localizer.filter.P, error)))
+    return np.array(nees), np.array(ekf_errors), np.array(odometry_errors), localizer.counters
+
+
 def test_simulation_is_accurate_and_consistent():
     """20 seeded runs with noise drawn from the filter's own model. NEES is sampled every
     2 s (40 scans apart: the errors are then nearly independent), so the mean of the
     20 x 20 samples times 400 is chi^2 with 3 x 400 DoF under consistency: two-sided 95%."""
-    config = EkfConfig(range_std=0.05, bearing_std=math.radians(2.0))
+    config = EkfConfig(range_std=0.05, bearing_std=math.radians(2.0),
+                       noise_per_distance=(0.03, 0.10, 0.10), **THREE_STATES)
     all_nees, ekf_rmse, odometry_rmse = [], [], []
     for seed in range(20):
         nees, ekf_errors, odometry_errors, counters = _simulate_circle(seed, config)
@@ -730,4 +899,25 @@ def test_simulation_is_accurate_and_consistent():
     n = len(samples)
     low, high = chi2.ppf([0.025, 0.975], 3 * n) / n
     assert low <= samples.mean() <= high, (samples.mean(), low, high)
+    assert np.mean(ekf_rmse) < 0.1 * np.mean(odometry_rmse), (ekf_rmse, odometry_rmse)
+
+
+def test_simulation_with_unknown_odometry_scales_is_consistent():
+    """The scale-augmented filter on 40 seeded runs whose true scales (and pose) are drawn
+    from the filter's own prior and random walk. A run's scale error persists for the whole
+    run, so samples within a run are not independent: one NEES (6 DoF, whole state) per run,
+    at its end; the mean of 40 is chi^2(240) / 40 under consistency (two-sided 95 %)."""
+    config = EkfConfig(range_std=0.05, bearing_std=math.radians(2.0),
+                       noise_per_distance=(0.03, 0.10, 0.10), estimate_odometry_scale=True)
+    runs = 40
+    final_nees, ekf_rmse, odometry_rmse = [], [], []
+    for seed in range(runs):
+        nees, ekf_errors, odometry_errors, counters = _simulate_circle(100 + seed, config,
+                                                                       duration=20.0)
+        final_nees.append(nees[-1])
+        ekf_rmse.append(math.sqrt(np.mean(ekf_errors ** 2)))
+        odometry_rmse.append(math.sqrt(np.mean(odometry_errors ** 2)))
+        assert counters.accepted > 500
+    low, high = chi2.ppf([0.025, 0.975], 6 * runs) / runs
+    assert low <= np.mean(final_nees) <= high, (np.mean(final_nees), low, high)
     assert np.mean(ekf_rmse) < 0.1 * np.mean(odometry_rmse), (ekf_rmse, odometry_rmse)

@@ -13,6 +13,8 @@ averages of a consistent filter vary less than single samples, so these bounds a
 wide side: they catch a covariance that is wrong by a factor (the usual failure) rather than
 by a few per cent.
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -22,7 +24,9 @@ from modelo_omnidireccional.core.ekf import (EkfConfig, measurement_jacobian, me
 from modelo_omnidireccional.core.geometry import wrap_angle
 from modelo_omnidireccional.core.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
                                                   run_pipeline)
-from modelo_omnidireccional.core.simulator import FaultConfig, SimConfig
+from modelo_omnidireccional.core.simulator import FaultConfig, SimConfig, SlipConfig
+from modelo_omnidireccional.core.simulator.world import config_from_dict
+from modelo_omnidireccional.experiments.ekf import world_with_few_posts
 
 RUNS = 20
 DURATION = 60.0   # [s]
@@ -30,9 +34,16 @@ DURATION = 60.0   # [s]
 CIRCLE_2_4 = (0.180, -0.196, -0.0947)
 CIRCLE_2_0 = (0.180, -0.196, -0.1136)
 # The measurement and process noise that match the simulator's circle-fit detections
-# (range error std ~5 mm, bearing ~2 mrad, measured against the truth on these runs) and
-# its systematic slip (noise_per_distance 0.15x the default: NEES ~3 on these runs).
-MATCHED = dict(range_std=0.005, bearing_std=0.002, noise_per_distance=(0.0045, 0.015, 0.015))
+# (range error std ~5 mm, bearing ~2 mrad, measured against the truth on these runs) and,
+# WITHOUT scale estimation, its systematic slip as a random walk (noise_per_distance 0.15x
+# the values that covered it, (0.03, 0.10, 0.10)): NEES ~3 on these runs, but ~1000 where
+# few posts are seen (test_few_posts_*). The default is the same R and process noise with
+# the odometry scales estimated.
+MATCHED = dict(range_std=0.005, bearing_std=0.002, noise_per_distance=(0.0045, 0.015, 0.015),
+               estimate_odometry_scale=False)
+# The default before scale estimation: the seed's R and a per-distance noise for the slip.
+UNESTIMATED_SLIP = dict(range_std=0.1, bearing_std=math.radians(5.0),
+                        noise_per_distance=(0.03, 0.10, 0.10), estimate_odometry_scale=False)
 ESTIMATORS = (
     EstimatorSpec('matched', EkfConfig(**MATCHED)),
     EstimatorSpec('seed', EkfConfig.seed()),
@@ -90,7 +101,7 @@ def test_the_circles_stay_among_the_posts_and_see_them(runs):
 
 def test_ekf_rmse_meets_issue_5_while_odometry_drifts(runs):
     """Default EkfConfig: position RMSE <= 0.05 m and yaw RMSE <= 0.03 rad in EVERY run
-    (measured: 0.009-0.011 m, 0.0065-0.008 rad); odometry alone drifts by ~1 m RMSE."""
+    (measured: 0.0027-0.0031 m, 0.0027-0.0029 rad); odometry alone drifts by ~1 m RMSE."""
     for trace in runs:
         ekf = trace.ekf.pose
         assert metrics.position_rmse(ekf, trace.truth) <= 0.05
@@ -117,22 +128,55 @@ def test_the_seed_filter_works_from_the_start_pose_and_fails_from_the_origin(run
         assert metrics.position_rmse(origin.pose, trace.truth) > 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'measured run-averaged NEES 0.41 vs 95% bounds [2.02, 4.16]: the default R is the '
-    "seed's (0.1 m, 5 deg), ~20x the circle-fit error, so P is ~7x too large; MATCHED "
-    'passes, but its R cannot become the default while EkfConfig.seed() takes R from the '
-    'defaults'))
 def test_default_ekf_nees_is_consistent(runs):
+    """Default EkfConfig (odometry scales estimated, the detector's R): measured 2.49 in the
+    bounds [2.02, 4.16]. Before scale estimation the default (seed's R, per-distance noise)
+    measured 0.41."""
     nees = run_average(runs, lambda trace: time_averaged_nees(trace, 'ekf'))
     assert NEES_BOUNDS[0] <= nees <= NEES_BOUNDS[1]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured run-averaged NIS 0.015 vs 95% bounds [1.22, 2.97]: the default R is the seed's "
-    '(0.1 m, 5 deg) against detections good to ~5 mm / 2 mrad'))
 def test_default_ekf_nis_is_consistent(runs):
+    """Measured 1.63 in [1.22, 2.97] (a 99 % gate lowers a consistent filter's mean NIS to
+    1.91); with the seed's R it was 0.015."""
     nis = run_average(runs, lambda trace: float(np.mean(trace.ekf.nis)))
     assert NIS_BOUNDS[0] <= nis <= NIS_BOUNDS[1]
+
+
+def test_default_ekf_learns_the_simulators_odometry_scales(runs):
+    """The scale states converge to the simulator's ground truth / odometry factors
+    (0.98, 0.90, 1.10): over the 20 runs the mean final estimate is within 3 standard errors
+    of them (measured 0.980, 0.901, 1.097; spread 0.006, 0.003, 0.017) and every run
+    within 0.06 (the prior is 1 +- 0.1)."""
+    truth = SlipConfig().scales
+    final = np.array([trace.ekf.scales[-1] for trace in runs])
+    assert np.all(np.abs(final - truth) < 0.06)
+    standard_error = final.std(axis=0, ddof=1) / math.sqrt(len(runs))
+    assert np.all(np.abs(final.mean(axis=0) - truth) < 3.0 * standard_error + 1e-3)
+    # y and yaw, 10 % off, are learnt in every run; x is only 2 % off.
+    assert np.all(np.abs(final[:, 1:] - truth[1:]) < 0.5 * np.abs(1.0 - truth[1:]))
+
+
+FEW_POSTS_RUNS = 4
+
+
+def test_few_posts_world_the_default_stays_consistent_where_a_random_walk_does_not():
+    """The world without the posts east of x = 0.5 m, 90 s on the first circle: long
+    stretches see one or two posts. MATCHED (the same R and noise, slip as a random walk)
+    is badly over-confident there (measured run-averaged NEES ~1000-4500); the default,
+    which estimates the scales, stays near 3 DoF (measured 2.5 over 20 runs; peaks ~24)
+    and more accurate (measured ~0.02 m RMSE vs ~0.17 m)."""
+    sim = config_from_dict(world_with_few_posts())
+    traces = [run_pipeline(circle_config(run, sim=sim, duration=90.0,
+                                         extra_estimators=(ESTIMATORS[0],)))
+              for run in range(FEW_POSTS_RUNS)]
+    default = run_average(traces, lambda trace: time_averaged_nees(trace, 'ekf'))
+    matched = run_average(traces, lambda trace: time_averaged_nees(trace, 'matched'))
+    assert default < 6.0          # 3 DoF: not in the hundreds, nor even far off
+    assert matched > 100.0
+    for trace in traces:
+        assert metrics.position_rmse(trace.ekf.pose, trace.truth) < 0.05
+        assert metrics.yaw_rmse(trace.ekf.pose, trace.truth) < 0.03
 
 
 def test_matched_noise_ekf_is_consistent_and_accurate(runs):

@@ -275,6 +275,12 @@ def test_diagnostics_count_accepted_and_rejected(ros):
     assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.OK
     assert float(values['last_nis']) >= 0.0
     assert values['late'] == values['dropped'] == '0' and values['posts'] == '16'
+    # The default filter estimates the odometry scales: their estimate and std, the same as
+    # the core's, are in the diagnostics (std below the prior's once an update applied).
+    scales, covariance = node.localizer.scales, node.localizer.scale_covariance
+    for axis, value, variance in zip(('x', 'y', 'yaw'), scales, np.diag(covariance)):
+        assert float(values[f'scale_{axis}']) == pytest.approx(value, abs=1e-5)
+        assert 0.0 < float(values[f'std_scale_{axis}']) <= 0.1
 
 
 def test_diagnostics_warn_when_no_landmark_is_accepted_for_a_while(ros):
