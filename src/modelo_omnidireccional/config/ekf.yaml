@@ -5,8 +5,8 @@
 #
 # The seed's filter exactly (EkfConfig.seed()): preset: seed with the rest as below; or, by
 # hand, motion_model: velocity, process_noise: per_step, association: l1, scan_timing: arrival,
-# estimate_odometry_scale: false, range_std: 0.1, bearing_std: 0.0872664626 (5 deg) (the
-# other numbers below are already the seed's Q per step and Sigma0).
+# estimate_odometry_scale: false, range_std: 0.1, bearing_std: 0.0872664626 (5 deg),
+# reacquire_after_scans: 0 (the other numbers below are already the seed's Q per step and Sigma0).
 ekf_localizer:
   ros__parameters:
     preset: default               # default | seed (sets the four choices above to the seed's)
@@ -38,6 +38,10 @@ ekf_localizer:
     initial_variance_yaw: 0.01    # [rad^2]
     scan_timing: stamp            # stamp (applied at the scan stamp) | arrival (the seed's)
     buffer_duration: 1.0          # [s] of odometry and scans kept for late scans
+    reacquire_after_scans: 3      # lost after 3 scans with >= 2 posts gated out, none accepted
+    reacquire_std_x: 0.1          # [m] pose std added per further lost scan (0 scans: never)
+    reacquire_std_y: 0.1          # [m]
+    reacquire_std_yaw: 0.05       # [rad]
     initial_pose_source: tf       # tf: (map -> odom) o first odometry, waits for map -> odom
     #                               | parameter: initial_pose
     initial_pose: [-2.0, 2.0, 1.5707963267948966]   # [m, m, rad] the course scene's start

@@ -248,6 +248,15 @@ class EkfConfig:
     scan_timing: str = 'stamp'
     buffer_duration: float = 1.0              # [s] of odometry/scans kept for late scans
 
+    # --- re-acquisition (Localizer) -----------------------------------------------------------
+    # A filter whose pose jumped away from the truth (a kidnapping, a slip nothing predicted)
+    # gates out every post from then on and never recovers. After this many consecutive scans
+    # with >= 2 detections outside the gate and none accepted, each further such scan adds
+    # reacquire_std^2 to the pose covariance, so the gate widens until the posts are matched
+    # again. 0 disables it (the seed).
+    reacquire_after_scans: int = 3
+    reacquire_std: tuple = (0.1, 0.1, 0.05)   # [m, m, rad] added per lost scan
+
     def __post_init__(self):
         _check_choice('motion_model', self.motion_model, MOTION_MODELS)
         _check_choice('process_noise', self.process_noise, PROCESS_NOISE_MODELS)
@@ -279,6 +288,14 @@ class EkfConfig:
                                          low_open=False))
         object.__setattr__(self, 'buffer_duration',
                            _check_scalar('buffer_duration', self.buffer_duration, 0.0))
+        if (isinstance(self.reacquire_after_scans, (bool, np.bool_))
+                or not isinstance(self.reacquire_after_scans, (int, np.integer))
+                or self.reacquire_after_scans < 0):
+            raise ConfigError('reacquire_after_scans must be a whole number >= 0, got '
+                              f'{self.reacquire_after_scans!r}')
+        object.__setattr__(self, 'reacquire_after_scans', int(self.reacquire_after_scans))
+        object.__setattr__(self, 'reacquire_std',
+                           _check_vector('reacquire_std', self.reacquire_std, 3))
 
     @classmethod
     def seed(cls, **overrides) -> 'EkfConfig':
@@ -298,7 +315,8 @@ class EkfConfig:
                       association='l1', gate_probability=0.99,
                       ambiguity_margin=2.0 * math.log(100.0),
                       initial_covariance_diagonal=(0.01, 0.01, 0.01),
-                      scan_timing='arrival', buffer_duration=1.0)
+                      scan_timing='arrival', buffer_duration=1.0,
+                      reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05))
         values.update(overrides)
         return cls(**values)
 
@@ -536,6 +554,10 @@ class LandmarkEkf:
         """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
         self.x = np.array(x, dtype=float)
         self.P = np.array(P, dtype=float)
+
+    def inflate_pose(self, variances) -> None:
+        """Add diag(variances) (x [m^2], y [m^2], theta [rad^2]) to the pose covariance."""
+        self.P[:3, :3] += np.diag(np.asarray(variances, dtype=float))
 
     @property
     def pose(self) -> np.ndarray:

@@ -55,6 +55,7 @@ class LocalizerCounters(NamedTuple):
     rejected: int              # outside the gate
     ambiguous: int             # two compatible posts, or a post matched twice in a scan
     invalid: int               # NaN / non-positive range / bad covariance
+    reacquisitions: int        # scans after which the pose covariance was widened (lost)
     last_nis: Optional[float]  # NIS of the last applied update of the latest scan
 
 
@@ -65,6 +66,7 @@ class _Checkpoint(NamedTuple):
     P: np.ndarray
     odom_pose: np.ndarray   # odometry pose (odom) at `stamp`, extrapolated after a scan
     twist: np.ndarray       # latest odometry twist (base_link)
+    lost: int = 0           # consecutive scans with posts seen but none accepted
 
 
 class _Event:
@@ -111,7 +113,8 @@ class EkfLocalizer:
         self.filter = LandmarkEkf(config, initial_pose, initial_covariance, posts)
         self._counts = dict(odometry_accepted=0, odometry_refused=0, odometry_late=0,
                             scans_applied=0, scans_late=0, scans_dropped=0, scans_refused=0,
-                            accepted=0, rejected=0, ambiguous=0, invalid=0)
+                            accepted=0, rejected=0, ambiguous=0, invalid=0,
+                            reacquisitions=0)
         self._last_nis: Optional[float] = None
         self._last_updates: tuple = ()
         self._seq = 0
@@ -313,6 +316,7 @@ class EkfLocalizer:
                 delta = event.twist * dt
             ekf.predict(delta, dt, count_as_step=True)
             odom_pose, twist = event.pose, event.twist
+            lost = now.lost
         else:
             odom_pose, twist = now.odom_pose, now.twist
             if dt > 0.0:
@@ -323,8 +327,26 @@ class EkfLocalizer:
                 odom_pose = compose(odom_pose, delta)
             updates = ekf.update_scan(event.detections, event.covariances)
             self._account(event, updates, new)
-        self._now = _Checkpoint(event.key[0], ekf.x.copy(), ekf.P.copy(), odom_pose, twist)
+            lost = self._lost_after(now.lost, updates, new)
+        self._now = _Checkpoint(event.key[0], ekf.x.copy(), ekf.P.copy(), odom_pose, twist,
+                                lost)
         event.after = self._now
+
+    def _lost_after(self, lost: int, updates: list, new: bool) -> int:
+        """The lost-scan count after a scan's updates; widens the pose covariance once the
+        filter counts as lost (EkfConfig.reacquire_after_scans). Part of the checkpoint, so a
+        rewind replays it exactly."""
+        needed = self.config.reacquire_after_scans
+        if needed == 0 or any(u.status == ACCEPTED for u in updates):
+            return 0
+        if sum(u.status == REJECTED for u in updates) < 2:
+            return lost
+        lost += 1
+        if lost >= needed:
+            self.filter.inflate_pose(np.square(self.config.reacquire_std))
+            if new:
+                self._counts['reacquisitions'] += 1
+        return lost
 
     def _account(self, event: _Event, updates: list, new: bool) -> None:
         """Counters follow the latest application of each buffered scan (a replay may change

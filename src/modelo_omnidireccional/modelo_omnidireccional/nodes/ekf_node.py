@@ -90,10 +90,11 @@ TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_den
                  'noise_per_distance': 'noise_per_distance',
                  'initial_covariance_diagonal': 'initial_variance',
                  'initial_scale_std': 'initial_scale_std',
-                 'scale_noise_density': 'scale_noise_density'}
+                 'scale_noise_density': 'scale_noise_density',
+                 'reacquire_std': 'reacquire_std'}
 SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
                  'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
-                 'scan_timing', 'buffer_duration')
+                 'scan_timing', 'buffer_duration', 'reacquire_after_scans')
 
 
 def _triple(prefix: str, values, description: str, units: tuple, value_range) -> list[Param]:
@@ -150,6 +151,12 @@ PARAMS = [
           'latest state on arrival', choices=SCAN_TIMINGS),
     Param('buffer_duration', float(_D.buffer_duration),
           'Odometry and scans kept for late scans [s]', (0.0, 60.0)),
+    Param('reacquire_after_scans', _D.reacquire_after_scans,
+          'Lost after this many consecutive scans with >= 2 posts outside the gate and none '
+          'accepted: each further one widens the pose covariance by reacquire_std^2; 0: never',
+          (0, 1000)),
+    *_triple('reacquire_std', _D.reacquire_std,
+             'Pose standard deviation added per lost scan', ('m', 'm', 'rad'), (0.0, 100.0)),
 
     Param('initial_pose_source', 'tf',
           'Initial pose: tf = (map -> odom from TF) o (first odometry pose), waiting for '
@@ -271,7 +278,7 @@ class _Odom(NamedTuple):
 
 _COUNTER_KEYS = ('odometry_accepted', 'odometry_refused', 'odometry_late', 'scans_applied',
                  'scans_late', 'scans_dropped', 'scans_refused', 'accepted', 'rejected',
-                 'ambiguous', 'invalid')
+                 'ambiguous', 'invalid', 'reacquisitions')
 _STAMPS_KEPT = 512   # header stamps remembered, to publish the filter's stamp exactly
 
 

@@ -13,6 +13,7 @@ averages of a consistent filter vary less than single samples, so these bounds a
 wide side: they catch a covariance that is wrong by a factor (the usual failure) rather than
 by a few per cent.
 """
+import dataclasses
 import math
 
 import numpy as np
@@ -25,6 +26,7 @@ from modelo_omnidireccional.core.geometry import wrap_angle
 from modelo_omnidireccional.core.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
                                                   run_pipeline)
 from modelo_omnidireccional.core.simulator import FaultConfig, SimConfig, SlipConfig
+from modelo_omnidireccional.core.simulator.config import Kick
 from modelo_omnidireccional.core.simulator.world import config_from_dict
 from modelo_omnidireccional.experiments.ekf import world_with_few_posts
 
@@ -270,3 +272,28 @@ def test_seed_filter_matches_filterpy_on_a_recorded_sequence(runs):
         assert abs(wrap_angle(seed.pose[row, 2] - x[2])) < 1e-9
         np.testing.assert_allclose(seed.covariance[row], theirs.P, atol=1e-9, rtol=0)
     assert updates == seed.nis.size > 3000
+
+
+def recovery_time(trace, name, t_fault, threshold=0.05):
+    """[s] after t_fault until the position error is below threshold for good (inf: never)."""
+    error = metrics.position_errors(trace.estimates[name].pose, trace.truth)
+    above = np.flatnonzero((trace.t >= t_fault) & (error >= threshold))
+    if above.size == 0:
+        return 0.0
+    return float(trace.t[above[-1] + 1] - t_fault) if above[-1] + 1 < error.size else math.inf
+
+
+def test_a_kidnapped_filter_reacquires_the_posts():
+    """Issue 8's small kidnapping on the square, EKF in the loop: the robot pushed 0.3 m
+    sideways (encoders blind to it). The posts then all fall outside the gate; the default
+    widens its pose covariance after 3 such scans and is back under 5 cm within 10 s
+    (measured 0.3 s on seeds 0-2); without re-acquisition the same filter stays lost for 20 s
+    or more (measured 20.0, 24.6 s and never)."""
+    kick = FaultConfig(kicks=(Kick(time=30.0, dy=0.3),))
+    for seed in range(3):
+        trace = run_pipeline(PipelineConfig(
+            sim=dataclasses.replace(SimConfig(), faults=kick), seed=seed,
+            extra_estimators=(EstimatorSpec('never', EkfConfig(reacquire_after_scans=0)),)))
+        assert trace.done
+        assert recovery_time(trace, 'ekf', 30.0) <= 10.0
+        assert recovery_time(trace, 'never', 30.0) > 10.0
