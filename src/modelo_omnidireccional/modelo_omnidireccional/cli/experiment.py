@@ -15,6 +15,7 @@ EXPERIMENTS = {
     'kp-sweep': ('kp_sweep', 'linear and angular gains low/medium/high: step responses'),
     'ekf': ('ekf', 'constant twists, no controller: odometry vs EKF vs truth, covariance'),
     'square': ('square', 'the whole system on the square, --pose-source odom|ekf'),
+    'faults': ('faults', 'the square with the EKF under injected faults, one per scenario'),
 }
 
 

@@ -61,6 +61,7 @@ class RunSpec:
     params: dict = field(default_factory=dict)   # node name -> {parameter: value}
     world: Optional[dict] = None               # a world file's content, written to world.yaml
     # (t_from_t0 [s], vx [m/s], vy [m/s], wz [rad/s]) rows; each holds until the next one.
+    # A row (t, None) stops publishing: /robot/cmd_vel goes silent from t.
     twist_schedule: Sequence[tuple] = ()
     # Called at each driver tick with (sim seconds since t0, latest messages by topic); True
     # ends the run early.
@@ -86,12 +87,13 @@ def default_world() -> dict:
         return yaml.safe_load(f)
 
 
-def twist_at(schedule: Sequence[tuple], t: float) -> tuple:
-    """The (vx, vy, wz) of the last row that started at or before t; zero before the first."""
-    current = (0.0, 0.0, 0.0)
+def twist_at(schedule: Sequence[tuple], t: float) -> Optional[tuple]:
+    """The (vx, vy, wz) of the last row that started at or before t; zero before the first;
+    None where a (t, None) row made the topic silent."""
+    current: Optional[tuple] = (0.0, 0.0, 0.0)
     for row in schedule:
         if t + 1e-9 >= row[0]:
-            current = tuple(float(v) for v in row[1:4])
+            current = None if row[1] is None else tuple(float(v) for v in row[1:4])
     return current
 
 
@@ -210,8 +212,10 @@ class LiveRun:
                     return False
                 state['next_tick'] = now + 1.0 / DRIVER_RATE
                 elapsed = now - t0
-                if spec.twist_schedule:
-                    vx, vy, wz = twist_at(spec.twist_schedule, elapsed)
+                command = twist_at(spec.twist_schedule, elapsed) if spec.twist_schedule \
+                    else None
+                if command is not None:
+                    vx, vy, wz = command
                     msg = Twist()
                     msg.linear.x, msg.linear.y, msg.angular.z = vx, vy, wz
                     cmd_pub.publish(msg)
@@ -227,7 +231,7 @@ class LiveRun:
             spin_until(tick, wall_budget,
                        lambda: f'sim time reached {sim_now() - t0:.1f} of {spec.duration:.0f} s')
             t_end = sim_now()
-            if spec.twist_schedule:
+            if spec.twist_schedule and twist_at(spec.twist_schedule, t_end - t0) is not None:
                 cmd_pub.publish(Twist())
             recorder.drain(executor)
         finally:

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from modelo_omnidireccional.experiments import ekf, ik, kp_sweep, odometry, square
+from modelo_omnidireccional.experiments import ekf, faults, ik, kp_sweep, odometry, square
 from modelo_omnidireccional.experiments.runner import read_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
@@ -117,3 +117,23 @@ def test_square_on_the_ekf_reaches_every_waypoint(tmp_path):
                   '/trajectory/waypoints_reached', '/robot/ground_truth'):
         assert topics.get(topic), topic
     assert (tmp_path / 'report.md').read_text().startswith('# Square trajectory')
+
+
+def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
+    m = faults.run(tmp_path, ['kidnap', 'cmd_silence'], waypoints_per_side=5)
+    assert set(m['scenarios']) == {'kidnap', 'cmd_silence'}
+    for r in m['scenarios'].values():
+        assert {'passed', 'ate_rmse_m', 'max_error_m', 'recovered_in_s'} <= set(r)
+    kidnap = m['scenarios']['kidnap']
+    # The push is 0.3 m: the error jumps to about that, then the posts pull the estimate back.
+    assert 0.2 < kidnap['max_error_m'] < 0.45
+    assert kidnap['recovered_in_s'] is not None and kidnap['recovered_in_s'] <= 10.0
+    assert kidnap['waypoints_reached'] == 20
+    silence = m['scenarios']['cmd_silence']
+    assert silence['wheels_zero_in_s'] is not None
+    assert faults.CMD_TIMEOUT <= silence['wheels_zero_in_s'] <= faults.stop_allowance(4.0)
+    assert silence['stopped_in_s'] is not None
+    assert silence['wheels_zero_in_s'] < silence['stopped_in_s'] < silence['wheels_zero_in_s'] + 0.5
+    assert silence['passed'] and kidnap['passed']
+    assert json.loads((tmp_path / 'metrics.json').read_text())['scenarios'].keys() == \
+        m['scenarios'].keys()

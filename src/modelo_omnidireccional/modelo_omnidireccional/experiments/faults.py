@@ -1,0 +1,208 @@
+"""`faults`: the square with the EKF in the loop under one injected fault per scenario.
+
+Scenarios (the fault starts at FAULT_TIME s of sim time unless said otherwise):
+    lidar_silent     no scan for 5 s
+    nan_beams        10 % of the beams of every scan read NaN, the whole lap
+    clutter          0.3 m cylinders 0.5 m from posts, a wall 0.3 m behind a post, a room
+    encoder_glitch   one wheel's counter jumps by 5000 ticks and stays there
+    lidar_latency    every scan delivered 100 ms after its stamp, the whole lap
+    kidnap           the robot is pushed 0.3 m sideways (the encoders do not see it)
+    cmd_silence      no follower: a Twist is published for CMD_SILENCE_AT s, then nothing;
+                     the odometry node must stop the wheels within its cmd_timeout
+
+Per scenario: `ate_rmse_m` and `max_error_m` (EKF position against the ground truth over the
+run), `recovered_in_s` (after the fault ends: until the EKF error is back under
+RECOVERED_M and stays there; None for a fault that lasts the whole run), `passed`.
+A scenario passes when every waypoint is reached (cmd_silence: the robot stops in time), the
+ATE is at most ATE_GOAL_M and, where the fault ends, it recovers within RECOVERY_GOAL_S.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+
+from ..launching import NODES, SIMULATOR
+from . import plots
+from .report import position_errors, rms, write_report
+from .runner import BASE_TOPICS, LiveRun, RunSpec, default_world, read_bag, twists_of
+
+FAULT_TIME = 30.0          # [s] sim time of the fault (the lap takes about 90 s)
+ATE_GOAL_M = 0.10
+RECOVERED_M = 0.05
+RECOVERY_GOAL_S = 10.0
+CMD_SILENCE_AT = 6.0       # [s] after the start
+CMD_TIMEOUT = 0.5          # [s] the odometry node's default cmd_timeout
+STOPPED_SPEED = 0.005      # [m/s] true body speed that counts as stopped
+TOPICS = BASE_TOPICS + ('/robot/odometry_ekf', '/landmarks', '/trajectory/waypoints_reached',
+                        '/robot/front_left_wheel/cmd_vel')
+
+
+def scenarios() -> dict:
+    """name -> (world faults and extras to merge, fault end time [s] or None, uses follower)."""
+    return {
+        'lidar_silent': ({'faults': {'scan_dropouts': [[FAULT_TIME, FAULT_TIME + 5.0]]}},
+                         FAULT_TIME + 5.0, True),
+        'nan_beams': ({'faults': {'nan_fraction': 0.1}}, None, True),
+        'clutter': ({'cylinders': [[3.72, -0.82, 0.3], [0.62, 4.08, 0.3], [-4.02, 0.72, 0.3],
+                                   [-0.62, -3.86, 0.3]],
+                     'walls': [[3.6, 0.9, 3.6, 1.8],            # 0.3 m behind the post (3.30, 1.36)
+                               [-5.5, -5.2, 5.5, -5.2], [5.5, -5.2, 5.5, 5.2],
+                               [5.5, 5.2, -5.5, 5.2], [-5.5, 5.2, -5.5, -5.2]]},
+                    None, True),
+        'encoder_glitch': ({'faults': {'encoder_glitches': [
+            {'time': FAULT_TIME, 'wheel': 1, 'offset': 5000, 'permanent': True}]}},
+            FAULT_TIME, True),
+        'lidar_latency': ({'faults': {'lidar_latency': 0.1}}, None, True),
+        'kidnap': ({'faults': {'kicks': [{'time': FAULT_TIME, 'dx': 0.0, 'dy': 0.3,
+                                          'dyaw_deg': 0.0}]}}, FAULT_TIME, True),
+        'cmd_silence': ({}, None, False),
+    }
+
+
+def merged_world(changes: dict) -> dict:
+    world = default_world()
+    for key, value in changes.items():
+        if isinstance(value, dict):
+            world.setdefault(key, {}).update(copy.deepcopy(value))
+        else:
+            world[key] = copy.deepcopy(value)
+    return world
+
+
+def main(out: Path, args) -> dict:
+    names = list(scenarios())
+    if args.quick:
+        names = ['kidnap', 'cmd_silence']
+    return run(out, names, seed=args.seed, rtf=args.rtf)
+
+
+def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
+        waypoints_per_side: int = 20) -> dict:
+    from std_msgs.msg import Int32
+    table = scenarios()
+    results = {}
+    total = 4 * waypoints_per_side
+    for name in names:
+        changes, fault_end, follower = table[name]
+        world = merged_world(changes)
+        world['description'] = f'Default world with the fault scenario {name!r}'
+        params = {'omni_sim': {'seed': seed}}
+        if follower:
+            executables = (SIMULATOR,) + tuple(NODES)
+            params['trajectory_follower'] = {'waypoints_per_side': waypoints_per_side}
+            spec = RunSpec(out_dir=out / name, executables=executables, record_topics=TOPICS,
+                           duration=150.0, real_time_factor=rtf, pose_source='ekf',
+                           params=params, world=world, label=f'faults {name}',
+                           stop_when=lambda _t, latest: (
+                               latest.get('/trajectory/waypoints_reached') is not None
+                               and latest['/trajectory/waypoints_reached'].data >= total),
+                           watch_topics={'/trajectory/waypoints_reached': Int32})
+        else:
+            executables = (SIMULATOR, 'omni_odometry_node', 'laser_detector_node', 'ekf_node')
+            spec = RunSpec(out_dir=out / name, executables=executables,
+                           record_topics=tuple(t for t in TOPICS
+                                               if t != '/trajectory/waypoints_reached'),
+                           duration=CMD_SILENCE_AT + 4.0, real_time_factor=rtf, params=params,
+                           world=world, label=f'faults {name}',
+                           twist_schedule=[(0.0, 0.2, 0.0, 0.0), (CMD_SILENCE_AT, None)])
+        record = LiveRun(spec).execute()
+        results[name] = analyse(out / name, record.t0, fault_end, follower, total,
+                                silence_at=record.t0 + CMD_SILENCE_AT, rtf=rtf)
+    metrics = {'scenarios': results,
+               'goals': {'ate_rmse_m': ATE_GOAL_M, 'recovered_m': RECOVERED_M,
+                         'recovered_in_s': RECOVERY_GOAL_S, 'cmd_timeout_s': CMD_TIMEOUT},
+               'all_passed': all(r['passed'] for r in results.values())}
+    lines = ['| scenario | passed | ATE RMSE [m] | max error [m] | recovered in [s] | notes |',
+             '|---|---|---|---|---|---|']
+    for name, r in results.items():
+        rec = '-' if r['recovered_in_s'] is None else f'{r["recovered_in_s"]:.2f}'
+        lines.append(f'| {name} | {"yes" if r["passed"] else "**no**"} | '
+                     f'{r["ate_rmse_m"]:.4f} | {r["max_error_m"]:.4f} | {rec} | '
+                     f'{r.get("note", "")} |')
+    written = [_plot(out, results)]
+    write_report(out, 'Faults on the square (EKF in the loop)', metrics, written, notes=(
+        f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
+        f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
+        f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
+        f'period + one recorder clock step ({stop_allowance(rtf):.2f} s at {rtf:g}x).\n\n'
+        + '\n'.join(lines)))
+    return metrics
+
+
+def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
+            silence_at: float, rtf: float = 4.0) -> dict:
+    data = read_bag(out / 'bag')
+    timeline = data.timeline()
+    truth, ekf = timeline.ground_truth(), timeline.ekf()
+    t, err = position_errors(ekf, truth)
+    keep = t >= t0
+    t, err = t[keep], err[keep]
+    result = {'ate_rmse_m': rms(err), 'max_error_m': float(np.max(err)),
+              'recovered_in_s': None, 'error_t': t, 'error': err}
+    passed = result['ate_rmse_m'] <= ATE_GOAL_M
+    if fault_end is not None:
+        after = t >= fault_end
+        above = np.flatnonzero(after & (err >= RECOVERED_M))
+        if above.size == 0:
+            result['recovered_in_s'] = 0.0
+        elif above[-1] + 1 < t.size:
+            result['recovered_in_s'] = float(t[above[-1] + 1] - fault_end)
+        else:
+            result['recovered_in_s'] = float('inf')
+        passed &= result['recovered_in_s'] <= RECOVERY_GOAL_S
+    if follower:
+        reached = [m.data for _, m in data.get('/trajectory/waypoints_reached')]
+        result['waypoints_reached'] = max(reached) if reached else 0
+        passed &= result['waypoints_reached'] >= total
+    else:
+        # From the last Twist (its reception in the bag, sim time) the wheels must be commanded
+        # to zero within cmd_timeout (+ a command period); the body then stops.
+        commands = data.get('/robot/cmd_vel')
+        silence_at = commands[-1][0] if commands else silence_at
+        wheel = data.get('/robot/front_left_wheel/cmd_vel')
+        zero_after = [ts for ts, m in wheel if ts >= silence_at and m.data == 0.0]
+        result['wheels_zero_in_s'] = (float(zero_after[0] - silence_at) if zero_after
+                                      else None)
+        tt, v = twists_of(data, '/robot/ground_truth')
+        stopped = [ts for ts, speed in zip(tt, np.hypot(v[:, 0], v[:, 1]))
+                   if ts >= silence_at and speed < STOPPED_SPEED]
+        result['stopped_in_s'] = float(stopped[0] - silence_at) if stopped else None
+        result['note'] = (f'wheels zero {_seconds(result["wheels_zero_in_s"])}, body stopped '
+                          f'{_seconds(result["stopped_in_s"])} after the last Twist')
+        passed &= (result['wheels_zero_in_s'] is not None
+                   and result['wheels_zero_in_s'] <= stop_allowance(rtf) + 1e-6)
+    result['passed'] = bool(passed)
+    return result
+
+
+def stop_allowance(rtf: float) -> float:
+    """cmd_timeout, plus one 50 ms wheel-command period (the node checks the timeout at its
+    command rate), plus one step of the recorder's clock (bag stamps are its /clock time, which
+    the simulator advances every 10 ms of wall time, i.e. 10 ms x rtf of sim time)."""
+    return CMD_TIMEOUT + 0.05 + 0.01 * rtf
+
+
+def _seconds(value) -> str:
+    return 'never' if value is None else f'{value:.2f} s'
+
+
+def _plot(out: Path, results: dict) -> str:
+    plt = plots._plt()
+    fig, ax = plt.subplots(figsize=(10, 5))
+    for n, (name, r) in enumerate(results.items()):
+        ax.plot(r['error_t'] - r['error_t'][0], r['error'], color=f'C{n}', lw=1, label=name)
+    ax.axhline(RECOVERED_M, color='k', ls=':', lw=1, label=f'{RECOVERED_M} m')
+    ax.axvline(FAULT_TIME, color='0.5', ls='--', lw=1, label='fault')
+    ax.set_xlabel('time since start [s]')
+    ax.set_ylabel('EKF position error [m]')
+    ax.set_title('Faults: EKF error against ground truth, per scenario')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    name = plots.save(fig, out, 'errors.png')
+    for r in results.values():   # series are for the plot only, not metrics.json
+        r.pop('error_t')
+        r.pop('error')
+    return name
+
