@@ -20,6 +20,8 @@ Figures (JSON keys; times in microseconds per call unless the name says otherwis
                        out, so the ratio is on filterpy's side;
                        ekf_update_known_post_us / filterpy_speed_ratio_known_post: ours doing
                        only filterpy's share, LandmarkEkf.update(z, post).
+  ekf_predict_default_us, ekf_update_default_us   the same for EkfConfig() (six states, chi^2
+                       gate), the default filter, on the same data.
   filterpy_max_abs_diff  max |ours - filterpy| over every state and covariance entry after every
                        odometry step of the sequence (yaw difference wrapped).
   detector_us_683/_2880  PostDetector.detect (circle_fit) per scan of 683 / 2880 beams (240 deg),
@@ -50,14 +52,16 @@ from .core.pipeline import PipelineConfig, Trace, run_pipeline
 from .core.simulator import SimConfig, Simulator, cast_rays, measured_ranges
 from .core.simulator.world import default_world_path, load_world
 
-# The keys issue 8 names, in the order of the table.
-KEYS = ('pipeline_rtf', 'ekf_predict_us', 'ekf_update_us', 'filterpy_update_us',
-        'filterpy_speed_ratio', 'filterpy_max_abs_diff', 'detector_us_683', 'detector_us_2880',
-        'centroid_us_683', 'scaling', 'graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
+# The keys issue 8 names (and the default filter's update), in the order of the table.
+KEYS = ('pipeline_rtf', 'ekf_predict_us', 'ekf_update_us', 'ekf_update_default_us',
+        'filterpy_update_us', 'filterpy_speed_ratio', 'filterpy_max_abs_diff',
+        'detector_us_683', 'detector_us_2880', 'centroid_us_683', 'scaling',
+        'graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
 GRAPH_KEYS = ('graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
 # key -> (comparison, goal) as issue 8 states them.
 GOALS = {'pipeline_rtf': ('>=', 100.0), 'filterpy_speed_ratio': ('<=', 1.0),
-         'filterpy_max_abs_diff': ('<=', 1e-9)}
+         'filterpy_max_abs_diff': ('<=', 1e-9),
+         'ekf_update_us': ('<=', 50.0), 'ekf_update_default_us': ('<=', 50.0)}   # issue 5
 SCALING_POSTS = (16, 64, 256)
 DETECTOR_BEAMS = (683, 2880)
 DETECTOR_POSES = 40           # poses of the lap the detector scans are cast from
@@ -342,6 +346,13 @@ def bench_ekf(trace: Trace, settings: Settings, checks: Checks) -> dict:
                                             for r in ours), f'{len(ours)} repeats')
     checks.add('ekf_matches_filterpy', difference <= GOALS['filterpy_max_abs_diff'][1],
                f'max |diff| {difference:.3g}')
+    # The default filter (six states with the odometry scales, chi^2-gated association) on
+    # the same data: issue 5's per-landmark budget applies to it as well.
+    default = [run_ours(seq, EkfConfig()) for _ in range(max(1, settings.repeats))]
+    checks.add('ekf_default_finite_and_repeatable',
+               all(np.all(np.isfinite(r[2])) and np.all(np.isfinite(r[3]))
+                   and np.array_equal(r[2], default[0][2]) for r in default),
+               f'{len(default)} repeats')
     known_difference = posterior_difference(known[0][2], known[0][3], fp_poses, fp_covariances)
     checks.add('ekf_known_post_matches_filterpy',
                known_difference <= GOALS['filterpy_max_abs_diff'][1],
@@ -356,6 +367,8 @@ def bench_ekf(trace: Trace, settings: Settings, checks: Checks) -> dict:
                                                       for a, b in zip(known, theirs)),
             'filterpy_predict_speed_ratio': median(a[0] / b[0] for a, b in zip(ours, theirs)),
             'filterpy_max_abs_diff': difference,
+            'ekf_predict_default_us': median(r[0] for r in default) / steps * 1e6,
+            'ekf_update_default_us': median(r[1] for r in default) / updates * 1e6,
             'ekf_sequence': {'odometry_steps': steps, 'landmark_updates': updates,
                              'filter': 'EkfConfig.seed()'}}
 

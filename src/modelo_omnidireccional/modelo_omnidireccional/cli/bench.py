@@ -17,6 +17,8 @@ _LABELS = {
     'pipeline_rtf': ('pipeline, one lap with EKF feedback: sim s / wall s', '', 1),
     'ekf_predict_us': ('EKF predict (seed model)', 'us', 1),
     'ekf_update_us': ('EKF update per landmark, with association', 'us', 1),
+    'ekf_update_default_us': ('EKF update per landmark, default filter (6 states, gated)',
+                              'us', 1),
     'filterpy_update_us': ('filterpy EKF update per landmark, post given', 'us', 1),
     'filterpy_speed_ratio': ('ours / filterpy, update', '', 2),
     'filterpy_max_abs_diff': ('max |ours - filterpy| posterior', '', None),
