@@ -1,18 +1,29 @@
 """The one `main()` every node executable shares: init, spin, and clean exits.
 
 A node whose parameters are invalid at start-up stops with one line naming the parameter and
-the reason, and exit status 2; Ctrl-C and SIGTERM end it cleanly with status 0."""
+the reason, and exit status 2; Ctrl-C and SIGTERM end it cleanly with status 0.
+
+Signals are handled here, not by rclpy's default handlers: those shut the context down from
+inside whatever callback the signal interrupts, and a shutdown from within a callback can
+deadlock (ros2/rclpy#944, #1646). We saw it: under load the simulator, which spends most of its
+time in its stepping timer, now and then ignored SIGINT and SIGTERM until killed. Here a signal
+only sets a flag; the spin loop returns to Python at least every SPIN_PERIOD to look at it, and
+the node is destroyed and the context shut down outside any callback.
+"""
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .params import ParameterError
 
+SPIN_PERIOD = 0.1   # [s] longest wait before a pending stop signal is seen
 
 # rclpy raises this from the executor when a received message cannot be turned into its
 # Python type (seen once under heavy load; cf. ros2/rclpy#848, ros/joint_state_publisher#117).
@@ -20,12 +31,11 @@ from .params import ParameterError
 _UNTAKEABLE = 'to Python object'
 
 
-def _spin(executor, node) -> None:
+def _spin(executor, node, stop: list) -> None:
     dropped = 0
-    while True:
+    while not stop:
         try:
-            executor.spin()
-            return
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
         except RuntimeError as exc:
             if _UNTAKEABLE not in str(exc):
                 raise
@@ -35,7 +45,13 @@ def _spin(executor, node) -> None:
 
 
 def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
-    rclpy.init(args=args)
+    stop: list = []
+
+    def on_signal(signum, _frame):
+        stop.append(signum)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -45,7 +61,7 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        _spin(executor, node)
+        _spin(executor, node, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -53,4 +69,6 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     return 0
