@@ -210,6 +210,20 @@ class PostDetector:
         if not isinstance(config, DetectorConfig):
             raise ConfigError(f'config must be a DetectorConfig, got {type(config).__name__}')
         self.config = config
+        # (angle_min, angle_increment, beams) -> read-only cos, sin of the beam angles: the
+        # same for every scan of a scanner. A cache only; it never changes a result.
+        self._beam_trig = None
+
+    def _beam_directions(self, angle_min: float, inc: float, n: int):
+        key = (angle_min, inc, n)
+        cached = self._beam_trig
+        if cached is None or cached[0] != key:
+            theta = angle_min + inc * np.arange(n)
+            cos, sin = np.cos(theta), np.sin(theta)
+            cos.setflags(write=False)
+            sin.setflags(write=False)
+            cached = self._beam_trig = (key, cos, sin)
+        return cached[1], cached[2]
 
     def detect(self, ranges, angle_min: float, angle_increment: float, range_min: float,
                range_max: float, laser_pose=DEFAULT_LASER_POSE) -> DetectionResult:
@@ -250,27 +264,36 @@ class PostDetector:
             n = min(n, int(round(_TWO_PI / inc)))
             r = r[:n]
         finite = np.isfinite(r)
-        r = np.where(finite, r, 0.0)
-        valid = finite & (r >= range_min) & (r <= range_max)
+        valid = finite & (r >= range_min) & (r <= range_max)   # NaN compares False
         n_valid = int(np.count_nonzero(valid))
         if n_valid == 0:
             return DetectionResult(detections=(), valid_beams=0)
-        r = np.where(valid, r, 0.0)
-        theta = angle_min + inc * np.arange(n)
-        px, py = r * np.cos(theta), r * np.sin(theta)
+        # Rows range, x, y of every beam (0 for invalid ones), written in place: on a few
+        # hundred beams the numpy call count, not the arithmetic, is the cost.
+        cos, sin = self._beam_directions(angle_min, inc, n)
+        rxy = np.empty((3, n))
+        rxy[0] = np.where(valid, r, 0.0)
+        r, px, py = rxy[0], rxy[1], rxy[2]
+        np.multiply(r, cos, out=px)
+        np.multiply(r, sin, out=py)
 
         # link[i]: beam i joins beam i + 1 (link[n-1]: the last beam joins the first).
-        rxy = np.stack((r, px, py))
-        rxy_next = np.concatenate((rxy[:, 1:], rxy[:, :1]), axis=1)
-        r_next, px_next, py_next = rxy_next
+        rxy_next = np.empty((3, n))
+        rxy_next[:, :-1] = rxy[:, 1:]
+        rxy_next[:, -1] = rxy[:, 0]
+        r_next = rxy_next[0]
+        step = rxy_next - rxy                  # rows: range jump, x gap, y gap
+        valid_next = np.empty(n, dtype=bool)
+        valid_next[:-1] = valid[1:]
+        valid_next[-1] = valid[0]
         near = np.minimum(r, r_next)
         jump_limit = cfg.range_jump_base + cfg.range_jump_per_metre * near
         # sqrt(2): the noise of the difference of two independent ranges.
         gap_limit = (near * (math.sin(inc) / math.sin(cfg.breakpoint_angle - inc))
                      + cfg.breakpoint_sigmas * math.sqrt(2.0) * cfg.range_noise_std)
-        link = (valid & np.concatenate((valid[1:], valid[:1]))
-                & (np.abs(r_next - r) <= jump_limit)
-                & (np.hypot(px_next - px, py_next - py) <= gap_limit))
+        link = (valid & valid_next
+                & (np.abs(step[0]) <= jump_limit)
+                & (np.hypot(step[1], step[2]) <= gap_limit))
         order = None
         if not full_circle:
             link[-1] = False
@@ -282,27 +305,30 @@ class PostDetector:
             start = int(np.flatnonzero(~link)[0]) + 1
             order = np.roll(np.arange(n), -start)
             rxy, valid, link = rxy[:, order], valid[order], link[order]
-            r, px, py = rxy
+            r, px, py = rxy[0], rxy[1], rxy[2]
 
         prev_link = np.empty_like(link)
         prev_link[0] = False
         prev_link[1:] = link[:-1]
-        starts = np.flatnonzero(valid & ~prev_link)
-        ends = np.flatnonzero(valid & ~link)
+        starts = (valid & ~prev_link).nonzero()[0]
+        ends = (valid & ~link).nonzero()[0]
         counts = ends - starts + 1
         n_clusters = starts.size
 
         # Per-cluster sums of range, x, y over [start, end] from cumulative sums.
-        cumulative = np.cumsum(rxy, axis=1)
-        sums = cumulative[:, ends] - cumulative[:, starts] + rxy[:, starts]
-        mean_range = sums[0] / counts
-        centroid_x, centroid_y = sums[1] / counts, sums[2] / counts
+        cumulative = rxy.cumsum(axis=1)
+        at_starts = rxy.take(starts, axis=1)
+        sums = cumulative.take(ends, axis=1) - cumulative.take(starts, axis=1) + at_starts
+        means = sums / counts                  # rows: mean range, centroid x, centroid y
+        mean_range, centroid_x, centroid_y = means[0], means[1], means[2]
 
         R = cfg.post_radius
         centre_distance_guess = mean_range + _ARC_DEPTH_FACTOR * R
-        expected = (2.0 * np.arcsin(np.clip(R / np.maximum(centre_distance_guess, 1e-9), 0.0, 1.0))
+        # The ratio is > 0, so clipping it to [0, 1] is np.minimum(ratio, 1) (cheaper).
+        expected = (2.0 * np.arcsin(np.minimum(R / np.maximum(centre_distance_guess, 1e-9), 1.0))
                     / inc)
-        extent = np.hypot(px[ends] - px[starts], py[ends] - py[starts])
+        end_to_start = rxy.take(ends, axis=1) - at_starts
+        extent = np.hypot(end_to_start[1], end_to_start[2])
 
         # A cluster may be only the visible part of something larger when it touches the end
         # of the field of view, when a beam just beyond range_max could have continued it, or
@@ -317,8 +343,8 @@ class PostDetector:
         else:
             has_before, has_after = starts > 0, ends < n - 1
             at_fov_edge = ~has_before | ~has_after
-        nearer = ((has_before & valid[before] & (r[before] < r[starts]))
-                  | (has_after & valid[after] & (r[after] < r[ends])))
+        nearer = ((has_before & valid.take(before) & (r.take(before) < at_starts[0]))
+                  | (has_after & valid.take(after) & (r.take(after) < r.take(ends))))
         farthest = np.maximum.reduceat(r, starts)   # invalid beams between clusters are 0
         at_range_limit = (farthest + cfg.range_jump_base + cfg.range_jump_per_metre * farthest
                           > range_max)
@@ -326,27 +352,28 @@ class PostDetector:
         most = cfg.points_ratio_max * expected + cfg.points_slack
         fewest = cfg.points_ratio_min * expected - cfg.points_slack
         code = np.zeros(n_clusters, dtype=np.int8)
-        for failed, reason in ((counts < cfg.min_points, _BELOW_MIN),
-                               (counts > most, _TOO_MANY),
-                               (counts < fewest, _TOO_FEW),
-                               (extent > 2.0 * R + cfg.extent_margin, _WIDE),
-                               (at_fov_edge, _FOV_EDGE),
+        # Written last check first, so the first check a cluster fails is the one that stays.
+        for failed, reason in ((nearer, _NEARER),
                                (at_range_limit, _RANGE_LIMIT),
-                               (nearer, _NEARER)):
-            code[(code == _OK) & failed] = reason
+                               (at_fov_edge, _FOV_EDGE),
+                               (extent > 2.0 * R + cfg.extent_margin, _WIDE),
+                               (counts < fewest, _TOO_FEW),
+                               (counts > most, _TOO_MANY),
+                               (counts < cfg.min_points, _BELOW_MIN)):
+            code[failed] = reason
 
-        candidates = np.flatnonzero(code == _OK)
+        candidates = (code == _OK).nonzero()[0]
         detections = []
         if candidates.size:
-            fit = _fit_fixed_radius(px, py, starts[candidates], counts[candidates],
+            fit = _fit_fixed_radius(rxy[1:], starts[candidates], counts[candidates],
                                     centroid_x[candidates], centroid_y[candidates], R,
                                     cfg.fit_iterations, cfg.range_noise_std)
             cand_code = np.zeros(candidates.size, dtype=np.int8)
-            for failed, reason in ((fit.degenerate, _DEGENERATE),
-                                   (fit.shift > R, _DIVERGED),
+            for failed, reason in ((fit.residual_rms > cfg.max_residual_rms, _RESIDUAL),
                                    (np.hypot(fit.cx, fit.cy) <= mean_range[candidates], _CONCAVE),
-                                   (fit.residual_rms > cfg.max_residual_rms, _RESIDUAL)):
-                cand_code[(cand_code == _OK) & failed] = reason
+                                   (fit.shift > R, _DIVERGED),
+                                   (fit.degenerate, _DEGENERATE)):   # last check first, as above
+                cand_code[failed] = reason
             _suppress_duplicates(cand_code, fit.cx, fit.cy, counts[candidates], R)
             code[candidates] = cand_code
 
@@ -356,7 +383,7 @@ class PostDetector:
                     fit, keep, candidates, counts, centroid_x, centroid_y, starts, ends, order,
                     (laser_x, laser_y, laser_yaw))
 
-        rejected_idx = np.flatnonzero(code != _OK)
+        rejected_idx = (code != _OK).nonzero()[0]
         rejected = tuple(zip(_REASON_NAMES[code[rejected_idx]].tolist(),
                              counts[rejected_idx].tolist()))
         return DetectionResult(detections=tuple(detections), clusters_total=int(n_clusters),
@@ -394,16 +421,12 @@ class PostDetector:
         cov[:, 1, 1] = np.maximum(cov[:, 1, 1], cfg.min_bearing_std ** 2)
         first = starts[sel] if order is None else order[starts[sel]]
         last = ends[sel] if order is None else order[ends[sel]]
-        residual = fit.residual_rms[keep]
-        out = []
-        for k in range(sel.size):
-            matrix = cov[k].copy()
-            matrix.setflags(write=False)
-            out.append(Detection(range=float(rng[k]), bearing=float(bearing[k]), x=float(x[k]),
-                                 y=float(y[k]), covariance=matrix, n_points=int(n_points[k]),
-                                 residual_rms=float(residual[k]), first_beam=int(first[k]),
-                                 last_beam=int(last[k])))
-        return out
+        # Each detection's covariance is a read-only view of this (K, 2, 2) array.
+        cov.setflags(write=False)
+        # tolist(): Python floats and ints in one call each, instead of K scalar reads.
+        return [Detection(*fields) for fields in zip(
+            rng.tolist(), bearing.tolist(), x.tolist(), y.tolist(), cov, n_points.tolist(),
+            fit.residual_rms[keep].tolist(), first.tolist(), last.tolist())]
 
 
 def _scan_error(reason: str) -> DetectionResult:
@@ -420,58 +443,96 @@ class _CircleFit:
     covariance: np.ndarray    # (K, 2, 2) of the centre in the laser frame [m^2]
 
 
-def _fit_fixed_radius(px, py, starts, counts, centroid_x, centroid_y, radius, iterations,
+def _fit_fixed_radius(points, starts, counts, centroid_x, centroid_y, radius, iterations,
                       range_std) -> _CircleFit:
     """Fixed-radius least-squares circle fit of K clusters at once (Gauss-Newton).
 
     Minimises sum_i (|p_i - c| - R)^2 per cluster. Clusters are the runs
-    [starts[k], starts[k] + counts[k]) of px, py (laser frame). The seed is the centroid
+    [starts[k], starts[k] + counts[k]) of the columns of points, (2, beams) rows x, y [m] in
+    the laser frame. The seed is the centroid
     pushed back by R along its ray, which puts it on the far side of the arc, so the fit
     converges to the centre behind the visible surface rather than its mirror image."""
+    k = counts.size
     total = int(counts.sum())
-    offsets = np.cumsum(counts) - counts
-    index = np.arange(total) + np.repeat(starts - offsets, counts)
-    cluster = np.repeat(np.arange(counts.size), counts)
-    x, y = px[index], py[index]
+    offsets = counts.cumsum() - counts
+    index = np.arange(total) + (starts - offsets).repeat(counts)
+    cluster = np.arange(k).repeat(counts)
+    xy = points.take(index, axis=1)           # (2, total): x and y rows, one op for both
+    x, y = xy
     norm = np.maximum(np.hypot(centroid_x, centroid_y), 1e-12)
     seed_x = centroid_x * (1.0 + radius / norm)
     seed_y = centroid_y * (1.0 + radius / norm)
-    cx, cy = seed_x.copy(), seed_y.copy()
-    terms = np.empty((4, total))
+    centre = np.stack((seed_x, seed_y))       # (2, K), updated in place
+    n_points = counts.astype(float)
+    # det ~ 0 when all normals are parallel (a + c = n).
+    singular = 1e-9 * n_points ** 2
+    # The iterations work on (2, ...) arrays (x and y rows together), call ufuncs and array
+    # methods directly and write into preallocated buffers: with a handful of clusters the
+    # cost is the number of numpy calls, not the arithmetic. Every value is computed by the
+    # same operations, in the same order, as the one-array-per-axis form (bit-identical).
+    d, j = np.empty((2, total)), np.empty((2, total))
+    rho, residual = np.empty(total), np.empty(total)
+    terms = np.empty((4, total))              # per point: jx^2, jx r, jy r, jx jy
+    # Per cluster, rows c, c, a, gx, gy, b (a, b, c: J^T J; gx, gy: J^T r) laid out so
+    # that rows 0-2 times rows 2-4, minus b times rows 5-3, give det and both numerators.
+    normal = np.empty((6, k))
+    products, cross = np.empty((3, k)), np.empty((3, k))
+    step, work, degenerate = np.empty((2, k)), np.empty(k), np.empty(k, dtype=bool)
+    jx, jy = j
+    c, a, b = normal[0], normal[2], normal[5]
+    det = products[0]
     converged = False
     iteration = 0
     while True:
-        dx, dy = x - cx[cluster], y - cy[cluster]
-        rho = np.maximum(np.hypot(dx, dy), 1e-12)
-        jx, jy = -dx / rho, -dy / rho          # d residual / d centre
-        residual = rho - radius
-        np.multiply(jx, jx, out=terms[0])
-        np.multiply(jx, jy, out=terms[1])
-        np.multiply(jx, residual, out=terms[2])
-        np.multiply(jy, residual, out=terms[3])
-        a, b, gx, gy = np.add.reduceat(terms, offsets, axis=1)
-        c = counts - a                         # jx^2 + jy^2 = 1
-        det = a * c - b * b
-        # det ~ 0 when all normals are parallel (a + c = n).
-        degenerate = det <= 1e-9 * counts.astype(float) ** 2
+        np.subtract(xy, centre.take(cluster, axis=1), out=d)
+        np.hypot(d[0], d[1], out=rho)
+        np.maximum(rho, 1e-12, out=rho)
+        np.negative(d, out=j)
+        np.divide(j, rho, out=j)               # (jx, jy) = d residual / d centre
+        np.subtract(rho, radius, out=residual)
+        np.multiply(jx, j, out=terms[::3])
+        np.multiply(j, residual, out=terms[1:3])
+        np.add.reduceat(terms, offsets, axis=1, out=normal[2:])
+        np.subtract(n_points, a, out=c)        # jx^2 + jy^2 = 1
+        normal[1] = c
+        np.multiply(normal[:3], normal[2:5], out=products)   # c a, c gx, a gy
+        np.multiply(b, normal[5:2:-1], out=cross)             # b b, b gy, b gx
+        np.subtract(products, cross, out=products)            # det, c gx - b gy, a gy - b gx
+        np.less_equal(det, singular, out=degenerate)
         if converged or iteration == iterations:
             break   # J and the residual above are those of the final centre
-        safe = np.where(degenerate, 1.0, det)
-        step_x = np.where(degenerate, 0.0, -(c * gx - b * gy) / safe)
-        step_y = np.where(degenerate, 0.0, -(a * gy - b * gx) / safe)
-        cx, cy = cx + step_x, cy + step_y
-        converged = float(np.max(np.abs(step_x) + np.abs(step_y))) < _FIT_TOLERANCE
+        np.negative(products[1:], out=step)
+        if np.count_nonzero(degenerate):
+            np.divide(step, np.where(degenerate, 1.0, det), out=step)
+            step[:, degenerate] = 0.0
+        else:
+            np.divide(step, det, out=step)
+        np.add(centre, step, out=centre)
+        np.absolute(step, out=step)
+        converged = float(np.maximum.reduce(np.add(step[0], step[1], out=work))) \
+            < _FIT_TOLERANCE
         iteration += 1
+    cx, cy = centre
     # Centre covariance (J^T J)^-1 J^T W J (J^T J)^-1: unweighted fit, range noise sigma along
     # each beam, whose component along the circle's normal is sigma * cos(incidence).
-    safe = np.where(degenerate, 1.0, det)
-    inv = np.empty((counts.size, 2, 2))
-    inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1] = c / safe, -b / safe, a / safe
-    inv[:, 1, 0] = inv[:, 0, 1]
+    safe = np.where(degenerate, 1.0, det) if np.count_nonzero(degenerate) else det
+    inv = np.empty((k, 4))                    # rows of (K, 2, 2), filled in place
+    np.divide(c, safe, out=inv[:, 0])
+    np.divide(np.negative(b), safe, out=inv[:, 1])
+    inv[:, 2] = inv[:, 1]
+    np.divide(a, safe, out=inv[:, 3])
+    inv = inv.reshape(k, 2, 2)
     cos_incidence = -(x * jx + y * jy) / np.maximum(np.hypot(x, y), 1e-12)
     w = (range_std * cos_incidence) ** 2
-    m = np.add.reduceat(np.stack((w * jx * jx, w * jx * jy, w * jy * jy, w, residual ** 2),
-                                 axis=1), offsets, axis=0)
+    w_jx = w * jx
+    # Columns w jx^2, w jx jy, w jy^2, w, r^2 (the (total, 5) layout np.stack(axis=1) gave).
+    weighted = np.empty((total, 5))
+    np.multiply(w_jx, jx, out=weighted[:, 0])
+    np.multiply(w_jx, jy, out=weighted[:, 1])
+    np.multiply(w * jy, jy, out=weighted[:, 2])
+    weighted[:, 3] = w
+    np.square(residual, out=weighted[:, 4])
+    m = np.add.reduceat(weighted, offsets, axis=0)
     meat = np.empty((counts.size, 2, 2))
     meat[:, 0, 0], meat[:, 0, 1], meat[:, 1, 1] = m[:, 0], m[:, 1], m[:, 2]
     meat[:, 1, 0] = meat[:, 0, 1]
@@ -493,6 +554,8 @@ def _suppress_duplicates(code, cx, cy, counts, radius) -> None:
     if ok.size < 2:
         return
     close = np.hypot(cx[ok, None] - cx[None, ok], cy[ok, None] - cy[None, ok]) < radius
+    if np.count_nonzero(close) == np.count_nonzero(close.diagonal()):
+        return   # the usual case: no fit is close to another, nothing to mark
     # Visit from most points to fewest; a kept fit silences every close one after it.
     for i in ok[np.argsort(-counts[ok], kind='stable')]:
         if code[i] != _OK:

@@ -103,11 +103,14 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
     "too close"), rather than the phantom exit arc of the circle. A ray starting on a
     circle's boundary and heading out does not hit it. Exactly tangent rays and rays
     through a segment's end point hit (closed sets); rays parallel to a segment never
-    do. Vectorised over beams x objects: O(N * (M + K)) memory.
+    do. Vectorised over beams x objects: O(N * (M + K)) memory, except that for evenly
+    spaced angles (a scan) only the beams within each circle's angular extent are cast
+    against it, with the same arithmetic (identical results, see _circle_candidates).
     """
     ox, oy = (float(v) for v in origin_xy)
     angles = np.asarray(angles, dtype=float).reshape(-1)
-    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]      # (N, 1)
+    cos, sin = np.cos(angles), np.sin(angles)
+    dx, dy = cos[:, None], sin[:, None]                            # (N, 1)
     n = angles.size
     best = np.full(n, math.inf)
     hits = np.full(n, -1, dtype=np.int64)
@@ -117,19 +120,40 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
             circles = np.asarray(circles, dtype=float).reshape(-1, 3)
             ocx, ocy = ox - circles[:, 0], oy - circles[:, 1]        # (M,) origin - centre
             outside = ocx * ocx + ocy * ocy - circles[:, 2] ** 2      # |o - c|^2 - r^2
-            b = dx * ocx + dy * ocy                                    # (N, M) d . (o - c)
-            disc = b * b - outside
-            # The near root of t^2 + 2bt + outside = 0 as outside / (-b + sqrt(disc)):
-            # no cancellation, unlike -b - sqrt(disc) when the origin is near the surface.
-            far = -b + np.sqrt(np.maximum(disc, 0.0))
-            t = np.where(outside < 0.0, 0.0, outside / far)
-            valid = (outside < 0.0) | ((disc >= 0.0) & (far > 0.0))
-            t = np.where(valid, t, math.inf)
-            column = np.argmin(t, axis=1)
-            nearest = t[np.arange(n), column]
-            better = nearest < best
-            best = np.where(better, nearest, best)
-            hits = np.where(better, column + offset, hits)
+            pairs = _circle_candidates(angles, ocx, ocy, circles[:, 2], outside)
+            if pairs is None:
+                b = dx * ocx + dy * ocy                                # (N, M) d . (o - c)
+                disc = b * b - outside
+                # The near root of t^2 + 2bt + outside = 0 as outside / (-b + sqrt(disc)):
+                # no cancellation, unlike -b - sqrt(disc) when the origin is near the surface.
+                far = -b + np.sqrt(np.maximum(disc, 0.0))
+                t = np.where(outside < 0.0, 0.0, outside / far)
+                valid = (outside < 0.0) | ((disc >= 0.0) & (far > 0.0))
+                t = np.where(valid, t, math.inf)
+                column = np.argmin(t, axis=1)
+                nearest = t[np.arange(n), column]
+                better = nearest < best
+                best = np.where(better, nearest, best)
+                hits = np.where(better, column + offset, hits)
+            else:
+                # The same formulas on the (P,) candidate (beam, circle) pairs only. best is
+                # still all +inf (circles come first) and t is in [0, inf], so the per-beam
+                # minimum goes straight into best, as the dense form's where() would put it.
+                beam, column = pairs
+                outside = outside.take(column)
+                b = cos.take(beam) * ocx.take(column) + sin.take(beam) * ocy.take(column)
+                disc = b * b - outside
+                far = -b + np.sqrt(np.maximum(disc, 0.0))
+                inside = outside < 0.0
+                t = np.where(inside, 0.0, outside / far)
+                valid = inside | ((disc >= 0.0) & (far > 0.0))
+                t = np.where(valid, t, math.inf)
+                np.minimum.at(best, beam, t)
+                # argmin's rule: the lowest circle index among those at the minimum.
+                first = t == best.take(beam)
+                lowest = np.full(n, circles.shape[0], dtype=np.int64)
+                np.minimum.at(lowest, beam[first], column[first])
+                hits = np.where(best < math.inf, lowest + offset, hits)
             offset += circles.shape[0]
         if segments is not None and len(segments):
             segments = np.asarray(segments, dtype=float).reshape(-1, 4)
@@ -150,6 +174,80 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
     best[beyond] = math.inf
     hits[beyond] = -1
     return (best, hits) if return_hits else best
+
+
+# Windowed casting pays off only with enough beams; below this the dense form is as fast.
+_WINDOWED_MIN_BEAMS = 32
+_LINE_CACHE: dict = {}   # (beams, increment) -> increment * arange(beams), read-only
+
+
+def _even_line(n: int, increment: float) -> np.ndarray:
+    key = (n, increment)
+    line = _LINE_CACHE.get(key)
+    if line is None:
+        if len(_LINE_CACHE) > 16:   # a scanner has one; do not grow without bound
+            _LINE_CACHE.clear()
+        line = increment * np.arange(n)
+        line.setflags(write=False)
+        _LINE_CACHE[key] = line
+    return line
+
+
+def _circle_candidates(angles, ocx, ocy, radius, outside):
+    """(beam, circle) index pairs that can hit, for evenly increasing angles; None to cast
+    densely (few beams, uneven or non-finite angles).
+
+    A ray from outside a circle of radius r at distance d can only hit it within asin(r/d)
+    of the centre's bearing, and only forward (the backward root has far <= 0, which the
+    caller rejects). Every pair left out here therefore gets t = inf in the dense form too,
+    so results are identical. Margins: 1e-6 on sin(asin(r/d)) dwarfs the rounding of the
+    discriminant (~1e-15 d^2), and two beam increments plus the measured deviation from even
+    spacing cover the beam positions. Circles containing (or touching) the origin, or seen
+    so close that the window reaches +-90 degrees, get every beam. Called inside the
+    caller's np.errstate."""
+    n = angles.size
+    if n < _WINDOWED_MIN_BEAMS:
+        return None
+    start = float(angles[0])
+    increment = (float(angles[-1]) - start) / (n - 1)
+    if not (math.isfinite(start) and increment > 0.0 and math.isfinite(increment)):
+        return None
+    offset_from_line = angles - _even_line(n, increment)       # start + deviation
+    deviation = max(float(offset_from_line.max()) - start, start - float(offset_from_line.min()))
+    if not deviation <= increment:   # also catches NaN
+        return None
+    sin_half = radius / np.hypot(ocx, ocy)
+    sin_half += 1e-6
+    every_beam = ~((outside > 0.0) & (sin_half < 1.0))   # NaN included
+    any_every_beam = np.count_nonzero(every_beam)
+    if any_every_beam:
+        sin_half[every_beam] = 0.0
+    half = np.arcsin(sin_half)
+    half += 2.0 * increment + deviation
+    bearing = np.arctan2(-ocy, -ocx)
+    bearing -= start
+    bearing %= 2.0 * math.pi                                    # from beam 0, [0, 2 pi]
+    turns = np.arange(-1, int(increment * (n - 1) // (2.0 * math.pi)) + 2) * (2.0 * math.pi)
+    centre = bearing[:, None] + turns                           # (M, turns)
+    low = np.ceil((centre - half[:, None]) / increment)
+    high = np.floor((centre + half[:, None]) / increment)
+    np.maximum(low, 0.0, out=low)
+    np.minimum(high, n - 1.0, out=high)
+    # Windows of one circle cannot overlap (half < pi); a circle that sees every beam gets
+    # one window [0, n - 1] and none else.
+    if any_every_beam:
+        low[every_beam] = n
+        low[every_beam, 0], high[every_beam, 0] = 0, n - 1
+    counts = high - low
+    counts += 1.0
+    np.maximum(counts, 0.0, out=counts)
+    counts = counts.astype(np.int64).ravel()
+    low = low.astype(np.int64).ravel()
+    total = int(counts.sum())
+    offsets = counts.cumsum() - counts
+    beam = np.arange(total) + (low - offsets).repeat(counts)
+    circle = np.arange(ocx.size).repeat(turns.size).repeat(counts)
+    return beam, circle
 
 
 def measured_ranges(true_ranges, config: LidarConfig, normals) -> np.ndarray:

@@ -49,7 +49,9 @@ class WheelMotors:
     """State (speeds, angles, latest commands) of the four wheel motors.
 
     Not thread-safe; the Simulator owns one and advances it once per physics step.
-    """
+    The state is kept in Python floats: this runs at the physics rate on four numbers,
+    where numpy's per-call overhead costs several times the arithmetic. The arithmetic is
+    the same, operation for operation, as the array form it replaced (bit-identical)."""
 
     def __init__(self, config: MotorConfig, dt: float):
         self.config = config
@@ -57,31 +59,91 @@ class WheelMotors:
         tau = config.time_constant
         self._lag_gain = 1.0 if tau == 0.0 else -math.expm1(-self.dt / tau)
         self._max_change = config.max_acceleration * self.dt   # [rad/s] per step (may be inf)
-        self.speeds = np.zeros(4)                 # actual wheel speeds [rad/s]
-        self.angles = np.zeros(4)                 # true wheel angles [rad], 0 at start
-        self.commands = np.zeros(4)               # latest accepted commands [rad/s]
-        self.command_stamps = np.full(4, -math.inf)   # sim time [s] of each command
+        self._speeds = (0.0, 0.0, 0.0, 0.0)       # actual wheel speeds [rad/s]
+        self._angles = (0.0, 0.0, 0.0, 0.0)       # true wheel angles [rad], 0 at start
+        self._commands = [0.0, 0.0, 0.0, 0.0]     # latest accepted commands [rad/s]
+        self._stamps = [-math.inf] * 4            # sim time [s] of each command
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """(4,) actual wheel speeds [rad/s] (a copy)."""
+        return np.array(self._speeds)
+
+    @property
+    def angles(self) -> np.ndarray:
+        """(4,) true wheel angles [rad], 0 at start (a copy)."""
+        return np.array(self._angles)
+
+    @property
+    def commands(self) -> np.ndarray:
+        """(4,) latest accepted commands [rad/s] (a copy)."""
+        return np.array(self._commands)
+
+    @property
+    def command_stamps(self) -> np.ndarray:
+        """(4,) sim time [s] of each wheel's latest command (a copy)."""
+        return np.array(self._stamps)
+
+    @property
+    def speed_values(self) -> tuple:
+        """The speeds as a tuple of floats (no array: for the per-step hot path)."""
+        return self._speeds
+
+    @property
+    def angle_values(self) -> tuple:
+        """The angles as a tuple of floats."""
+        return self._angles
 
     def set_command(self, wheel: int | slice, speed, stamp: float) -> None:
         """Store a (validated) command; wheel is an index 0..3 or slice(None) for all."""
-        self.commands[wheel] = speed
-        self.command_stamps[wheel] = stamp
+        stamp = float(stamp)
+        if isinstance(wheel, slice):
+            wheels = range(4)[wheel]
+            values = np.broadcast_to(np.asarray(speed, dtype=float), (len(wheels),)).tolist()
+            for index, value in zip(wheels, values):
+                self._commands[index] = value
+                self._stamps[index] = stamp
+        else:
+            self._commands[wheel] = float(speed)
+            self._stamps[wheel] = stamp
 
     def targets(self, now: float) -> np.ndarray:
         """Speeds [rad/s] the loops aim at at sim time now: stale commands count as zero."""
-        fresh = (now - self.command_stamps) <= self.config.command_timeout
-        limit = self.config.max_speed
-        # minimum/maximum rather than np.clip: several times faster on 4 elements.
-        return np.maximum(np.minimum(np.where(fresh, self.commands, 0.0), limit), -limit)
+        return np.array(self._target_values(now))
+
+    def _target_values(self, now: float) -> tuple:
+        timeout, limit = self.config.command_timeout, self.config.max_speed
+        # Clamp as min then max (the order np.maximum(np.minimum(...)) used).
+        return tuple(max(min(command if now - stamp <= timeout else 0.0, limit), -limit)
+                     for command, stamp in zip(self._commands, self._stamps))
 
     def step(self, now: float) -> np.ndarray:
         """Advance one physics step that starts at sim time now [s].
 
         Returns the wheel angle increments [rad] over the step (FL, FR, RL, RR)."""
-        previous = self.speeds
-        change = (self.targets(now) - previous) * self._lag_gain
-        change = np.maximum(np.minimum(change, self._max_change), -self._max_change)
-        self.speeds = previous + change
-        increments = 0.5 * (previous + self.speeds) * self.dt
-        self.angles = self.angles + increments
-        return increments
+        return np.array(self.advance(now))
+
+    def advance(self, now: float) -> tuple:
+        """step() returning the increments as a tuple of floats (the simulator's hot path).
+
+        Same operations as targets() and the array form; the clamps are written as
+        conditional expressions (cheaper than min/max calls, equal for the finite values
+        here, whose limits are > 0)."""
+        gain, most, dt = self._lag_gain, self._max_change, self.dt
+        timeout, limit = self.config.command_timeout, self.config.max_speed
+        speeds, increments = [], []
+        for previous, command, stamp in zip(self._speeds, self._commands, self._stamps):
+            target = command if now - stamp <= timeout else 0.0
+            target = limit if limit < target else target
+            target = -limit if -limit > target else target
+            change = (target - previous) * gain
+            change = most if most < change else change
+            change = -most if -most > change else change
+            speed = previous + change
+            speeds.append(speed)
+            increments.append(0.5 * (previous + speed) * dt)
+        self._speeds = tuple(speeds)
+        a0, a1, a2, a3 = self._angles
+        i0, i1, i2, i3 = increments
+        self._angles = (a0 + i0, a1 + i1, a2 + i2, a3 + i3)
+        return i0, i1, i2, i3

@@ -115,6 +115,18 @@ def _exact_step(x: float, y: float, yaw: float, dx: float, dy: float, dyaw: floa
     return x + c * lx - s * ly, y + s * lx + c * ly, yaw
 
 
+def _forward_values(rows, wheels) -> tuple:
+    """T+ @ wheels in Python floats (per physics step: numpy's overhead on a 3x4 product
+    costs more than the arithmetic). Each row is summed as (w0 + w2) + (w1 + w3), the
+    pairing numpy's matmul uses for this product on our platform, so the result is
+    bit-identical to the array form (elsewhere it could differ by one rounding)."""
+    w0, w1, w2, w3 = wheels
+    (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = rows
+    return ((x0 * w0 + x2 * w2) + (x1 * w1 + x3 * w3),
+            (y0 * w0 + y2 * w2) + (y1 * w1 + y3 * w3),
+            (z0 * w0 + z2 * w2) + (z1 * w1 + z3 * w3))
+
+
 def _in_intervals(t: float, intervals) -> bool:
     return any(start - _TIME_TOLERANCE <= t <= end + _TIME_TOLERANCE for start, end in intervals)
 
@@ -137,13 +149,16 @@ class Simulator:
         self._fault_rng = np.random.default_rng(fault_seed)
 
         self._dt = config.dt
+        self._physics_rate = config.physics_rate
         self._steps = 0
         self._steps_per_encoder = config.steps_per_encoder
         self._steps_per_scan = config.steps_per_scan
         self._motors = WheelMotors(config.motors, self._dt)
         self._forward = config.geometry.forward_matrix
+        self._forward_rows = tuple(tuple(row) for row in self._forward.tolist())
         self._radians_per_tick = config.geometry.radians_per_tick
         self._slip = SlipModel(config.slip, self._dt)
+        self._slip_scales = tuple(self._slip.scales.tolist())
         self._moving_threshold = config.slip.moving_threshold
         self._map_to_odom = np.array(config.initial_pose, dtype=float)
         self._odom_origin = tuple(config.initial_pose)
@@ -179,7 +194,7 @@ class Simulator:
     @property
     def time(self) -> float:
         """Sim time [s] = step_count / physics_rate (exact rational, correctly rounded)."""
-        return self._steps / self._config.physics_rate
+        return self._steps / self._physics_rate
 
     @property
     def pose(self) -> np.ndarray:
@@ -223,12 +238,12 @@ class Simulator:
     @property
     def wheel_speeds(self) -> np.ndarray:
         """(4,) actual wheel speeds [rad/s]."""
-        return self._motors.speeds.copy()
+        return self._motors.speeds   # a fresh array
 
     @property
     def wheel_angles(self) -> np.ndarray:
         """(4,) true wheel angles [rad]."""
-        return self._motors.angles.copy()
+        return self._motors.angles   # a fresh array
 
     @property
     def faults(self) -> FaultConfig:
@@ -313,14 +328,16 @@ class Simulator:
     # ---------------------------------------------------------------- stepping
     def step(self) -> StepOutput:
         """Advance one physics step and return what it produced."""
+        # Scalar floats throughout the per-step physics (see WheelMotors, _forward_values).
         motors = self._motors
         start = self.time
-        previous_speeds = motors.speeds
-        increments = motors.step(start)
-        moving = max(np.abs(previous_speeds).max(), np.abs(motors.speeds).max()) \
-            > self._moving_threshold
-        normals = self._slip_rng.standard_normal(3)   # drawn even when parked: see module doc
-        dx, dy, dyaw = self._slip.increments(self._forward @ increments, moving, normals).tolist()
+        previous_speeds = motors.speed_values
+        increments = motors.advance(start)
+        moving = max(map(abs, previous_speeds + motors.speed_values)) > self._moving_threshold
+        # Drawn even when parked: see module doc.
+        normals = self._slip_rng.standard_normal(3).tolist()
+        dx, dy, dyaw = self._slip.increment_values(
+            _forward_values(self._forward_rows, increments), moving, normals)
         self._pose = _exact_step(*self._pose, dx, dy, dyaw)
 
         self._steps += 1
@@ -357,11 +374,13 @@ class Simulator:
 
     def ground_truth(self) -> GroundTruth:
         """True state now."""
-        speeds = self._motors.speeds
+        speeds = self._motors.speed_values
+        (sx, sy, sw), (fx, fy, fw) = self._slip_scales, _forward_values(self._forward_rows,
+                                                                        speeds)
         return GroundTruth(
             stamp=self.time, pose_map=np.array(self._pose), pose_odom=self.pose_odom,
-            twist_body=self._slip.scales * (self._forward @ speeds),
-            wheel_speeds=self._motors.speeds.copy(), wheel_angles=self._motors.angles.copy())
+            twist_body=np.array((sx * fx, sy * fy, sw * fw)),
+            wheel_speeds=np.array(speeds), wheel_angles=np.array(self._motors.angle_values))
 
     def true_ranges(self, pose_map=None) -> np.ndarray:
         """Exact, noise-free ranges [m] (float64, +inf no return) of every beam from the
@@ -382,26 +401,38 @@ class Simulator:
     def _read_encoders(self, stamp: float) -> EncoderReading | None:
         if _in_intervals(stamp, self._faults.encoder_dropouts):
             return None   # pending glitches wait for the next published reading
-        counts = _tick_counts(self._motors.angles, self._radians_per_tick)
-        transient = np.zeros(4, dtype=np.int64)
-        while self._pending_glitches and \
+        if self._pending_glitches and \
                 self._pending_glitches[0].time <= stamp + _TIME_TOLERANCE:
-            glitch = self._pending_glitches.pop(0)
-            target = self._encoder_offsets if glitch.permanent else transient
-            target[glitch.wheel] += glitch.offset
-        return EncoderReading(stamp=stamp,
-                              ticks=wrap_int32(counts + self._encoder_offsets + transient))
+            counts = _tick_counts(self._motors.angles, self._radians_per_tick)
+            transient = np.zeros(4, dtype=np.int64)
+            while self._pending_glitches and \
+                    self._pending_glitches[0].time <= stamp + _TIME_TOLERANCE:
+                glitch = self._pending_glitches.pop(0)
+                target = self._encoder_offsets if glitch.permanent else transient
+                target[glitch.wheel] += glitch.offset
+            return EncoderReading(stamp=stamp,
+                                  ticks=wrap_int32(counts + self._encoder_offsets + transient))
+        # No glitch due (the usual case): the same floor, offsets and int32 wrap in Python
+        # integers, cheaper than numpy on four values.
+        per_tick = self._radians_per_tick
+        offsets = self._encoder_offsets.tolist()
+        ticks = [(math.floor(angle / per_tick) + offset + 2 ** 31) % _INT32_SPAN - 2 ** 31
+                 for angle, offset in zip(self._motors.angle_values, offsets)]
+        return EncoderReading(stamp=stamp, ticks=np.array(ticks, dtype=np.int32))
 
     def _measure_scan(self, stamp: float) -> Scan:
         lidar, faults = self._config.lidar, self._faults
         count = lidar.num_beams
         ranges = measured_ranges(self.true_ranges(), lidar,
                                  self._noise_rng.standard_normal(count))
-        draws = self._fault_rng.random((3, count))
-        spurious = draws[0] < faults.spurious_fraction
-        short = lidar.range_min + draws[1] * (faults.spurious_max_range - lidar.range_min)
-        ranges = np.where(spurious, short, ranges)
-        ranges = np.where(draws[2] < faults.nan_fraction, math.nan, ranges)
+        draws = self._fault_rng.random((3, count))   # drawn even when unused: keeps RNG aligned
+        # A zero fraction selects no beam (draws are in [0, 1)): skip the no-op masks.
+        if faults.spurious_fraction > 0.0:
+            spurious = draws[0] < faults.spurious_fraction
+            short = lidar.range_min + draws[1] * (faults.spurious_max_range - lidar.range_min)
+            ranges = np.where(spurious, short, ranges)
+        if faults.nan_fraction > 0.0:
+            ranges = np.where(draws[2] < faults.nan_fraction, math.nan, ranges)
         return Scan(stamp=stamp, angle_min=lidar.angle_min, angle_max=lidar.angle_max,
                     angle_increment=lidar.angle_increment, time_increment=0.0,
                     scan_time=lidar.scan_time, range_min=lidar.range_min,

@@ -78,8 +78,20 @@ class SlipModel:
         self.config = config
         self.scales = config.scales
         self.step_std = config.sigmas * np.sqrt(dt)   # [m, m, rad] per step while moving
+        self._scale_values = tuple(self.scales.tolist())
+        self._std_values = tuple(self.step_std.tolist())
 
     def increments(self, ideal, moving, normals) -> np.ndarray:
         ideal = np.asarray(ideal, dtype=float)
         gate = np.asarray(moving, dtype=float)[..., None]
         return self.scales * ideal + gate * (self.step_std * np.asarray(normals, dtype=float))
+
+    def increment_values(self, ideal, moving: bool, normals) -> tuple:
+        """increments() for one step in Python floats (the simulator's hot path: numpy's
+        overhead on 3-vectors dwarfs the arithmetic); same operations, same bits."""
+        gate = 1.0 if moving else 0.0
+        (sx, sy, sw), (nx, ny, nw) = self._scale_values, self._std_values
+        ix, iy, iw = ideal
+        rx, ry, rw = normals
+        return (sx * ix + gate * (nx * rx), sy * iy + gate * (ny * ry),
+                sw * iw + gate * (nw * rw))
