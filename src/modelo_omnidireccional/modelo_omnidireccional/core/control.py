@@ -174,6 +174,7 @@ class WaypointFollower:
         points[:, 2] = wrap_angle(points[:, 2])
         points.flags.writeable = False
         self._waypoints = points
+        self._waypoint_rows = points.tolist()   # the same, as floats for the scalar hot path
         self._config = config if config is not None else FollowerConfig()
         if not isinstance(self._config, FollowerConfig):
             raise ConfigError(f'config must be a FollowerConfig, got {type(self._config).__name__}')
@@ -308,27 +309,41 @@ class WaypointFollower:
                 return self._output(np.zeros(3), error_map, p[2], 0.0, advanced=True, status=DONE)
             error_map = self._error_map(p)   # head for the new goal in this same step
 
-        error_robot_xy = map_error_to_robot(error_map[:2], p[2])
-        raw = np.array([config.kp_x * error_robot_xy[0],
-                        config.kp_y * error_robot_xy[1],
-                        config.kp_theta * error_map[2]])
-        twist, scale = limit_twist(raw, config.max_linear_speed, config.max_angular_speed)
-        return self._output(twist, error_map, p[2], scale, advanced=advanced, status=TRACKING)
+        # Steps 3-5 in scalars (map_error_to_robot and limit_twist, inlined): this runs at
+        # the control rate on 3-vectors, where numpy's per-call overhead dominates.
+        e_x, e_y, e_theta = error_map
+        c, s = math.cos(p[2]), math.sin(p[2])
+        e_rx, e_ry = c * e_x + s * e_y, -s * e_x + c * e_y
+        vx, vy, wz = config.kp_x * e_rx, config.kp_y * e_ry, config.kp_theta * e_theta
+        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
+            twist, scale = np.zeros(3), 0.0
+        else:
+            linear, angular, scale = math.hypot(vx, vy), abs(wz), 1.0
+            if linear > config.max_linear_speed:
+                scale = config.max_linear_speed / linear
+            if angular * scale > config.max_angular_speed:
+                scale = config.max_angular_speed / angular
+            twist = np.array((vx * scale, vy * scale, wz * scale))
+        return self._output(twist, error_map, p[2], scale, advanced=advanced, status=TRACKING,
+                            error_robot=(e_rx, e_ry))
 
     # --- helpers -----------------------------------------------------------------------
-    def _error_map(self, p: np.ndarray) -> np.ndarray:
-        goal = self._waypoints[self.goal_index]
-        return np.array([goal[0] - p[0], goal[1] - p[1], wrap_angle(goal[2] - p[2])])
+    def _error_map(self, p) -> tuple:
+        """(e_x, e_y, e_theta) to the current goal, as floats (p: the pose as floats)."""
+        goal = self._waypoint_rows[self.goal_index]
+        return (goal[0] - p[0], goal[1] - p[1], wrap_angle(goal[2] - p[2]))
 
-    def _output(self, twist, error_map, theta, scale, *, advanced, status, reason='') -> ControlOutput:
-        error_robot = np.empty(3)
-        error_robot[:2] = map_error_to_robot(error_map[:2], theta)
-        error_robot[2] = error_map[2]
+    def _output(self, twist, error_map, theta, scale, *, advanced, status, reason='',
+                error_robot=None) -> ControlOutput:
+        e_x, e_y, e_theta = error_map
+        if error_robot is None:
+            c, s = math.cos(theta), math.sin(theta)
+            error_robot = (c * e_x + s * e_y, -s * e_x + c * e_y)
         index = self.goal_index
         return ControlOutput(
             twist=twist, goal_index=index, goal=self._waypoints[index].copy(),
             reached=self._progress.reached, total=self.total,
-            error_map=error_map, error_robot=error_robot,
+            error_map=np.array(error_map), error_robot=np.array((*error_robot, e_theta)),
             limited=scale < 1.0 and status == TRACKING, scale=scale,
             advanced=advanced, done=self.done, status=status, reason=reason)
 
@@ -343,12 +358,15 @@ class WaypointFollower:
             status=status, reason=reason)
 
 
-def _as_pose(pose) -> np.ndarray | None:
-    """The pose as a finite (3,) float array, or None if it is not one."""
+def _as_pose(pose) -> list | None:
+    """The pose as three finite Python floats, or None if it is not one."""
+    if isinstance(pose, np.ndarray) and pose.shape == (3,) and pose.dtype.kind == 'f':
+        values = pose.tolist()   # the usual case, without numpy's validation calls
+        return values if all(map(math.isfinite, values)) else None
     try:
         p = np.asarray(pose, dtype=float)
     except (TypeError, ValueError):
         return None
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         return None
-    return p
+    return p.tolist()

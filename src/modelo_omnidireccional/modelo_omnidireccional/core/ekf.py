@@ -251,7 +251,7 @@ class EkfConfig:
     # --- re-acquisition (Localizer) -----------------------------------------------------------
     # A filter whose pose jumped away from the truth (a kidnapping, a slip nothing predicted)
     # gates out every post from then on and never recovers. After this many consecutive scans
-    # with >= 2 detections outside the gate and none accepted, each further such scan adds
+    # with >= 2 detections outside the gate and more rejected than accepted, each such scan adds
     # reacquire_std^2 to the pose covariance, so the gate widens until the posts are matched
     # again. 0 disables it (the seed).
     reacquire_after_scans: int = 3
@@ -471,15 +471,6 @@ def _positive_definite(P) -> bool:
     return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
 
 
-def _as_arrays(terms, R):
-    """(y, H, S, R) arrays from _innovation_terms, the bearing innovation wrapped to (-pi, pi]."""
-    y_range, y_bearing, a, b, c, e, s00, s01, s11 = terms
-    return (np.array([y_range, _wrap(y_bearing)]),
-            np.array([[a, b, 0.0], [c, e, -1.0]]),
-            np.array([[s00, s01], [s01, s11]]),
-            R)
-
-
 class LandmarkEkf:
     """EKF on (x, y, theta) in map, optionally with the odometry scales (s_x, s_y, s_theta),
     with range/bearing updates on known posts.
@@ -503,6 +494,14 @@ class LandmarkEkf:
         self._R_config = config.measurement_covariance
         self.dim = config.state_dimension
         self._I = np.eye(self.dim)
+        self._scale_noise_density2 = tuple(q * q for q in config.scale_noise_density)
+        self._step_covariance = config.step_covariance
+        self._R_list = self._R_config.tolist()
+        self._margin = config.ambiguity_margin
+        self._l1 = config.association == 'l1'
+        # The map as two contiguous columns, for the association (rebuilt when posts change).
+        self._columns_of = None
+        self._post_x = self._post_y = None
         self.posts: Optional[np.ndarray] = None
         if posts is not None:
             self.set_posts(posts)
@@ -602,26 +601,50 @@ class LandmarkEkf:
             return PredictResult(False, 'increment is not finite')
         if not (math.isfinite(dt) and dt >= 0.0):
             return PredictResult(False, f'dt must be finite and >= 0, got {dt!r}')
-        x = self.x
-        delta = (d0, d1, d2)
-        Q_pose = self.config.process_covariance(x[2], delta, dt, count_as_step)
-        if self.dim == 3:
-            F, Q = motion_jacobian(x, delta), Q_pose
-            x_new = motion_model(x, delta)
+        # Scalar arithmetic and one np.array per matrix: on 3- and 6-vectors each numpy call
+        # costs more than the arithmetic (predict runs at the odometry rate and per scan).
+        x0, x1, th = self.x[:3].tolist()
+        c, s = math.cos(th), math.sin(th)
+        config = self.config
+        if config.process_noise == 'per_step':
+            Q_pose = self._step_covariance if count_as_step else np.zeros((3, 3))
         else:
-            F = scaled_motion_jacobian(x, delta)
+            (qx, qy, qt), (kx, ky, kt) = config.noise_density, config.noise_per_distance
+            a = qx * qx * dt + kx * kx * abs(d0)
+            b = qy * qy * dt + ky * ky * abs(d1)
+            v_th = qt * qt * dt + kt * kt * abs(d2)
+            cs = c * s * (a - b)   # body_to_map_noise, inlined
+            Q_pose = ((c * c * a + s * s * b, cs, 0.0), (cs, s * s * a + c * c * b, 0.0),
+                      (0.0, 0.0, v_th))
+        if self.dim == 3:
+            F = np.array(((1.0, 0.0, -d0 * s - d1 * c), (0.0, 1.0, d0 * c - d1 * s),
+                          (0.0, 0.0, 1.0)))
+            Q = np.array(Q_pose, dtype=float)
+            x_new = np.array((x0 + d0 * c - d1 * s, x1 + d0 * s + d1 * c, _wrap(th + d2)))
+        else:
+            sx, sy, st = self.x[3:6].tolist()
+            ex, ey, et = sx * d0, sy * d1, st * d2     # the scaled body increment
+            # Identity plus seven entries, set one by one (cheaper than a 36-entry np.array).
+            F = self._I.copy()
+            F[0, 2], F[1, 2] = -ex * s - ey * c, ex * c - ey * s
+            F[0, 3], F[0, 4] = c * d0, -s * d1
+            F[1, 3], F[1, 4] = s * d0, c * d1
+            F[2, 5] = d2
             Q = np.zeros((6, 6))
             Q[:3, :3] = Q_pose
-            Q[3, 3], Q[4, 4], Q[5, 5] = self.config.scale_process_variances(dt)
-            x_new = scaled_motion_model(x, delta)
-        P = F @ self.P @ F.T + Q
+            sqx, sqy, sqt = self._scale_noise_density2
+            Q[3, 3], Q[4, 4], Q[5, 5] = sqx * dt, sqy * dt, sqt * dt
+            x_new = np.array((x0 + ex * c - ey * s, x1 + ex * s + ey * c, _wrap(th + et),
+                              sx, sy, st))
+        # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
+        P = F.dot(self.P).dot(F.T) + Q
         P = 0.5 * (P + P.T)
         if not _positive_definite(P):
             return PredictResult(False, 'covariance would overflow')
         self.F, self.Q = F, Q
         self.x = x_new
         self.P = P
-        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_prior, self.P_prior = x_new.copy(), P.copy()
         return PredictResult(True)
 
     def predict_velocity(self, twist, dt: float, count_as_step: bool = True) -> PredictResult:
@@ -672,7 +695,7 @@ class LandmarkEkf:
         return self._associate(z, R)[0]
 
     def _associate(self, z, R=None):
-        """(Association, (y, H, S, R) for the matched post, or None)."""
+        """(Association, _innovation_terms' terms for the matched post + (R,), or None)."""
         problem = self._valid_measurement(z)
         if problem:
             return Association(INVALID, reason=problem), None
@@ -682,19 +705,24 @@ class LandmarkEkf:
         if problem:
             return Association(INVALID, reason=problem), None
         z_range, z_bearing = float(z[0]), float(z[1])
+        posts = self.posts
+        if posts is not self._columns_of:
+            self._post_x, self._post_y = posts[:, 0].copy(), posts[:, 1].copy()
+            self._columns_of = posts
         x0, x1, th = self.x[:3].tolist()
         # Innovations to every post at once: the cheap part, vectorised over the map.
-        d = self.posts - (x0, x1)
-        dx, dy = d[:, 0], d[:, 1]
+        dx = self._post_x - x0
+        dy = self._post_y - x1
         q = dx * dx + dy * dy
         y_range = z_range - np.sqrt(q)
-        # (a + pi) mod 2 pi - pi is in [-pi, pi); the matched post's is re-wrapped to (-pi, pi].
-        y_bearing = np.mod((z_bearing + th + math.pi) - np.arctan2(dy, dx), TWO_PI) - math.pi
         # H is zero on the scales, so S and d2 depend on the pose block of P only.
         P, min_q = self.P[:3, :3].tolist(), MIN_POST_DISTANCE ** 2
-        R_list = R.tolist()
+        R_list = self._R_list if R is self._R_config else R.tolist()
+        # (a + pi) mod 2 pi - pi is in [-pi, pi); the matched post's is re-wrapped to (-pi, pi].
+        bearing_offset = z_bearing + th + math.pi
 
-        if self.config.association == 'l1':
+        if self._l1:
+            y_bearing = np.mod(bearing_offset - np.arctan2(dy, dx), TWO_PI) - math.pi
             score = np.abs(y_range) + np.abs(y_bearing)
             score[q <= min_q] = np.inf
             best = int(np.argmin(score))
@@ -702,76 +730,91 @@ class LandmarkEkf:
                 return Association(INVALID, reason='every post is at the estimated position'), None
             d2, terms = _innovation_terms(P, R_list, float(dx[best]), float(dy[best]),
                                           float(y_range[best]), float(y_bearing[best]))
-            return Association(ACCEPTED, best, d2), _as_arrays(terms, R)
+            return Association(ACCEPTED, best, d2), terms + (R,)
 
         # Prefilter with bounds that never drop a post that could be the match or an
         # ambiguous runner-up: for PD S, d2 >= y_r^2 / S_rr and d2 >= y_b^2 / S_bb, where
         # S_rr <= tr(P_xy) + R_rr (the range row of H is a unit vector on x, y) and
         # S_bb <= tr(P) (1 + 1/q) + R_bb (the bearing row has squared norm 1 + 1/q).
-        limit = self._gate + self.config.ambiguity_margin
+        # The range bound is vectorised; the bearing bound and d2 are evaluated in scalars
+        # on its few survivors (usually one or two posts of the map).
+        limit = self._gate + self._margin
         trace_xy = P[0][0] + P[1][1]
         trace = trace_xy + P[2][2]
-        keep = ((y_range * y_range <= (trace_xy + R_list[0][0]) * limit)
-                & (y_bearing * y_bearing * q
-                   <= q * ((trace + R_list[1][1]) * limit) + trace * limit)
-                & (q > min_q))
+        candidates = (y_range * y_range <= (trace_xy + R_list[0][0]) * limit).nonzero()[0]
         best, best_d2, best_terms = -1, math.inf, None
         runner_up, runner_up_d2 = -1, math.inf
-        for i in np.flatnonzero(keep).tolist():
-            d2, terms = _innovation_terms(P, R_list, float(dx[i]), float(dy[i]),
-                                          float(y_range[i]), float(y_bearing[i]))
-            if d2 < best_d2:
-                runner_up, runner_up_d2 = best, best_d2
-                best, best_d2, best_terms = i, d2, terms
-            elif d2 < runner_up_d2:
-                runner_up, runner_up_d2 = i, d2
+        if len(candidates):
+            bearing_limit = (trace + R_list[1][1]) * limit
+            trace_limit = trace * limit
+            candidate_dx, candidate_dy = dx[candidates], dy[candidates]
+            # np.arctan2, as on the whole map before (math.atan2 may differ in the last bit).
+            angles = np.arctan2(candidate_dy, candidate_dx).tolist()
+            for i, post_dx, post_dy, post_q, angle, post_y_range in zip(
+                    candidates.tolist(), candidate_dx.tolist(), candidate_dy.tolist(),
+                    q[candidates].tolist(), angles, y_range[candidates].tolist()):
+                post_y_bearing = (bearing_offset - angle) % TWO_PI - math.pi
+                if not (post_y_bearing * post_y_bearing * post_q
+                        <= post_q * bearing_limit + trace_limit and post_q > min_q):
+                    continue
+                d2, terms = _innovation_terms(P, R_list, post_dx, post_dy, post_y_range,
+                                              post_y_bearing)
+                if d2 < best_d2:
+                    runner_up, runner_up_d2 = best, best_d2
+                    best, best_d2, best_terms = i, d2, terms
+                elif d2 < runner_up_d2:
+                    runner_up, runner_up_d2 = i, d2
         if best < 0:
             return Association(REJECTED, reason='no post near the detection'), None
         if not best_d2 <= self._gate:
             return Association(REJECTED, best, best_d2,
                                f'outside the gate: d2 {best_d2:.3g} > {self._gate:.3g}'), None
-        if runner_up_d2 < best_d2 + self.config.ambiguity_margin:
+        if runner_up_d2 < best_d2 + self._margin:
             return Association(AMBIGUOUS, best, best_d2,
                                f'posts {best} and {runner_up} both compatible '
                                f'(d2 {best_d2:.3g} and {runner_up_d2:.3g})'), None
-        return Association(ACCEPTED, best, best_d2), _as_arrays(best_terms, R)
+        return Association(ACCEPTED, best, best_d2), best_terms + (R,)
 
     # --- update -----------------------------------------------------------------------------------
 
-    def _apply(self, y, H, S, R, post: int) -> UpdateResult:
-        """The Kalman update for innovation y (2,), Jacobian H (2, 3) of the pose (zero on the
-        scales), S = H P H^T + R."""
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    def _apply(self, terms, post: int) -> UpdateResult:
+        """The Kalman update for one detection; terms are _innovation_terms' (innovation,
+        H = [[a, b, 0], [c, e, -1]] on the pose (zero on the scales), S = H P H^T + R) and R.
+        The 2x2 algebra is scalar; the n x n products stay numpy matmuls (as few calls as
+        possible: on these sizes each call's overhead is the cost)."""
+        y_range, y_bearing, a, b, c, e, s00, s01, s11, R = terms
+        det = s00 * s11 - s01 * s01
         if not (det > 0.0 and math.isfinite(det)):
             return UpdateResult(INVALID, 'innovation covariance is singular', post)
-        SI = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det   # closed-form S^-1
+        SI = np.array(((s11 / det, -s01 / det), (-s01 / det, s00 / det)))   # closed-form S^-1
+        y = np.array((y_range, _wrap(y_bearing)))
+        H = np.array(((a, b, 0.0), (c, e, -1.0)))
         P = self.P
         # P H^T = P[:, :3] H_pose^T: only the pose columns of P meet H (zero on the scales).
-        K = P[:, :3] @ H.T @ SI
-        x = self.x + K @ y
-        if not math.isfinite(float(np.sum(x))):
+        # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
+        K = P[:, :3].dot(H.T).dot(SI)
+        x = self.x + K.dot(y)
+        if not math.isfinite(x.sum()):
             return UpdateResult(INVALID, 'update would make the state non-finite', post)
         x[2] = _wrap(x[2])
         # Joseph form (I-KH) P (I-KH)^T + K R K^T: a sum of PSD terms, so P stays symmetric
         # positive definite under round-off, and it is right for any gain K, where the short
         # form (I-KH) P holds only for the exact optimal gain and drifts over many updates.
-        if self.dim == 3:
-            I_KH = self._I - K @ H
-        else:
-            I_KH = self._I.copy()
-            I_KH[:, :3] -= K @ H
-            H_full = np.zeros((2, self.dim))
-            H_full[:, :3] = H
-            H = H_full
-        P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        if self.dim != 3:
+            H = np.array(((a, b, 0.0, 0.0, 0.0, 0.0), (c, e, -1.0, 0.0, 0.0, 0.0)))
+        I_KH = self._I - K.dot(H)
+        P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
         P = 0.5 * (P + P.T)
         if not _positive_definite(P):
             # Only reachable with absurd conditioning (e.g. P ~ 1e8, R ~ 1e-14); refusing
             # keeps the last valid state rather than a covariance that is no longer one.
             return UpdateResult(INVALID, 'update would make the covariance non-PD', post)
         self.x, self.P = x, P
-        self.H, self.R, self.S, self.K, self.y = H, R, S, K, y
-        self.nis = float(y @ SI @ y)
+        self.H, self.R, self.K, self.y = H, R, K, y
+        self.S = np.array(((s00, s01), (s01, s11)))
+        (i00, i01), (_, i11) = SI.tolist()
+        y0, y1 = y.tolist()
+        self.nis = y0 * (i00 * y0 + i01 * y1) + y1 * (i01 * y0 + i11 * y1)   # y^T S^-1 y
         self.x_post, self.P_post = x.copy(), P.copy()
         return UpdateResult(ACCEPTED, '', post, self.nis, y)
 
@@ -794,18 +837,22 @@ class LandmarkEkf:
                 return UpdateResult(INVALID, 'post position must be 2 finite numbers')
         if math.hypot(position[0] - self.x[0], position[1] - self.x[1]) <= MIN_POST_DISTANCE:
             return UpdateResult(INVALID, 'post is at the estimated position', index)
-        H = measurement_jacobian(self.x, position)
-        hx = measurement_model(self.x, position)
-        y = np.array([z[0] - hx[0], _wrap(z[1] - hx[1])], dtype=float)
-        S = H @ self.P[:3, :3] @ H.T + R
-        return self._apply(y, H, S, R, index)
+        x0, x1, th = self.x[:3].tolist()
+        dx, dy = float(position[0]) - x0, float(position[1]) - x1
+        # h(x) and the innovation in scalars (measurement_model's arithmetic); the bearing
+        # innovation is wrapped in _apply.
+        y_range = float(z[0]) - math.hypot(dx, dy)
+        y_bearing = float(z[1]) - _wrap(math.atan2(dy, dx) - th)
+        terms = _innovation_terms(self.P[:3, :3].tolist(), R.tolist(), dx, dy, y_range,
+                                  y_bearing)[1]
+        return self._apply(terms + (R,), index)
 
     def update_landmark(self, z, R=None) -> UpdateResult:
         """Associate a detection to the map, then update with it (if accepted)."""
         association, terms = self._associate(z, R)
         if terms is None:
             return UpdateResult(association.status, association.reason, association.post)
-        return self._apply(*terms, association.post)
+        return self._apply(terms, association.post)
 
     def update_scan(self, detections, covariances=None) -> list:
         """Sequential updates for the detections of one scan, each on the state left by the
@@ -816,6 +863,8 @@ class LandmarkEkf:
         results = []
         used = set()
         unique_posts = self.config.association == 'mahalanobis'
+        if isinstance(detections, np.ndarray) and detections.dtype.kind == 'f':
+            detections = detections.tolist()   # Python floats: cheaper per element
         for i, z in enumerate(detections):
             R = None if covariances is None else covariances[i]
             association, terms = self._associate(z, R)
@@ -826,7 +875,7 @@ class LandmarkEkf:
                 results.append(UpdateResult(AMBIGUOUS, f'post {association.post} already matched '
                                             'in this scan', association.post))
             else:
-                result = self._apply(*terms, association.post)
+                result = self._apply(terms, association.post)
                 if result.accepted:
                     used.add(association.post)
                 results.append(result)

@@ -6,8 +6,16 @@ import math
 import numpy as np
 
 
+TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle):
     """Normalise an angle (scalar or array) to (-pi, pi]."""
+    if isinstance(angle, (float, int)) and not isinstance(angle, bool):
+        # Scalars (the common case, several per control and sensor step) through math:
+        # ~10x cheaper than numpy's ufuncs on 0-d arrays.
+        wrapped = math.atan2(math.sin(angle), math.cos(angle))
+        return wrapped + TWO_PI if wrapped <= -math.pi else wrapped
     wrapped = np.arctan2(np.sin(angle), np.cos(angle))
     # arctan2 returns -pi for sin = -0.0; the half-open interval keeps +pi.
     wrapped = np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
@@ -20,24 +28,34 @@ def rotation(theta: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def _floats(pose):
+    """A pose as three Python floats (ndarray.tolist() is cheaper than unpacking numpy)."""
+    return pose.tolist() if isinstance(pose, np.ndarray) else (float(v) for v in pose)
+
+
 def compose(a, b) -> np.ndarray:
     """a ⊕ b: the pose b, given in the frame of pose a, expressed in a's parent frame."""
-    ax, ay, ath = a
-    bx, by, bth = b
+    ax, ay, ath = _floats(a)
+    bx, by, bth = _floats(b)
     c, s = math.cos(ath), math.sin(ath)
     return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle(ath + bth)])
 
 
 def inverse(a) -> np.ndarray:
     """⊖a: the inverse transform, so compose(a, inverse(a)) is the identity."""
-    ax, ay, ath = a
+    ax, ay, ath = _floats(a)
     c, s = math.cos(ath), math.sin(ath)
     return np.array([-c * ax - s * ay, s * ax - c * ay, wrap_angle(-ath)])
 
 
 def between(a, b) -> np.ndarray:
     """⊖a ⊕ b: pose b expressed in the frame of pose a."""
-    return compose(inverse(a), b)
+    # R(-th_a) (b - a) directly: compose(inverse(a), b) in one step, fewer roundings.
+    ax, ay, ath = _floats(a)
+    bx, by, bth = _floats(b)
+    c, s = math.cos(ath), math.sin(ath)
+    dx, dy = bx - ax, by - ay
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(bth - ath)])
 
 
 def yaw_to_quaternion(theta: float) -> tuple[float, float, float, float]:

@@ -107,6 +107,18 @@ def feasible_wheel_speeds(geometry: MecanumGeometry, twist, max_wheel_speed: flo
     robot along the commanded direction at the largest feasible speed."""
     if not (math.isfinite(max_wheel_speed) and max_wheel_speed > 0):
         raise ConfigError(f'max_wheel_speed must be positive, got {max_wheel_speed!r}')
+    values = twist.tolist() if isinstance(twist, np.ndarray) else twist
+    if len(values) == 3 and all(isinstance(v, float) and math.isfinite(v) for v in values):
+        # Finite twists (every control tick) in scalars: T v written out, cheaper than
+        # building T and a 4x3 product; anything else takes the general path below.
+        vx, vy, wz = values
+        inv_r = 1.0 / geometry.wheel_radius
+        turn = geometry.lever * wz
+        wheels = [(vx - vy - turn) * inv_r, (vx + vy + turn) * inv_r,
+                  (vx + vy - turn) * inv_r, (vx - vy + turn) * inv_r]
+        peak = max(abs(w) for w in wheels)
+        scale = 1.0 if peak <= max_wheel_speed else max_wheel_speed / peak
+        return FeasibleCommand(wheel_speeds=np.array(wheels) * scale, scale=scale)
     wheels = inverse_kinematics(geometry, twist)
     peak = float(np.max(np.abs(wheels)))
     scale = 1.0 if peak <= max_wheel_speed else max_wheel_speed / peak

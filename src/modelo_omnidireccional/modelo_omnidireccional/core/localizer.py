@@ -84,6 +84,9 @@ class _Event:
 
 def _finite_vector(value, length: int):
     """A float array of `length` finite entries, or None."""
+    if isinstance(value, np.ndarray) and value.shape == (length,) and value.dtype == np.float64:
+        # The usual message (a float vector already): check it without numpy's reductions.
+        return value if all(map(math.isfinite, value.tolist())) else None
     try:
         array = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -337,10 +340,15 @@ class EkfLocalizer:
         filter counts as lost (EkfConfig.reacquire_after_scans). Part of the checkpoint, so a
         rewind replays it exactly."""
         needed = self.config.reacquire_after_scans
-        if needed == 0 or any(u.status == ACCEPTED for u in updates):
+        if needed == 0:
             return 0
-        if sum(u.status == REJECTED for u in updates) < 2:
-            return lost
+        accepted = sum(u.status == ACCEPTED for u in updates)
+        rejected = sum(u.status == REJECTED for u in updates)
+        # Lost when most posts disagree, not only when all do: after a push, one post whose
+        # geometry hides the error can keep matching every scan while the others are gated
+        # out, and the estimate then stays off for tens of seconds.
+        if rejected < 2 or rejected <= accepted:
+            return 0 if accepted else lost
         lost += 1
         if lost >= needed:
             self.filter.inflate_pose(np.square(self.config.reacquire_std))

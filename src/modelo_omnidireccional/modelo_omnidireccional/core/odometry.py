@@ -58,7 +58,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .geometry import wrap_angle
-from .kinematics import WHEEL_NAMES, MecanumGeometry, slip_residual
+from .kinematics import WHEEL_NAMES, MecanumGeometry
 
 __all__ = [
     'INTEGRATIONS', 'MOTOR_SPEED_LIMIT', 'OdometryConfig', 'OdometryUpdate', 'WheelOdometry',
@@ -263,6 +263,10 @@ class OdometryConfig:
 
 # --------------------------------------------------------------------------- the estimator
 
+def _dot4(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+
+
 @dataclass(frozen=True)
 class OdometryUpdate:
     """What one encoder reading did. Arrays are copies; nothing here is NaN.
@@ -286,8 +290,14 @@ class OdometryUpdate:
     slip_residual: float           # [rad] FL + FR - RL - RR of the increments (0 if none)
 
 
-def _as_counts(ticks) -> tuple[np.ndarray | None, str]:
-    """Validated (4,) int64 counts, or None and why not."""
+def _as_counts(ticks) -> tuple[tuple | None, str]:
+    """Validated counts as a tuple of 4 Python ints, or None and why not."""
+    if isinstance(ticks, np.ndarray) and ticks.shape == (4,) and ticks.dtype.kind in 'iu':
+        # The usual message: integers already; only the int32 range is left to check.
+        values = tuple(ticks.tolist())
+        if all(_INT32_MIN <= v <= _INT32_MAX for v in values):
+            return values, ''
+        return None, 'ticks outside the int32 range of the encoder counters'
     try:
         values = np.asarray(ticks)
     except Exception:   # ragged or exotic input: whatever numpy refuses is not a reading
@@ -309,7 +319,12 @@ def _as_counts(ticks) -> tuple[np.ndarray | None, str]:
         return None, f'ticks must be integers, got dtype {values.dtype}'
     if np.any(values > _INT32_MAX) or np.any(values < _INT32_MIN):
         return None, 'ticks outside the int32 range of the encoder counters'
-    return values.astype(np.int64), ''
+    return tuple(int(v) for v in values.tolist()), ''
+
+
+def _tick_deltas(prev: tuple, curr: tuple) -> list:
+    """tick_delta for two 4-tuples of Python ints (exact integer arithmetic, no arrays)."""
+    return [(c - p - _INT32_MIN) % _INT32_SPAN + _INT32_MIN for p, c in zip(prev, curr)]
 
 
 def _as_stamp(stamp) -> float | None:
@@ -340,6 +355,14 @@ class WheelOdometry:
         self._wheel_to_body = np.diag(self._config.body_scale) @ geometry.forward_matrix
         self._quantisation_var = self._config.quantisation_variance
         self._slip_var_per_m = self._config.slip_variance_per_m
+        # Scalar copies for the per-reading hot path (update/_integrate): on 3- and 4-vectors
+        # numpy's per-call overhead costs more than the arithmetic.
+        self._B_rows = self._wheel_to_body.tolist()
+        self._slip_var_list = self._slip_var_per_m.tolist()
+        self._quarter_radius = geometry.wheel_radius / 4.0
+        self._twist_quantisation = 2.0 * self._quantisation_var * (
+            self._wheel_to_body @ self._wheel_to_body.T)
+        self._exact = self._config.integration == 'exact'
         self._ref_counts: np.ndarray | None = None
         self._ref_stamp = 0.0
         self._suspect_counts: np.ndarray | None = None
@@ -446,7 +469,7 @@ class WheelOdometry:
                       f'dt {dt:.3g} s < min_dt {self._config.min_dt:g} s')
             return self._rejected(reason, stamp_value)
 
-        delta = tick_delta(self._ref_counts, counts)
+        delta = _tick_deltas(self._ref_counts, counts)
         wheel, speed = self._peak_wheel_speed(delta, dt)
         limit = self._config.max_plausible_wheel_speed
         rebased = False
@@ -456,7 +479,7 @@ class WheelOdometry:
             # restart: this reading continues from the rejected one). Take the one that
             # implies the slower wheels, if it is plausible.
             suspect_dt = stamp_value - self._suspect_stamp
-            suspect_delta = tick_delta(self._suspect_counts, counts)
+            suspect_delta = _tick_deltas(self._suspect_counts, counts)
             suspect_speed = self._peak_wheel_speed(suspect_delta, suspect_dt)[1] \
                 if suspect_dt >= self._config.min_dt else math.inf
             if suspect_speed <= limit and suspect_speed < speed:
@@ -467,9 +490,9 @@ class WheelOdometry:
             return self._rejected(
                 f'implausible {WHEEL_NAMES[wheel]} wheel speed {speed:.4g} rad/s > '
                 f'{limit:g} (glitch or counter jump)',
-                stamp_value, wheel_deltas=delta * self._rad_per_tick)
+                stamp_value, wheel_deltas=[d * self._rad_per_tick for d in delta])
 
-        wheel_deltas = delta * self._rad_per_tick
+        wheel_deltas = [d * self._rad_per_tick for d in delta]
         body_delta = self._integrate(wheel_deltas, dt)
         self._ref_counts, self._ref_stamp = counts, stamp_value
         self._suspect_counts = None
@@ -478,14 +501,16 @@ class WheelOdometry:
                             body_delta=body_delta)
 
     # ---------------------------------------------------------------- internals
-    def _peak_wheel_speed(self, delta: np.ndarray, dt: float) -> tuple[int, float]:
-        """(wheel, speed [rad/s]) of the fastest wheel over an increment of dt [s].
+    def _peak_wheel_speed(self, delta, dt: float) -> tuple[int, float]:
+        """(wheel, speed [rad/s]) of the fastest wheel over an increment of dt [s] (delta:
+        4 Python ints [ticks]; the first wheel on a tie).
 
         Speed from |delta| - 1 tick: the slowest true motion the counts allow, so one tick
         of quantisation over a short dt is never mistaken for a glitch."""
-        speeds = np.maximum(np.abs(delta) - 1, 0) * (self._rad_per_tick / dt)
-        wheel = int(np.argmax(speeds))
-        return wheel, float(speeds[wheel])
+        per_tick = self._rad_per_tick / dt
+        speeds = [max(abs(d) - 1, 0) * per_tick for d in delta]
+        peak = max(speeds)
+        return speeds.index(peak), peak
 
     def _rebase_to_suspect(self) -> None:
         # The increment reference -> suspect is lost, so the reference's quantisation
@@ -496,25 +521,82 @@ class WheelOdometry:
         self._ref_counts, self._ref_stamp = self._suspect_counts, self._suspect_stamp
         self._suspect_counts = None
 
-    def _integrate(self, wheel_deltas: np.ndarray, dt: float) -> np.ndarray:
-        """Move pose and covariance by one increment; returns the body displacement."""
-        B = self._wheel_to_body
-        body_delta = B @ wheel_deltas
-        F, G = step_jacobians(self._pose, body_delta, self._config.integration)
-        self._pose = integrate(self._pose, body_delta, self._config.integration)
+    def _integrate(self, wheel_deltas, dt: float) -> tuple:
+        """Move pose and covariance by one increment (wheel_deltas: 4 floats [rad]); returns
+        the body displacement (dx, dy, dtheta).
 
-        rolled = self._config.geometry.wheel_radius * float(np.sum(np.abs(wheel_deltas))) / 4.0
-        slip_q = np.diag(self._slip_var_per_m * rolled)
+        Written in scalars, once per encoder reading: the same algebra as integrate() and
+        step_jacobians() with P' = F P F^T + G Q_slip G^T + var_q N N^T (see the module doc),
+        but 3x3 / 3x4 numpy products cost several times their arithmetic."""
+        w0, w1, w2, w3 = wheel_deltas
+        (b00, b01, b02, b03), (b10, b11, b12, b13), (b20, b21, b22, b23) = self._B_rows
+        dx = b00 * w0 + b01 * w1 + b02 * w2 + b03 * w3
+        dy = b10 * w0 + b11 * w1 + b12 * w2 + b13 * w3
+        da = b20 * w0 + b21 * w1 + b22 * w2 + b23 * w3
+        x, y, theta = self._pose.tolist()
+        c, s = math.cos(theta), math.sin(theta)
+        if self._exact:
+            if da == 0.0:
+                p, q = 1.0, 0.0
+            else:
+                p, q = math.sin(da) / da, 2.0 * math.sin(0.5 * da) ** 2 / da
+            dp, dq = _arc_coefficient_derivatives(da)
+            tx, ty = p * dx - q * dy, q * dx + p * dy
+            g00, g01 = c * p - s * q, -c * q - s * p
+            g10, g11 = s * p + c * q, -s * q + c * p
+            ux, uy = dp * dx - dq * dy, dq * dx + dp * dy
+            g02, g12 = c * ux - s * uy, s * ux + c * uy
+        else:
+            tx, ty = dx, dy
+            g00, g01, g10, g11 = c, -s, s, c
+            g02 = g12 = 0.0
+        mx, my = c * tx - s * ty, s * tx + c * ty            # step translation in odom
+        self._pose = np.array((x + mx, y + my, wrap_angle(theta + da)))
+
+        rolled = self._quarter_radius * (abs(w0) + abs(w1) + abs(w2) + abs(w3))
+        v0, v1, v2 = self._slip_var_list
+        q0, q1, q2 = v0 * rolled, v1 * rolled, v2 * rolled    # Q_slip, diagonal
+        # F = [[1, 0, -my], [0, 1, mx], [0, 0, 1]]: F P F^T in closed form.
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._settled_covariance.tolist()
+        a02 = p02 - my * p22
+        a12 = p12 + mx * p22
+        f00 = p00 - my * p02 - my * a02
+        f01 = p01 - my * p12 + mx * a02
+        f11 = p11 + mx * p12 + mx * a12
+        # G Q_slip G^T, G = [[g00, g01, g02], [g10, g11, g12], [0, 0, 1]].
+        k00 = g00 * g00 * q0 + g01 * g01 * q1 + g02 * g02 * q2
+        k01 = g00 * g10 * q0 + g01 * g11 * q1 + g02 * g12 * q2
+        k11 = g10 * g10 * q0 + g11 * g11 * q1 + g12 * g12 * q2
+        k02, k12 = g02 * q2, g12 * q2
         # The reference reading's quantisation error now has its final effect (it entered
-        # the previous increment with +, this one with -); the new reading's is pending.
-        settled_sensitivity = F @ self._pending_sensitivity - G @ B
-        P = F @ self._settled_covariance @ F.T + G @ slip_q @ G.T \
-            + self._quantisation_var * (settled_sensitivity @ settled_sensitivity.T)
-        self._settled_covariance = 0.5 * (P + P.T)
-        self._pending_sensitivity = G @ B
+        # the previous increment with +, this one with -); the new reading's is pending:
+        # settled N = F N_pending - G B, new N_pending = G B.
+        n0, n1, n2 = self._pending_sensitivity.tolist()
+        gb0 = [g00 * u + g01 * v + g02 * w for u, v, w in zip(self._B_rows[0], self._B_rows[1],
+                                                                self._B_rows[2])]
+        gb1 = [g10 * u + g11 * v + g12 * w for u, v, w in zip(self._B_rows[0], self._B_rows[1],
+                                                                self._B_rows[2])]
+        gb2 = self._B_rows[2]
+        m0 = [a - my * c_ - g for a, c_, g in zip(n0, n2, gb0)]
+        m1 = [b + mx * c_ - g for b, c_, g in zip(n1, n2, gb1)]
+        m2 = [c_ - g for c_, g in zip(n2, gb2)]
+        var_q = self._quantisation_var
+        s00 = f00 + k00 + var_q * _dot4(m0, m0)
+        s01 = f01 + k01 + var_q * _dot4(m0, m1)
+        s02 = a02 + k02 + var_q * _dot4(m0, m2)
+        s11 = f11 + k11 + var_q * _dot4(m1, m1)
+        s12 = a12 + k12 + var_q * _dot4(m1, m2)
+        s22 = p22 + q2 + var_q * _dot4(m2, m2)
+        self._settled_covariance = np.array(((s00, s01, s02), (s01, s11, s12),
+                                             (s02, s12, s22)))
+        self._pending_sensitivity = np.array((gb0, gb1, gb2))
 
-        self._twist = body_delta / dt
-        twist_q = 2.0 * self._quantisation_var * (B @ B.T) + slip_q
+        body_delta = (dx, dy, da)
+        self._twist = np.array((dx / dt, dy / dt, da / dt))
+        twist_q = self._twist_quantisation.copy()
+        twist_q[0, 0] += q0
+        twist_q[1, 1] += q1
+        twist_q[2, 2] += q2
         self._twist_covariance = twist_q / (dt * dt)
         return body_delta
 
@@ -532,7 +614,8 @@ class WheelOdometry:
             body_delta=np.array(body_delta, dtype=float), twist=self._twist.copy(),
             twist_covariance=self._twist_covariance.copy(), pose=self._pose.copy(),
             covariance=self._pose_covariance(),
-            slip_residual=slip_residual(wheel_deltas) if accepted else 0.0)
+            slip_residual=(wheel_deltas[0] + wheel_deltas[1] - wheel_deltas[2]
+                           - wheel_deltas[3]).item() if accepted else 0.0)
 
     def _rejected(self, reason: str, stamp: float, wheel_deltas=None) -> OdometryUpdate:
         return self._result(accepted=False, reason=reason, initialised=False, rebased=False,
