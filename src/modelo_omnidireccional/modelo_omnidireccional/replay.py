@@ -1,10 +1,11 @@
 """Offline replay of a recorded rosbag2 bag through the nodes' logic (`./omni replay`).
 
 `replay_bag(BAG, OUT, nodes=('odometry', 'detector', 'ekf'))` reads BAG (sqlite3 or MCAP, e.g.
-a course-scene recording) in log-time order and hands each message to the chosen nodes' core
-objects exactly as the nodes do (same parameter tables and `build_config`, same conversions,
-same refusals), as fast as the machine allows and without DDS or clocks, so the result is a
-function of the bag and the parameters only. It writes the MCAP bag OUT: every recorded
+a course-scene recording) in log-time order and hands each message to the chosen nodes' own
+processors (modelo_omnidireccional.processing: the nodes' checks, message building and log
+lines, written once; same parameter tables and `build_config`), which build rosbags messages
+here where the nodes have them build rclpy ones. It runs as fast as the machine allows,
+without DDS or clocks, so the result is a function of the bag and the parameters only. It writes the MCAP bag OUT: every recorded
 message (bytes untouched) except what a replayed node produces, plus the new outputs, each
 stamped with the log time of the input message that produced it.
 
@@ -30,42 +31,31 @@ scene's) and says so.
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
-import numpy as np
 import yaml
 
 from . import bags
-from .core.detector import PostDetector, validate_scan
-from .core.ekf import INVALID, validate_posts
+from .core.ekf import validate_posts
 from .core.errors import ConfigError, OmniError
-from .core.geometry import compose, yaw_to_quaternion
-from .core.localizer import EkfLocalizer
-from .core.odometry import WheelOdometry
 from .launching import config_path
 from .nodes import ekf_node, laser_detector_node, omni_odometry_node
+from .processing.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
+from .processing.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
+from .processing.messages import ODOMETRY_T, TF_T, RosbagsMessages
+from .processing.odometry import ODOMETRY, TF, OdometryProcessor
 from .ros import qos
-from .ros.conversions import (all_finite, covariance_6x6, pose2d_of, seconds_to_stamp,
-                              stamp_to_seconds)
 from .ros.params import _check_choice
 from .ros.tf_cache import TransformTree
 
 NODE_CHOICES = ('odometry', 'detector', 'ekf')
 
-ENCODERS, SCAN, ODOMETRY, LANDMARKS, MARKERS, POSTS = (
-    '/robot/encoders', '/robot/front_laser/scan', '/robot/odometry', '/landmarks',
-    '/landmarks/markers', '/posts')
-ODOMETRY_EKF, DIAGNOSTICS, TF, TF_STATIC = ('/robot/odometry_ekf', '/ekf/diagnostics', '/tf',
-                                            '/tf_static')
-ODOMETRY_T, TF_T, LANDMARKS_T, MARKERS_T = ('nav_msgs/msg/Odometry', 'tf2_msgs/msg/TFMessage',
-                                            'robmovil_msgs/msg/LandmarkArray',
-                                            'visualization_msgs/msg/MarkerArray')
+ENCODERS, SCAN, POSTS = '/robot/encoders', '/robot/front_laser/scan', '/posts'
+DIAGNOSTICS, TF_STATIC = '/ekf/diagnostics', '/tf_static'
 # Parameters rclpy declares itself; a params file may set them for any node.
 _ROS_OWNED = frozenset({'use_sim_time', 'start_type_description_service', 'qos_overrides'})
 # Outputs of a replayed node that depend on its timers, not on its inputs: dropped, not re-made.
@@ -200,75 +190,7 @@ def node_config(node: str, params_file: str | None = None):
         raise ReplayError(f'{kind.node_name}: invalid parameter: {error}') from None
 
 
-# --- rosbags messages ---------------------------------------------------------------------------
-_NUMPY_TYPES = {'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'int8': np.int8,
-                'uint8': np.uint8, 'int16': np.int16, 'uint16': np.uint16, 'int32': np.int32,
-                'uint32': np.uint32, 'int64': np.int64, 'uint64': np.uint64,
-                'float32': np.float32, 'float64': np.float64}
-
-
-def new_message(store, msgtype: str):
-    """A rosbags message of msgtype with every field at its zero value, as rclpy's constructor
-    gives (rosbags classes have no defaults). The one .msg default among the types built here,
-    geometry_msgs/Quaternion's w = 1, is kept, so an untouched orientation is the identity."""
-    from rosbags.interfaces import Nodetype
-
-    def value(nodetype, detail):
-        if nodetype == Nodetype.BASE:
-            typename = detail[0]
-            if typename in ('string', 'wstring'):
-                return ''
-            if typename == 'bool':
-                return False
-            return 0.0 if typename.startswith('float') else 0
-        if nodetype == Nodetype.NAME:
-            return new_message(store, detail)
-        (sub_type, sub_detail), length = detail
-        numeric = sub_type == Nodetype.BASE and sub_detail[0] in _NUMPY_TYPES
-        if nodetype == Nodetype.ARRAY:
-            if numeric:
-                return np.zeros(length, dtype=_NUMPY_TYPES[sub_detail[0]])
-            return [value(sub_type, sub_detail) for _ in range(length)]
-        return np.zeros(0, dtype=_NUMPY_TYPES[sub_detail[0]]) if numeric else []
-
-    _, fields = store.fielddefs[msgtype]
-    message = store.types[msgtype](**{name: value(*spec) for name, spec in fields})
-    if msgtype == 'geometry_msgs/msg/Quaternion':
-        message.w = 1.0
-    return message
-
-
-def _set_quaternion(q, theta: float) -> None:
-    q.x, q.y, q.z, q.w = yaw_to_quaternion(float(theta))
-
-
-def _set_pose(target, pose2d) -> None:
-    """geometry_msgs/Pose fields of a planar pose, as conversions.pose_msg sets them."""
-    target.position.x, target.position.y = float(pose2d[0]), float(pose2d[1])
-    _set_quaternion(target.orientation, pose2d[2])
-
-
-def _stamp(store, seconds: float):
-    """builtin_interfaces/Time of seconds, as conversions.seconds_to_stamp rounds it."""
-    rclpy_time = seconds_to_stamp(seconds)
-    stamp = new_message(store, 'builtin_interfaces/msg/Time')
-    stamp.sec, stamp.nanosec = rclpy_time.sec, rclpy_time.nanosec
-    return stamp
-
-
-def _transform_stamped(store, parent: str, child: str, pose2d, stamp):
-    """conversions.transform_stamped as a rosbags message."""
-    msg = new_message(store, 'geometry_msgs/msg/TransformStamped')
-    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, parent, child
-    msg.transform.translation.x = float(pose2d[0])
-    msg.transform.translation.y = float(pose2d[1])
-    _set_quaternion(msg.transform.rotation, pose2d[2])
-    return msg
-
-
-def _covariance(cov3) -> np.ndarray:
-    return np.array(covariance_6x6(cov3), dtype=np.float64)
-
+# --- output topics ------------------------------------------------------------------------------
 
 def _qos(profile):
     return bags.make_qos(profile.history.value, profile.depth, profile.reliability.value,
@@ -435,287 +357,78 @@ class _Session:
         self._deliver(topic, bags.deserialize(self.store, raw, msgtype))
 
 
-# --- the nodes' logic ---------------------------------------------------------------------------
-class _OdometryReplay:
-    """omni_odometry_node.on_encoders / publish_odometry."""
+# --- the nodes' logic: the nodes' own processors, wired to the bag -----------------------------
+class _Replayed:
+    """One node's processor on the session: `outputs` maps each topic it publishes to
+    (message type, QoS profile); its refusals are counted, its other lines become notes."""
 
-    def __init__(self, config, session: _Session):
-        self.cfg, self.session = config, session
-        self.odometry = WheelOdometry(config.odometry)
-        session.subscribe(ENCODERS, self.on_encoders)
-        session.replaced_topics.add(ODOMETRY)
-        if config.publish_tf:
-            session.replaced_edges.add((_frame(config.odom_frame), _frame(config.base_frame)))
+    def __init__(self, node: str, session: _Session, outputs: dict):
+        self.node, self.session, self.outputs = node, session, outputs
+        self._noted_keys: set[str] = set()
+        session.replaced_topics.update(t for t in outputs if t != TF)
 
-    def on_encoders(self, msg) -> None:
-        if len(msg.ticks) != 4:
-            self.session.refuse('odometry', f'encoders refused: {len(msg.ticks)} ticks, expected '
-                                            '4 (FL, FR, RL, RR)')
-            return
-        result = self.odometry.update(np.asarray(msg.ticks, dtype=np.int64),
-                                      stamp_to_seconds(msg.header.stamp))
-        if not result.accepted:
-            self.session.refuse('odometry', f'encoders refused: {result.reason}')
-            return
-        if result.initialised:
-            return
-        cfg, store = self.cfg, self.session.store
-        stamp = msg.header.stamp
-        odom = new_message(store, ODOMETRY_T)
-        odom.header.stamp, odom.header.frame_id = stamp, cfg.odom_frame
-        odom.child_frame_id = cfg.base_frame
-        _set_pose(odom.pose.pose, result.pose)
-        odom.pose.covariance = _covariance(result.covariance)
-        odom.twist.twist.linear.x = float(result.twist[0])
-        odom.twist.twist.linear.y = float(result.twist[1])
-        odom.twist.twist.angular.z = float(result.twist[2])
-        odom.twist.covariance = _covariance(result.twist_covariance)
-        self.session.publish(ODOMETRY, ODOMETRY_T, odom, qos.DEFAULT)
-        if cfg.publish_tf:
-            transform = _transform_stamped(store, cfg.odom_frame, cfg.base_frame, result.pose,
-                                           stamp)
-            self.session.publish(TF, TF_T, store.types[TF_T](transforms=[transform]), qos.TF)
+    def wire(self, topic: str, handler) -> None:
+        self.session.subscribe(topic, lambda msg: self.handle(handler(msg)))
+
+    def handle(self, step) -> None:
+        for line in step.lines:
+            if line.refusal:
+                self.session.refuse(self.node, line.text)
+            elif line.level == 'debug':
+                continue
+            elif line.throttle <= 0.0 or line.key not in self._noted_keys:
+                # A warning the node repeats (throttled) while a condition lasts: said once.
+                self._noted_keys.add(line.key)
+                self.session.note(self.node, f'{line.text} (log time '
+                                             f'{self.session.log_time * 1e-9:.9f} s)')
+        for topic, msg in step.outputs:
+            msgtype, profile = self.outputs[topic]
+            self.session.publish(topic, msgtype, msg, profile)
 
 
-class _DetectorReplay:
-    """laser_detector_node.on_scan / laser_pose / publish."""
-
-    def __init__(self, config, session: _Session):
-        self.cfg, self.session = config, session
-        self.detector = PostDetector(config.detector)
-        self._pose_source = None
-        session.subscribe(SCAN, self.on_scan)
-        session.replaced_topics.update((LANDMARKS, MARKERS))
-
-    def on_scan(self, msg) -> None:
-        reason = validate_scan(len(msg.ranges), msg.angle_min, msg.angle_max,
-                               msg.angle_increment)
-        laser_pose = self.laser_pose(msg.header.frame_id) if reason is None else None
-        if reason is None:
-            result = self.detector.detect(np.asarray(msg.ranges, dtype=float), msg.angle_min,
-                                          msg.angle_increment, msg.range_min, msg.range_max,
-                                          laser_pose)
-            reason = result.scan_error
-        if reason is not None:
-            self.session.refuse('detector', f'scan refused: {reason}')
-            return
-        self.publish(msg.header.stamp, result.detections)
-
-    def laser_pose(self, frame: str) -> tuple:
-        cfg = self.cfg
-        found = self.session.tf.lookup(cfg.base_frame, frame) if frame else None
-        if found is not None:
-            pose = tuple(float(v) for v in found.pose)
-            source = ('tf', frame, pose)
-            text = (f'laser pose from TF {cfg.base_frame} -> {frame}: '
-                    f'({pose[0]:.4g} m, {pose[1]:.4g} m, {pose[2]:.4g} rad)')
-        else:
-            pose = cfg.laser_pose
-            source = ('parameters', frame, pose)
-            why = f'no transform {cfg.base_frame} -> {frame}' if frame else 'scan has no frame_id'
-            text = (f'laser pose from parameters laser_x/laser_y/laser_yaw ({why}): '
-                    f'({pose[0]:.4g} m, {pose[1]:.4g} m, {pose[2]:.4g} rad)')
-        if source != self._pose_source:
-            self._pose_source = source
-            self.session.note('detector', text)
-        return pose
-
-    def publish(self, stamp, detections) -> None:
-        cfg, store = self.cfg, self.session.store
-        Landmark = store.types['robmovil_msgs/msg/Landmark']
-        landmarks = new_message(store, LANDMARKS_T)
-        landmarks.header.stamp, landmarks.header.frame_id = stamp, cfg.base_frame
-        landmarks.landmarks = [Landmark(range=float(d.range), bearing=float(d.bearing))
-                               for d in detections]
-        self.session.publish(LANDMARKS, LANDMARKS_T, landmarks, qos.DEFAULT)
-
-        marker_type = 'visualization_msgs/msg/Marker'
-        Marker = store.types[marker_type]
-        clear = new_message(store, marker_type)
-        clear.action, clear.ns = Marker.DELETEALL, laser_detector_node.MARKER_NAMESPACE
-        clear.header.stamp, clear.header.frame_id = stamp, cfg.base_frame
-        markers = [clear]
-        diameter = 2.0 * cfg.detector.post_radius
-        height = laser_detector_node.MARKER_HEIGHT
-        for k, d in enumerate(detections):
-            m = new_message(store, marker_type)
-            m.ns, m.id, m.type, m.action = (laser_detector_node.MARKER_NAMESPACE, k,
-                                            Marker.CYLINDER, Marker.ADD)
-            m.header.stamp, m.header.frame_id = stamp, cfg.base_frame
-            m.pose.position.x, m.pose.position.y = float(d.x), float(d.y)
-            m.pose.position.z = 0.5 * height
-            m.pose.orientation.w = 1.0
-            m.scale.x, m.scale.y, m.scale.z = diameter, diameter, height
-            m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.5, 0.0, 0.8
-            markers.append(m)
-        array = store.types[MARKERS_T](markers=markers)
-        self.session.publish(MARKERS, MARKERS_T, array, qos.DEFAULT)
+def _replay_odometry(config, session: _Session) -> None:
+    processor = OdometryProcessor(config, RosbagsMessages(session.store))
+    outputs = {ODOMETRY: (ODOMETRY_T, qos.DEFAULT), TF: (TF_T, qos.TF)}
+    _Replayed('odometry', session, outputs).wire(ENCODERS, processor.on_encoders)
+    if config.publish_tf:
+        session.replaced_edges.add((_frame(config.odom_frame), _frame(config.base_frame)))
 
 
-class _EkfReplay:
-    """ekf_node.on_posts / on_odometry / start / on_landmarks / publish_estimate (the filter
-    never restarts: parameters do not change during a replay; diagnostics are timer-driven)."""
+def _replay_detector(config, session: _Session) -> None:
+    processor = DetectorProcessor(config, RosbagsMessages(session.store), session.tf)
+    outputs = {LANDMARKS: (LANDMARKS_T, qos.DEFAULT), MARKERS: (MARKERS_T, qos.DEFAULT)}
+    _Replayed('detector', session, outputs).wire(SCAN, processor.on_scan)
 
-    def __init__(self, config, session: _Session, bag_has_posts: bool):
-        self.cfg, self.session = config, session
-        self.posts = None
-        self.map_source = ''
-        if config.map_file:
-            try:
-                self.posts = ekf_node.load_map_file(config.map_file)
-            except ConfigError as error:
-                raise ReplayError(f'{ekf_node.NODE_NAME}: invalid parameter: map_file: '
-                                  f'{error}') from None
-            self.map_source = config.map_file
-        elif not bag_has_posts:
-            from .core.simulator import default_world_path, load_world
-            path = default_world_path()
-            self.posts = validate_posts(load_world(path).world.posts)
-            self.map_source = f'the default world {path.name}'
-            session.note('ekf', f'map: {len(self.posts)} posts from {self.map_source} (the bag '
-                                'has no /posts and map_file is empty)')
-        self.localizer: Optional[EkfLocalizer] = None
-        self.last_odom = None        # (stamp [s], TwistWithCovariance message)
-        self._stamps: OrderedDict = OrderedDict()
-        self._last_tf_stamp = -math.inf
-        self._waiting_noted = False
-        session.subscribe(POSTS, self.on_posts)
-        session.subscribe(ODOMETRY, self.on_odometry)
-        session.subscribe(LANDMARKS, self.on_landmarks)
-        session.replaced_topics.update((ODOMETRY_EKF, DIAGNOSTICS))
-        child = config.odom_frame if config.publish_map_to_odom else config.ekf_frame
-        session.replaced_edges.add((_frame(config.map_frame), _frame(child)))
 
-    def on_posts(self, msg) -> None:
-        cfg = self.cfg
-        problem = ''
-        if msg.header.frame_id and msg.header.frame_id != cfg.map_frame:
-            problem = f'frame {msg.header.frame_id!r}, expected {cfg.map_frame!r}'
-        elif not msg.poses:
-            problem = 'empty'
-        else:
-            try:
-                posts = validate_posts([[p.position.x, p.position.y] for p in msg.poses])
-            except ConfigError as error:
-                problem = str(error)
-        if problem:
-            self.session.refuse('ekf', f'/posts refused: {problem}')
-            return
-        if self.posts is not None and posts.shape == self.posts.shape \
-                and np.array_equal(posts, self.posts):
-            self.map_source = '/posts'
-            return
-        if self.localizer is not None:
-            result = self.localizer.set_map(posts)
-            if not result.accepted:
-                self.session.refuse('ekf', f'/posts refused: {result.reason}')
-                return
-        self.posts, self.map_source = posts, '/posts'
-        self.session.note('ekf', f'map: {len(posts)} posts from /posts')
+def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
+    """The filter never restarts (parameters do not change during a replay) and its
+    diagnostics, timer-driven, are not re-made."""
+    posts, map_source = None, ''
+    if config.map_file:
+        try:
+            posts = load_map_file(config.map_file)
+        except ConfigError as error:
+            raise ReplayError(f'{ekf_node.NODE_NAME}: invalid parameter: map_file: '
+                              f'{error}') from None
+        map_source = config.map_file
+    elif not bag_has_posts:
+        from .core.simulator import default_world_path, load_world
+        path = default_world_path()
+        posts = validate_posts(load_world(path).world.posts)
+        map_source = f'the default world {path.name}'
+        session.note('ekf', f'map: {len(posts)} posts from {map_source} (the bag has no '
+                            '/posts and map_file is empty)')
+    processor = EkfProcessor(config, RosbagsMessages(session.store), session.tf, posts,
+                             map_source)
+    replayed = _Replayed('ekf', session, {ODOMETRY_EKF: (ODOMETRY_T, qos.DEFAULT),
+                                          TF: (TF_T, qos.TF)})
+    replayed.wire(POSTS, processor.on_posts)
+    replayed.wire(ODOMETRY, processor.on_odometry)
+    replayed.wire(LANDMARKS, processor.on_landmarks)
+    session.replaced_topics.add(DIAGNOSTICS)
+    child = config.odom_frame if config.publish_map_to_odom else config.ekf_frame
+    session.replaced_edges.add((_frame(config.map_frame), _frame(child)))
 
-    def on_odometry(self, msg) -> None:
-        cfg = self.cfg
-        if msg.header.frame_id and msg.header.frame_id != cfg.odom_frame:
-            self.session.refuse('ekf', f'odometry refused: frame {msg.header.frame_id!r}, '
-                                       f'expected {cfg.odom_frame!r}')
-            return
-        stamp = stamp_to_seconds(msg.header.stamp)
-        pose = pose2d_of(msg.pose.pose)
-        t = msg.twist.twist
-        twist = np.array([t.linear.x, t.linear.y, t.angular.z])
-        if self.localizer is None:
-            if not all_finite(pose, twist):
-                self.session.refuse('ekf', 'odometry refused: pose and twist must be finite')
-                return
-            if not self.start(pose):
-                return
-        result = self.localizer.on_odometry(stamp, pose, twist)
-        if not result.accepted:
-            self.session.refuse('ekf', f'odometry refused: {result.reason}')
-            return
-        if self.last_odom is None or stamp > self.last_odom[0]:
-            self.last_odom = (stamp, msg.twist)
-        self._remember(stamp, msg.header.stamp)
-        self.publish_estimate()
-
-    def start(self, odom_pose) -> bool:
-        cfg = self.cfg
-        if cfg.initial_pose_source == 'parameter':
-            pose, origin = np.array(cfg.initial_pose), 'parameter initial_pose'
-        else:
-            found = self.session.tf.lookup(cfg.map_frame, cfg.odom_frame)
-            if found is None:
-                if not self._waiting_noted:
-                    self._waiting_noted = True
-                    self.session.note('ekf', f'waiting for the initial pose: no transform '
-                                             f'{cfg.map_frame} -> {cfg.odom_frame} yet; odometry '
-                                             'before it is not used')
-                return False
-            pose = compose(found.pose, odom_pose)
-            origin = (f'{cfg.map_frame} -> {cfg.odom_frame} {ekf_node._fmt(found.pose)} o first '
-                      f'odometry {ekf_node._fmt(odom_pose)}')
-        self.localizer = EkfLocalizer(cfg.ekf, pose, posts=self.posts)
-        self.session.note('ekf', f'filter started at {ekf_node._fmt(self.localizer.pose)} in '
-                                 f'{cfg.map_frame} from {origin} '
-                                 f'(log time {self.session.log_time * 1e-9:.9f} s)')
-        return True
-
-    def on_landmarks(self, msg) -> None:
-        cfg = self.cfg
-        if msg.header.frame_id and msg.header.frame_id != cfg.base_frame:
-            self.session.refuse('ekf', f'landmarks refused: frame {msg.header.frame_id!r}, '
-                                       f'expected {cfg.base_frame!r}')
-            return
-        if self.localizer is None:
-            self.session.refuse('ekf', 'landmarks refused: no map of posts yet (/posts or '
-                                       'map_file)' if self.posts is None else
-                                'landmarks dropped: the filter waits for its initial pose')
-            return
-        detections = np.array([[lm.range, lm.bearing] for lm in msg.landmarks],
-                              dtype=float).reshape(-1, 2)
-        stamp = stamp_to_seconds(msg.header.stamp)
-        result = self.localizer.on_landmarks(stamp, detections)
-        if not result.accepted:
-            self.session.refuse('ekf', f'landmarks refused: {result.reason}')
-            return
-        invalid = [u for u in result.updates if u.status == INVALID]
-        if invalid:
-            self.session.refuse('ekf', f'landmarks refused: {invalid[0].reason}')
-        if len(detections):
-            self._remember(stamp, msg.header.stamp)
-            self.publish_estimate()
-
-    def _remember(self, stamp: float, msg_stamp) -> None:
-        self._stamps[stamp] = msg_stamp
-        while len(self._stamps) > ekf_node._STAMPS_KEPT:
-            self._stamps.popitem(last=False)
-
-    def publish_estimate(self) -> None:
-        cfg, store, localizer = self.cfg, self.session.store, self.localizer
-        t = localizer.stamp
-        stamp = self._stamps.get(t)
-        if stamp is None:
-            stamp = _stamp(store, t)
-        pose, covariance = localizer.pose, localizer.covariance
-        if not all_finite(pose, covariance):
-            self.session.refuse('ekf', 'estimate is not finite: not published')
-            return
-        odom = new_message(store, ODOMETRY_T)
-        odom.header.stamp, odom.header.frame_id = stamp, cfg.map_frame
-        odom.child_frame_id = cfg.ekf_frame
-        _set_pose(odom.pose.pose, pose)
-        odom.pose.covariance = _covariance(covariance)
-        if self.last_odom is not None:
-            odom.twist = self.last_odom[1]
-        self.session.publish(ODOMETRY_EKF, ODOMETRY_T, odom, qos.DEFAULT)
-        if t > self._last_tf_stamp:
-            self._last_tf_stamp = t
-            if cfg.publish_map_to_odom:
-                transform = _transform_stamped(store, cfg.map_frame, cfg.odom_frame,
-                                               localizer.map_to_odom(), stamp)
-            else:
-                transform = _transform_stamped(store, cfg.map_frame, cfg.ekf_frame, pose, stamp)
-            self.session.publish(TF, TF_T, store.types[TF_T](transforms=[transform]), qos.TF)
 
 
 def _stderr(text: str) -> None:
@@ -745,11 +458,11 @@ def replay_bag(bag, output, nodes=NODE_CHOICES, params_file: str | None = None,
             session = _Session(store, writer, result, log)
             # Built in pipeline order, so an input reaches odometry before the EKF sees it.
             if 'odometry' in configs:
-                _OdometryReplay(configs['odometry'], session)
+                _replay_odometry(configs['odometry'], session)
             if 'detector' in configs:
-                _DetectorReplay(configs['detector'], session)
+                _replay_detector(configs['detector'], session)
             if 'ekf' in configs:
-                _EkfReplay(configs['ekf'], session, bag_has_posts)
+                _replay_ekf(configs['ekf'], session, bag_has_posts)
             for connection, timestamp, raw in reader.messages(connections=connections):
                 session.feed(connection, int(timestamp), bytes(raw))
         finally:

@@ -48,30 +48,25 @@ source, map_file and diagnostics_rate are read-only.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from dataclasses import dataclass, fields
-from typing import NamedTuple, Optional
 
 import numpy as np
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseArray, TwistWithCovariance
+from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from robmovil_msgs.msg import LandmarkArray
 from tf2_msgs.msg import TFMessage
 
-from ..core.ekf import (ASSOCIATIONS, INVALID, MOTION_MODELS, PROCESS_NOISE_MODELS, SCAN_TIMINGS,
-                        EkfConfig, validate_posts)
+from ..core.ekf import ASSOCIATIONS, MOTION_MODELS, PROCESS_NOISE_MODELS, SCAN_TIMINGS, EkfConfig
 from ..core.errors import ConfigError
-from ..core.geometry import compose
-from ..core.localizer import EkfLocalizer
 from ..core.simulator.config import DEFAULT_INITIAL_POSE
+from ..processing.ekf import COUNTER_KEYS, ODOMETRY_EKF, TF, EkfProcessor, load_map_file
+from ..processing.messages import RclpyMessages, all_finite
 from ..ros import qos
-from ..ros.conversions import (all_finite, covariance_6x6, pose2d_of, pose_msg, seconds_to_stamp,
-                               stamp_to_seconds, transform_stamped)
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param, ParameterError
+from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
 
 NODE_NAME = 'ekf_localizer'
@@ -152,8 +147,9 @@ PARAMS = [
     Param('buffer_duration', float(_D.buffer_duration),
           'Odometry and scans kept for late scans [s]', (0.0, 60.0)),
     Param('reacquire_after_scans', _D.reacquire_after_scans,
-          'Lost after this many consecutive scans with >= 2 posts outside the gate and none '
-          'accepted: each further one widens the pose covariance by reacquire_std^2; 0: never',
+          'Lost after this many consecutive scans with >= 2 posts outside the gate and more '
+          'rejected than accepted: each one widens the pose covariance by reacquire_std^2; '
+          '0: never',
           (0, 1000)),
     *_triple('reacquire_std', _D.reacquire_std,
              'Pose standard deviation added per lost scan', ('m', 'm', 'rad'), (0.0, 100.0)),
@@ -240,78 +236,29 @@ def build_config(v: dict) -> EkfNodeConfig:
                          landmark_timeout=v['landmark_timeout'], **frames)
 
 
-def load_map_file(path: str) -> np.ndarray:
-    """Post centres (N, 2) in map [m] from a YAML map file (formats: see the module doc)."""
-    try:
-        with open(path, encoding='utf-8') as f:
-            document = yaml.safe_load(f)
-    except OSError as error:
-        raise ConfigError(f'cannot read {path}: {error.strerror}') from None
-    except yaml.YAMLError as error:
-        raise ConfigError(f'{path} is not valid YAML: {" ".join(str(error).split())}') from None
-    entries = document
-    if isinstance(entries, dict):
-        entries = entries.get('posts')
-        if isinstance(entries, dict):
-            entries = entries.get('positions')
-    if not isinstance(entries, list) or not entries:
-        raise ConfigError(f'{path}: expected a non-empty list of [x, y] (or a world file with '
-                          'posts.positions)')
-    centres = []
-    for index, entry in enumerate(entries):
-        if not isinstance(entry, (list, tuple)) or len(entry) not in (2, 3):
-            raise ConfigError(f'{path}: post {index} must be [x, y] or [x, y, diameter], '
-                              f'got {entry!r}')
-        centres.append(entry[:2])
-    try:
-        return validate_posts(centres)
-    except ConfigError as error:
-        raise ConfigError(f'{path}: {error}') from None
-
-
-class _Odom(NamedTuple):
-    stamp: float
-    pose: np.ndarray
-    twist: np.ndarray
-    twist_msg: TwistWithCovariance
-
-
-_COUNTER_KEYS = ('odometry_accepted', 'odometry_refused', 'odometry_late', 'scans_applied',
-                 'scans_late', 'scans_dropped', 'scans_refused', 'accepted', 'rejected',
-                 'ambiguous', 'invalid', 'reacquisitions')
-_STAMPS_KEPT = 512   # header stamps remembered, to publish the filter's stamp exactly
-
-
 class EkfNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters)
         cfg = self.params.config
-        self.posts: Optional[np.ndarray] = None
-        self.map_source = ''
-        self.posts_refused = 0                # /posts messages refused (empty, NaN, frame)
+        posts, map_source = None, ''
         if cfg.map_file:
             try:
-                self.posts = load_map_file(cfg.map_file)
+                posts = load_map_file(cfg.map_file)
             except ConfigError as error:
                 raise ParameterError(f'map_file: {error}') from None
-            self.map_source = cfg.map_file
-
-        self.localizer: Optional[EkfLocalizer] = None
+            map_source = cfg.map_file
+        self.tf = TransformCache(self)
+        self.processor = EkfProcessor(cfg, RclpyMessages(), self.tf, posts, map_source)
         self.initialised_at = None            # node-clock Time of the filter's start
         self.last_accept_time = None          # node-clock Time of the last accepted landmark
-        self.last_odom: Optional[_Odom] = None   # newest accepted odometry
-        # Node-level refusals and the counts of previous filters (before a parameter change).
-        self._carried = dict.fromkeys(_COUNTER_KEYS + ('odometry_waiting',), 0)
-        self._last_nis = None
-        self._stamps: OrderedDict = OrderedDict()
-        self._last_tf_stamp = -math.inf
 
-        self.tf = TransformCache(self)
-        self.odom_pub = self.create_publisher(Odometry, '/robot/odometry_ekf', qos.DEFAULT)
-        self.tf_pub = self.create_publisher(TFMessage, '/tf', qos.TF)
+        self.odom_pub = self.create_publisher(Odometry, ODOMETRY_EKF, qos.DEFAULT)
+        self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/ekf/diagnostics',
                                                      qos.DEFAULT)
+        self.emit = StepPublisher(self.get_logger(), {ODOMETRY_EKF: self.odom_pub,
+                                                        TF: self.tf_pub})
         self.create_subscription(Odometry, '/robot/odometry', self.on_odometry, qos.DEFAULT)
         self.create_subscription(LandmarkArray, '/landmarks', self.on_landmarks, qos.DEFAULT)
         self.create_subscription(PoseArray, '/posts', self.on_posts, qos.LATCHED)
@@ -331,6 +278,16 @@ class EkfNode(Node):
         log.info(f'map: {len(self.posts)} posts from {self.map_source} until /posts arrives'
                  if self.posts is not None else 'map: waiting for /posts')
 
+    # The processor's state, read by the diagnostics, tests and tools as the node's.
+    localizer = property(lambda self: self.processor.localizer)
+    posts = property(lambda self: self.processor.posts)
+    map_source = property(lambda self: self.processor.map_source)
+    posts_refused = property(lambda self: self.processor.posts_refused)
+
+    def counters(self) -> dict:
+        """Counters of the node's whole life: the filter's plus refusals before it started."""
+        return self.processor.counters()
+
     @staticmethod
     def describe_filter(cfg: EkfNodeConfig) -> str:
         e = cfg.ekf
@@ -343,213 +300,34 @@ class EkfNode(Node):
 
     # --- parameters -----------------------------------------------------------------------------
     def on_parameters(self, cfg: EkfNodeConfig, changed: set[str]) -> None:
+        self.processor.config = cfg   # publish_map_to_odom and landmark_timeout change at run time
         if not changed & FILTER_PARAMS:
             return
-        log = self.get_logger()
-        log.info(f'filter parameters changed ({", ".join(sorted(changed & FILTER_PARAMS))}): '
-                 f'{self.describe_filter(cfg)}')
-        if self.localizer is None or self.last_odom is None:
-            return
-        if cfg.ekf == self.localizer.config:
-            log.info(f'the filter is unchanged (preset {cfg.preset} fixes those parameters)')
-            return
-        old = self.localizer
-        correction = old.map_to_odom()
-        pose = compose(correction, self.last_odom.pose) if correction is not None else old.pose
-        covariance = old.covariance
-        if old.config.estimate_odometry_scale and cfg.ekf.estimate_odometry_scale:
-            # Keep what was learnt about the odometry's scales (and their correlations).
-            pose = np.concatenate((pose, old.scales))
-            covariance = old.filter.P.copy()
-        try:
-            new = EkfLocalizer(cfg.ekf, pose, covariance, self.posts)
-        except ConfigError as error:
-            log.error(f'filter not restarted, keeping the previous parameters: {error}')
-            return
-        self._carry(old)
-        new.on_odometry(self.last_odom.stamp, self.last_odom.pose, self.last_odom.twist)
-        self._carried['odometry_accepted'] -= 1    # the anchor is not a new message
-        self.localizer = new
-        log.info('filter restarted from its current estimate with the new parameters')
-
-    def _carry(self, localizer: EkfLocalizer) -> None:
-        counters = localizer.counters
-        for key in _COUNTER_KEYS:
-            self._carried[key] += getattr(counters, key)
-        if counters.last_nis is not None:
-            self._last_nis = counters.last_nis
-
-    def counters(self) -> dict:
-        """Counters of the node's whole life: the filter's plus refusals before it started."""
-        values = dict(self._carried)
-        last_nis = self._last_nis
-        if self.localizer is not None:
-            counters = self.localizer.counters
-            for key in _COUNTER_KEYS:
-                values[key] += getattr(counters, key)
-            if counters.last_nis is not None:
-                last_nis = counters.last_nis
-        values['last_nis'] = last_nis
-        return values
+        self.get_logger().info(f'filter parameters changed '
+                               f'({", ".join(sorted(changed & FILTER_PARAMS))}): '
+                               f'{self.describe_filter(cfg)}')
+        self.emit(self.processor.restart_filter())
 
     # --- inputs ---------------------------------------------------------------------------------
     def on_posts(self, msg: PoseArray) -> None:
-        cfg = self.params.config
-        log = self.get_logger()
-        keeping = f'keeping the previous map ({len(self.posts)} posts)' \
-            if self.posts is not None else 'still no map'
-        problem = ''
-        if msg.header.frame_id and msg.header.frame_id != cfg.map_frame:
-            problem = f'frame {msg.header.frame_id!r}, expected {cfg.map_frame!r}'
-        elif not msg.poses:
-            problem = 'empty'
-        else:
-            try:
-                posts = validate_posts([[p.position.x, p.position.y] for p in msg.poses])
-            except ConfigError as error:
-                problem = str(error)
-        if problem:
-            self.posts_refused += 1
-            log.warn(f'/posts refused: {problem}; {keeping}', throttle_duration_sec=5.0)
-            return
-        if self.posts is not None and posts.shape == self.posts.shape \
-                and np.array_equal(posts, self.posts):
-            self.map_source = '/posts'
-            return
-        if self.localizer is not None:
-            result = self.localizer.set_map(posts)
-            if not result.accepted:      # validated above; kept for safety
-                self.posts_refused += 1
-                log.warn(f'/posts refused: {result.reason}; {keeping}', throttle_duration_sec=5.0)
-                return
-        replaced = '' if self.posts is None else f', replacing {len(self.posts)} posts ' \
-            f'from {self.map_source}'
-        self.posts, self.map_source = posts, '/posts'
-        log.info(f'map: {len(posts)} posts from /posts{replaced}')
+        self.emit(self.processor.on_posts(msg))
 
     def on_odometry(self, msg: Odometry) -> None:
-        cfg = self.params.config
-        log = self.get_logger()
-        if msg.header.frame_id and msg.header.frame_id != cfg.odom_frame:
-            self._carried['odometry_refused'] += 1
-            log.warn(f'odometry refused: frame {msg.header.frame_id!r}, expected '
-                     f'{cfg.odom_frame!r}', throttle_duration_sec=2.0)
-            return
-        stamp = stamp_to_seconds(msg.header.stamp)
-        pose = pose2d_of(msg.pose.pose)
-        t = msg.twist.twist
-        twist = np.array([t.linear.x, t.linear.y, t.angular.z])
-        if self.localizer is None:
-            if not all_finite(pose, twist):
-                self._carried['odometry_refused'] += 1
-                log.warn('odometry refused: pose and twist must be finite',
-                         throttle_duration_sec=2.0)
-                return
-            if not self.start(pose):
-                return
-        result = self.localizer.on_odometry(stamp, pose, twist)
-        if not result.accepted:
-            log.warn(f'odometry refused: {result.reason}', throttle_duration_sec=2.0)
-            return
-        if self.last_odom is None or stamp > self.last_odom.stamp:
-            self.last_odom = _Odom(stamp, pose, twist, msg.twist)
-        self._remember(stamp, msg.header.stamp)
-        self.publish_estimate()
-
-    def start(self, odom_pose: np.ndarray) -> bool:
-        """Create the filter at (map -> odom) o odom_pose, or at initial_pose; False to wait."""
-        cfg = self.params.config
-        log = self.get_logger()
-        if cfg.initial_pose_source == 'parameter':
-            pose, origin = np.array(cfg.initial_pose), 'parameter initial_pose'
-        else:
-            found = self.tf.lookup(cfg.map_frame, cfg.odom_frame)
-            if found is None:
-                self._carried['odometry_waiting'] += 1
-                log.warn(f'waiting for the initial pose: no transform {cfg.map_frame} -> '
-                         f'{cfg.odom_frame} on /tf or /tf_static yet (initial_pose_source tf); '
-                         'odometry is not used until it arrives', throttle_duration_sec=2.0)
-                return False
-            pose = compose(found.pose, odom_pose)
-            origin = (f'{cfg.map_frame} -> {cfg.odom_frame} ({_fmt(found.pose)}) o first '
-                      f'odometry ({_fmt(odom_pose)})')
-        self.localizer = EkfLocalizer(cfg.ekf, pose, posts=self.posts)
-        self.initialised_at = self.get_clock().now()
-        log.info(f'filter started at {_fmt(self.localizer.pose)} in {cfg.map_frame} from {origin}')
-        return True
+        waiting = self.processor.localizer is None
+        step = self.processor.on_odometry(msg)
+        if waiting and self.processor.localizer is not None:
+            self.initialised_at = self.get_clock().now()
+        self.emit(step)
 
     def on_landmarks(self, msg: LandmarkArray) -> None:
-        cfg = self.params.config
-        log = self.get_logger()
-        if msg.header.frame_id and msg.header.frame_id != cfg.base_frame:
-            self._carried['scans_refused'] += 1
-            log.warn(f'landmarks refused: frame {msg.header.frame_id!r}, expected '
-                     f'{cfg.base_frame!r}', throttle_duration_sec=2.0)
-            return
-        if self.localizer is None:
-            if self.posts is None:
-                self._carried['scans_refused'] += 1
-                log.warn('landmarks refused: no map of posts yet (/posts or map_file)',
-                         throttle_duration_sec=2.0)
-            else:
-                self._carried['scans_dropped'] += 1
-                log.warn('landmarks dropped: the filter waits for its initial pose',
-                         throttle_duration_sec=2.0)
-            return
-        detections = np.array([[lm.range, lm.bearing] for lm in msg.landmarks],
-                              dtype=float).reshape(-1, 2)
-        stamp = stamp_to_seconds(msg.header.stamp)
-        accepted_before = self.localizer.counters.accepted
-        result = self.localizer.on_landmarks(stamp, detections)
-        if not result.accepted:
-            log.warn(f'landmarks refused: {result.reason}', throttle_duration_sec=2.0)
-            return
-        invalid = [u for u in result.updates if u.status == INVALID]
-        if invalid:
-            log.warn(f'{len(invalid)} of {len(detections)} landmarks refused: '
-                     f'{invalid[0].reason}', throttle_duration_sec=2.0)
-        if self.localizer.counters.accepted > accepted_before:
+        localizer = self.processor.localizer
+        accepted_before = localizer.counters.accepted if localizer is not None else None
+        step = self.processor.on_landmarks(msg)
+        if accepted_before is not None and localizer.counters.accepted > accepted_before:
             self.last_accept_time = self.get_clock().now()
-        if len(detections):
-            self._remember(stamp, msg.header.stamp)
-            self.publish_estimate()
-
-    def _remember(self, stamp: float, msg_stamp) -> None:
-        self._stamps[stamp] = msg_stamp
-        while len(self._stamps) > _STAMPS_KEPT:
-            self._stamps.popitem(last=False)
+        self.emit(step)
 
     # --- outputs --------------------------------------------------------------------------------
-    def publish_estimate(self) -> None:
-        cfg = self.params.config
-        localizer = self.localizer
-        t = localizer.stamp
-        stamp = self._stamps.get(t)
-        if stamp is None:
-            stamp = seconds_to_stamp(t)
-        pose, covariance = localizer.pose, localizer.covariance
-        if not all_finite(pose, covariance):   # the core refuses such states; never publish one
-            self.get_logger().error('estimate is not finite: not published',
-                                    throttle_duration_sec=2.0)
-            return
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = cfg.map_frame
-        odom.child_frame_id = cfg.ekf_frame
-        odom.pose.pose = pose_msg(pose)
-        odom.pose.covariance = covariance_6x6(covariance)
-        if self.last_odom is not None:
-            odom.twist = self.last_odom.twist_msg
-        self.odom_pub.publish(odom)
-        if t > self._last_tf_stamp:
-            self._last_tf_stamp = t
-            if cfg.publish_map_to_odom:
-                transform = transform_stamped(cfg.map_frame, cfg.odom_frame,
-                                              localizer.map_to_odom(), stamp)
-            else:
-                transform = transform_stamped(cfg.map_frame, cfg.ekf_frame, pose, stamp)
-            self.tf_pub.publish(TFMessage(transforms=[transform]))
-
     def publish_diagnostics(self) -> None:
         cfg = self.params.config
         now = self.get_clock().now()
@@ -572,7 +350,7 @@ class EkfNode(Node):
             message = (f'no landmark accepted for {since:.1f} s' if self.last_accept_time
                        else f'no landmark accepted since the start {since:.1f} s ago')
         status.level, status.message = level, message
-        values = {key: str(counters[key]) for key in _COUNTER_KEYS + ('odometry_waiting',)}
+        values = {key: str(counters[key]) for key in COUNTER_KEYS + ('odometry_waiting',)}
         values['late'] = str(counters['scans_late'])
         values['dropped'] = str(counters['scans_dropped'])
         nis = counters['last_nis']
@@ -598,10 +376,6 @@ class EkfNode(Node):
         array = DiagnosticArray(status=[status])
         array.header.stamp = now.to_msg()
         self.diagnostics_pub.publish(array)
-
-
-def _fmt(pose) -> str:
-    return f'({pose[0]:.4g} m, {pose[1]:.4g} m, {pose[2]:.4g} rad)'
 
 
 def main(args=None) -> int:

@@ -17,18 +17,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from rclpy.node import Node
-from robmovil_msgs.msg import Landmark, LandmarkArray
+from robmovil_msgs.msg import LandmarkArray
 from sensor_msgs.msg import LaserScan
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
-from ..core.detector import DEFAULT_LASER_POSE, METHODS, DetectorConfig, PostDetector, validate_scan
+from ..core.detector import DEFAULT_LASER_POSE, METHODS, DetectorConfig
 from ..core.errors import ConfigError
+from ..processing.detector import LANDMARKS, MARKERS, DetectorProcessor
+from ..processing.messages import RclpyMessages, all_finite
 from ..ros import qos
-from ..ros.conversions import all_finite
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param
+from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
 
 _DEFAULTS = DetectorConfig()
@@ -76,9 +77,6 @@ _DETECTOR_FIELDS = ('method', 'post_radius', 'range_noise_std', 'range_jump_base
                     'range_jump_per_metre', 'breakpoint_angle', 'breakpoint_sigmas',
                     'min_points', 'residual_sigmas', 'residual_floor')
 
-MARKER_HEIGHT = 0.5   # [m] of the RViz cylinders (the posts' height is not part of the model)
-MARKER_NAMESPACE = 'landmarks'
-
 
 @dataclass(frozen=True)
 class LaserDetectorNodeConfig:
@@ -98,95 +96,30 @@ def build_config(v: dict) -> LaserDetectorNodeConfig:
 
 
 class LaserDetectorNode(Node):
+    """Wires the scan, TF, the parameters and the publishers to a DetectorProcessor."""
+
     def __init__(self, **kwargs):
         super().__init__('laser_detector', **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters_changed)
-        self.detector = PostDetector(self.params.config.detector)
         self.tf = TransformCache(self)
+        self.processor = DetectorProcessor(self.params.config, RclpyMessages(), self.tf)
 
-        self.landmarks_pub = self.create_publisher(LandmarkArray, '/landmarks', qos.DEFAULT)
-        self.markers_pub = self.create_publisher(MarkerArray, '/landmarks/markers', qos.DEFAULT)
+        self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)
+        self.markers_pub = self.create_publisher(MarkerArray, MARKERS, qos.DEFAULT)
+        self.emit = StepPublisher(self.get_logger(), {LANDMARKS: self.landmarks_pub,
+                                                        MARKERS: self.markers_pub})
         self.create_subscription(LaserScan, '/robot/front_laser/scan', self.on_scan, qos.SENSOR)
 
-        self.scans_processed = 0     # scans turned into a LandmarkArray (possibly empty)
-        self.scans_refused = 0       # scans whose fields contradict each other
-        self._pose_source = None     # last logged laser pose source, to log each change once
+    # The processor's state, read by tests and tools as the node's.
+    detector = property(lambda self: self.processor.detector)
+    scans_processed = property(lambda self: self.processor.scans_processed)
+    scans_refused = property(lambda self: self.processor.scans_refused)
 
     def on_parameters_changed(self, config: LaserDetectorNodeConfig, changed: set[str]) -> None:
-        self.detector = PostDetector(config.detector)
-        if changed & {'laser_x', 'laser_y', 'laser_yaw'}:
-            self._pose_source = None   # say again where the pose comes from, with its values
+        self.processor.reconfigure(config, changed)
 
-    # --- scans ----------------------------------------------------------------------------------
     def on_scan(self, msg: LaserScan) -> None:
-        reason = validate_scan(len(msg.ranges), msg.angle_min, msg.angle_max,
-                               msg.angle_increment)
-        laser_pose = self.laser_pose(msg.header.frame_id) if reason is None else None
-        if reason is None:
-            result = self.detector.detect(np.asarray(msg.ranges, dtype=float), msg.angle_min,
-                                          msg.angle_increment, msg.range_min, msg.range_max,
-                                          laser_pose)
-            reason = result.scan_error
-        if reason is not None:
-            self.scans_refused += 1
-            self.get_logger().warn(f'scan refused: {reason}', throttle_duration_sec=2.0)
-            return
-        self.scans_processed += 1
-        if result.valid_beams == 0:
-            # Still published (empty): downstream learns the scan was processed. But a scanner
-            # that sees nothing at all in the arena is blind or broken, so say so.
-            self.get_logger().warn(
-                f'scan has no valid beam: all {len(msg.ranges)} ranges are NaN, inf or outside '
-                f'[{msg.range_min:g}, {msg.range_max:g}] m; no post can be seen',
-                throttle_duration_sec=2.0)
-        if result.rejected:
-            self.get_logger().debug(f'clusters rejected: {result.rejected_counts}',
-                                    throttle_duration_sec=5.0)
-        self.publish(msg.header.stamp, result.detections)
-
-    def laser_pose(self, frame: str) -> tuple[float, float, float]:
-        """Pose of the scan's frame in base_frame: from TF if known, else the parameters."""
-        cfg = self.params.config
-        found = self.tf.lookup(cfg.base_frame, frame) if frame else None
-        if found is not None:
-            pose = tuple(float(v) for v in found.pose)
-            source = ('tf', frame, pose)
-            text = (f'laser pose from TF {cfg.base_frame} -> {frame}: '
-                    f'({pose[0]:.4g} m, {pose[1]:.4g} m, {pose[2]:.4g} rad)')
-        else:
-            pose = cfg.laser_pose
-            source = ('parameters', frame, pose)
-            why = f'no transform {cfg.base_frame} -> {frame}' if frame else 'scan has no frame_id'
-            text = (f'laser pose from parameters laser_x/laser_y/laser_yaw ({why}): '
-                    f'({pose[0]:.4g} m, {pose[1]:.4g} m, {pose[2]:.4g} rad)')
-        if source != self._pose_source:
-            self._pose_source = source
-            self.get_logger().info(text)
-        return pose
-
-    # --- outputs --------------------------------------------------------------------------------
-    def publish(self, stamp, detections) -> None:
-        cfg = self.params.config
-        landmarks = LandmarkArray()
-        landmarks.header.stamp = stamp
-        landmarks.header.frame_id = cfg.base_frame
-        landmarks.landmarks = [Landmark(range=d.range, bearing=d.bearing) for d in detections]
-        self.landmarks_pub.publish(landmarks)
-
-        clear = Marker(action=Marker.DELETEALL, ns=MARKER_NAMESPACE)
-        clear.header.stamp, clear.header.frame_id = stamp, cfg.base_frame
-        markers = [clear]
-        diameter = 2.0 * cfg.detector.post_radius
-        for k, d in enumerate(detections):
-            m = Marker(ns=MARKER_NAMESPACE, id=k, type=Marker.CYLINDER, action=Marker.ADD)
-            m.header.stamp, m.header.frame_id = stamp, cfg.base_frame
-            m.pose.position.x, m.pose.position.y = d.x, d.y
-            m.pose.position.z = 0.5 * MARKER_HEIGHT
-            m.pose.orientation.w = 1.0
-            m.scale.x, m.scale.y, m.scale.z = diameter, diameter, MARKER_HEIGHT
-            m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.5, 0.0, 0.8
-            markers.append(m)
-        self.markers_pub.publish(MarkerArray(markers=markers))
+        self.emit(self.processor.on_scan(msg))
 
 
 def main(args=None) -> int:

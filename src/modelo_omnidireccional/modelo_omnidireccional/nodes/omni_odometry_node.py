@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -20,13 +19,14 @@ from std_msgs.msg import Float64
 from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
-from ..core.kinematics import WHEEL_NAMES, MecanumGeometry, feasible_wheel_speeds
-from ..core.odometry import OdometryConfig, WheelOdometry
+from ..core.kinematics import MecanumGeometry
+from ..core.odometry import OdometryConfig
+from ..processing.messages import RclpyMessages
+from ..processing.odometry import ODOMETRY, TF, WHEEL_TOPICS, OdometryProcessor
 from ..ros import qos
-from ..ros.conversions import (all_finite, covariance_6x6, pose_msg, stamp_to_seconds,
-                               transform_stamped)
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param
+from ..ros.step_publisher import StepPublisher
 
 PARAMS = [
     Param('wheel_radius', 0.05, 'Wheel radius r [m]', (1e-4, 10.0), read_only=True),
@@ -90,104 +90,40 @@ def build_config(v: dict) -> OdometryNodeConfig:
 
 
 class OmniOdometryNode(Node):
+    """Wires the topics, the command timer and the parameters to an OdometryProcessor."""
+
     def __init__(self, **kwargs):
         super().__init__('omni_odometry', **kwargs)
-        self.params = DeclaredParameters(self, PARAMS, build_config)
+        self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters_changed)
         cfg = self.params.config
-        self.odometry = WheelOdometry(cfg.odometry)
+        self.processor = OdometryProcessor(cfg, RclpyMessages())
 
-        self.wheel_pubs = [self.create_publisher(Float64, f'/robot/{name}_wheel/cmd_vel',
-                                                 qos.DEFAULT) for name in WHEEL_NAMES]
-        self.odom_pub = self.create_publisher(Odometry, '/robot/odometry', qos.DEFAULT)
-        self.tf_pub = self.create_publisher(TFMessage, '/tf', qos.TF)
+        self.wheel_pubs = [self.create_publisher(Float64, topic, qos.DEFAULT)
+                           for topic in WHEEL_TOPICS]
+        self.odom_pub = self.create_publisher(Odometry, ODOMETRY, qos.DEFAULT)
+        self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
+        self.emit = StepPublisher(self.get_logger(), {
+            ODOMETRY: self.odom_pub, TF: self.tf_pub, **dict(zip(WHEEL_TOPICS, self.wheel_pubs))})
         self.create_subscription(Twist, '/robot/cmd_vel', self.on_cmd_vel, qos.DEFAULT)
         self.create_subscription(MultiEncoderTicks, '/robot/encoders', self.on_encoders,
                                  qos.DEFAULT)
-
-        self.wheel_command = np.zeros(4)
-        self.last_cmd_time = None     # rclpy Time of the last valid Twist
-        self.timed_out = True
         self.create_timer(1.0 / cfg.command_rate, self.on_command_timer)
 
-    # --- commands -------------------------------------------------------------------------------
+    @property
+    def odometry(self):
+        return self.processor.odometry
+
+    def on_parameters_changed(self, config: OdometryNodeConfig, changed: set[str]) -> None:
+        self.processor.config = config   # max_wheel_speed and cmd_timeout change at run time
+
     def on_cmd_vel(self, msg: Twist) -> None:
-        twist = (msg.linear.x, msg.linear.y, msg.angular.z)
-        if not all_finite(twist):
-            self.get_logger().warn(f'cmd_vel refused: non-finite value {twist}; wheels stopped',
-                                   throttle_duration_sec=2.0)
-            self.last_cmd_time = None
-            self.send_wheels(np.zeros(4))
-            return
-        cfg = self.params.config
-        with np.errstate(over='ignore', invalid='ignore'):   # an overflow is refused below
-            command = feasible_wheel_speeds(cfg.odometry.geometry, twist, cfg.max_wheel_speed)
-        if not all_finite(command.wheel_speeds):
-            # Finite but so large (|v| ~ 1e307) that the wheel speeds overflow to inf, and
-            # scaling inf to the limit gives NaN: no direction can be kept, so stop.
-            self.get_logger().warn(
-                f'cmd_vel refused: ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) overflows the '
-                'wheel speeds; wheels stopped', throttle_duration_sec=2.0)
-            self.last_cmd_time = None
-            self.send_wheels(np.zeros(4))
-            return
-        if command.saturated:
-            self.get_logger().warn(
-                f'cmd_vel ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) exceeds the wheel limit '
-                f'{cfg.max_wheel_speed:g} rad/s; scaled by {command.scale:.3f} to keep its direction',
-                throttle_duration_sec=5.0)
-        self.last_cmd_time = self.get_clock().now()
-        self.timed_out = False
-        self.send_wheels(command.wheel_speeds)
+        self.emit(self.processor.on_cmd_vel(msg, self.get_clock().now().nanoseconds))
 
     def on_command_timer(self) -> None:
-        fresh = self.last_cmd_time is not None and \
-            (self.get_clock().now() - self.last_cmd_time).nanoseconds * 1e-9 \
-            <= self.params.config.cmd_timeout
-        if not fresh:
-            if not self.timed_out and self.last_cmd_time is not None:
-                self.get_logger().warn(
-                    f'no cmd_vel for {self.params.config.cmd_timeout:g} s: wheels stopped')
-            self.timed_out = True
-            self.wheel_command = np.zeros(4)
-        self.send_wheels(self.wheel_command)
+        self.emit(self.processor.on_command_timer(self.get_clock().now().nanoseconds))
 
-    def send_wheels(self, speeds: np.ndarray) -> None:
-        self.wheel_command = np.asarray(speeds, dtype=float)
-        for pub, speed in zip(self.wheel_pubs, self.wheel_command):
-            pub.publish(Float64(data=float(speed)))
-
-    # --- odometry -------------------------------------------------------------------------------
     def on_encoders(self, msg: MultiEncoderTicks) -> None:
-        if len(msg.ticks) != 4:
-            self.get_logger().warn(
-                f'encoders refused: {len(msg.ticks)} ticks, expected 4 (FL, FR, RL, RR)',
-                throttle_duration_sec=2.0)
-            return
-        result = self.odometry.update(np.asarray(msg.ticks, dtype=np.int64),
-                                      stamp_to_seconds(msg.header.stamp))
-        if not result.accepted:
-            self.get_logger().warn(f'encoders refused: {result.reason}', throttle_duration_sec=2.0)
-            return
-        if result.initialised:
-            return
-        self.publish_odometry(msg.header.stamp, result)
-
-    def publish_odometry(self, stamp, result) -> None:
-        cfg = self.params.config
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = cfg.odom_frame
-        odom.child_frame_id = cfg.base_frame
-        odom.pose.pose = pose_msg(result.pose)
-        odom.pose.covariance = covariance_6x6(result.covariance)
-        odom.twist.twist.linear.x, odom.twist.twist.linear.y = (float(result.twist[0]),
-                                                               float(result.twist[1]))
-        odom.twist.twist.angular.z = float(result.twist[2])
-        odom.twist.covariance = covariance_6x6(result.twist_covariance)
-        self.odom_pub.publish(odom)
-        if cfg.publish_tf:
-            self.tf_pub.publish(TFMessage(transforms=[
-                transform_stamped(cfg.odom_frame, cfg.base_frame, result.pose, stamp)]))
+        self.emit(self.processor.on_encoders(msg))
 
 
 def main(args=None) -> int:

@@ -1,0 +1,106 @@
+"""omni_odometry_node's logic: Twist -> wheel commands (with the command timeout), encoder
+ticks -> /robot/odometry and odom -> base_link. Times are node-clock nanoseconds, passed in."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.kinematics import WHEEL_NAMES, feasible_wheel_speeds
+from ..core.odometry import WheelOdometry
+from .messages import (Step, all_finite, covariance_array, odometry_msg, stamp_to_seconds,
+                       tf_msg)
+
+ODOMETRY, TF = '/robot/odometry', '/tf'
+WHEEL_TOPICS = tuple(f'/robot/{name}_wheel/cmd_vel' for name in WHEEL_NAMES)
+FLOAT64_T = 'std_msgs/msg/Float64'
+
+
+class OdometryProcessor:
+    """`config` is the node's OdometryNodeConfig; replace it when parameters change."""
+
+    def __init__(self, config, messages):
+        self.config = config
+        self.messages = messages
+        self.odometry = WheelOdometry(config.odometry)
+        self.wheel_command = np.zeros(4)
+        self.last_cmd_ns = None      # node-clock time of the last valid Twist
+        self.timed_out = True
+
+    # --- commands -------------------------------------------------------------------------------
+    def on_cmd_vel(self, msg, now_ns: int) -> Step:
+        step = Step()
+        twist = (msg.linear.x, msg.linear.y, msg.angular.z)
+        if not all_finite(twist):
+            step.refuse('cmd_vel_non_finite',
+                        f'cmd_vel refused: non-finite value {twist}; wheels stopped')
+            return self._stop(step)
+        cfg = self.config
+        with np.errstate(over='ignore', invalid='ignore'):   # an overflow is refused below
+            command = feasible_wheel_speeds(cfg.odometry.geometry, twist, cfg.max_wheel_speed)
+        if not all_finite(command.wheel_speeds):
+            # Finite but so large (|v| ~ 1e307) that the wheel speeds overflow to inf, and
+            # scaling inf to the limit gives NaN: no direction can be kept, so stop.
+            step.refuse('cmd_vel_overflow',
+                        f'cmd_vel refused: ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) '
+                        'overflows the wheel speeds; wheels stopped')
+            return self._stop(step)
+        if command.saturated:
+            step.log('warn', f'cmd_vel ({twist[0]:.3g}, {twist[1]:.3g}, {twist[2]:.3g}) exceeds '
+                             f'the wheel limit {cfg.max_wheel_speed:g} rad/s; scaled by '
+                             f'{command.scale:.3f} to keep its direction',
+                     key='cmd_vel_saturated', throttle=5.0)
+        self.last_cmd_ns = now_ns
+        self.timed_out = False
+        return self._send_wheels(step, command.wheel_speeds)
+
+    def on_command_timer(self, now_ns: int) -> Step:
+        """Re-send the wheel command, or zero once no Twist came for cmd_timeout."""
+        step = Step()
+        timeout = self.config.cmd_timeout
+        fresh = self.last_cmd_ns is not None and (now_ns - self.last_cmd_ns) * 1e-9 <= timeout
+        if not fresh:
+            if not self.timed_out and self.last_cmd_ns is not None:
+                step.log('warn', f'no cmd_vel for {timeout:g} s: wheels stopped')
+            self.timed_out = True
+            self.wheel_command = np.zeros(4)
+        return self._send_wheels(step, self.wheel_command)
+
+    def _stop(self, step: Step) -> Step:
+        self.last_cmd_ns = None
+        return self._send_wheels(step, np.zeros(4))
+
+    def _send_wheels(self, step: Step, speeds) -> Step:
+        self.wheel_command = np.asarray(speeds, dtype=float)
+        for topic, speed in zip(WHEEL_TOPICS, self.wheel_command):
+            msg = self.messages.new(FLOAT64_T)
+            msg.data = float(speed)
+            step.publish(topic, msg)
+        return step
+
+    # --- odometry -------------------------------------------------------------------------------
+    def on_encoders(self, msg) -> Step:
+        step = Step()
+        if len(msg.ticks) != 4:
+            step.refuse('encoders_length', f'encoders refused: {len(msg.ticks)} ticks, '
+                                           'expected 4 (FL, FR, RL, RR)')
+            return step
+        stamp = msg.header.stamp
+        result = self.odometry.update(np.asarray(msg.ticks, dtype=np.int64),
+                                      stamp_to_seconds(stamp))
+        if not result.accepted:
+            step.refuse('encoders_rejected', f'encoders refused: {result.reason}')
+            return step
+        if result.initialised:   # the first reading only sets the reference
+            return step
+        cfg = self.config
+        odom = odometry_msg(self.messages, stamp, cfg.odom_frame, cfg.base_frame, result.pose,
+                            result.covariance)
+        odom.twist.twist.linear.x = float(result.twist[0])
+        odom.twist.twist.linear.y = float(result.twist[1])
+        odom.twist.twist.angular.z = float(result.twist[2])
+        odom.twist.covariance = covariance_array(result.twist_covariance)
+        step.publish(ODOMETRY, odom)
+        if cfg.publish_tf:
+            step.publish(TF, tf_msg(self.messages, cfg.odom_frame, cfg.base_frame, result.pose,
+                                    stamp))
+        return step
+
