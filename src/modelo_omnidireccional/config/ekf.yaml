@@ -38,7 +38,7 @@ ekf_localizer:
     initial_variance_yaw: 0.01    # [rad^2]
     scan_timing: stamp            # stamp (applied at the scan stamp) | arrival (the seed's)
     buffer_duration: 1.0          # [s] of odometry and scans kept for late scans
-    reacquire_after_scans: 3      # lost after 3 scans with >= 2 posts gated out, none accepted
+    reacquire_after_scans: 3      # lost after 3 scans with >= 2 posts gated out, most of them
     reacquire_std_x: 0.1          # [m] pose std added per further lost scan (0 scans: never)
     reacquire_std_y: 0.1          # [m]
     reacquire_std_yaw: 0.05       # [rad]

@@ -126,7 +126,7 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
         f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
         f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
         f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
-        f'period + one recorder clock step ({stop_allowance(rtf):.2f} s at {rtf:g}x).\n\n'
+        f'period + two /clock steps ({stop_allowance(rtf):.2f} s at {rtf:g}x).\n\n'
         + '\n'.join(lines)))
     return metrics
 
@@ -179,9 +179,10 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
 
 def stop_allowance(rtf: float) -> float:
     """cmd_timeout, plus one 50 ms wheel-command period (the node checks the timeout at its
-    command rate), plus one step of the recorder's clock (bag stamps are its /clock time, which
-    the simulator advances every 10 ms of wall time, i.e. 10 ms x rtf of sim time)."""
-    return CMD_TIMEOUT + 0.05 + 0.01 * rtf
+    command rate), plus two steps of /clock (the simulator advances it every 10 ms of wall
+    time, 10 ms x rtf of sim time): one for the odometry node's sim-time timer, one for the
+    recorder's stamps, both of which only move when /clock does."""
+    return CMD_TIMEOUT + 0.05 + 2 * 0.01 * rtf
 
 
 def _seconds(value) -> str:

@@ -285,12 +285,12 @@ def recovery_time(trace, name, t_fault, threshold=0.05):
 
 def test_a_kidnapped_filter_reacquires_the_posts():
     """Issue 8's small kidnapping on the square, EKF in the loop: the robot pushed 0.3 m
-    sideways (encoders blind to it). The posts then all fall outside the gate; the default
-    widens its pose covariance after 3 such scans and is back under 5 cm within 10 s
-    (measured 0.3 s on seeds 0-2); without re-acquisition the same filter stays lost for 20 s
-    or more (measured 20.0, 24.6 s and never)."""
-    kick = FaultConfig(kicks=(Kick(time=30.0, dy=0.3),))
-    for seed in range(3):
+    sideways (encoders blind to it), and a 0.5 m push. Most posts then fall outside the gate;
+    the default widens its pose covariance after 3 such scans and is back under 5 cm within
+    10 s (measured 0.3 s and 0.4 s); without re-acquisition the same filter stays lost for
+    20 s or more (measured 20.0, 24.6 s and never; 0.5 m: never)."""
+    for push, seed in ((0.3, 0), (0.3, 1), (0.3, 2), (0.5, 0)):
+        kick = FaultConfig(kicks=(Kick(time=30.0, dy=push),))
         trace = run_pipeline(PipelineConfig(
             sim=dataclasses.replace(SimConfig(), faults=kick), seed=seed,
             extra_estimators=(EstimatorSpec('never', EkfConfig(reacquire_after_scans=0)),)))
