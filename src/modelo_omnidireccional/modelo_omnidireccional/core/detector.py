@@ -473,45 +473,53 @@ def _fit_fixed_radius(points, starts, counts, centroid_x, centroid_y, radius, it
     d, j = np.empty((2, total)), np.empty((2, total))
     rho, residual = np.empty(total), np.empty(total)
     terms = np.empty((4, total))              # per point: jx^2, jx r, jy r, jx jy
-    # Per cluster, rows c, c, a, gx, gy, b (a, b, c: J^T J; gx, gy: J^T r) laid out so
-    # that rows 0-2 times rows 2-4, minus b times rows 5-3, give det and both numerators.
+    # Per cluster, rows c, c, a, gx, gy, b (a, b, c: J^T J; gx, gy: J^T r; the loop holds
+    # -gx, -gy, see there) laid out so that rows 0-2 times rows 2-4, minus b times rows 5-3,
+    # give det and both numerators.
     normal = np.empty((6, k))
     products, cross = np.empty((3, k)), np.empty((3, k))
     step, work, degenerate = np.empty((2, k)), np.empty(k), np.empty(k, dtype=bool)
     jx, jy = j
     c, a, b = normal[0], normal[2], normal[5]
     det = products[0]
+    # Every view the loop reads or writes, made once (each slicing is a Python-level call).
+    d_x, d_y, step_x, step_y, c_copy = d[0], d[1], step[0], step[1], normal[1]
+    squares_out, residual_terms_out, sums_out = terms[::3], terms[1:3], normal[2:]
+    left, right, b_partners = normal[:3], normal[2:5], normal[5:2:-1]
+    numerators = products[1:]
     converged = False
     iteration = 0
     while True:
         np.subtract(xy, centre.take(cluster, axis=1), out=d)
-        np.hypot(d[0], d[1], out=rho)
+        np.hypot(d_x, d_y, out=rho)
         np.maximum(rho, 1e-12, out=rho)
-        np.negative(d, out=j)
-        np.divide(j, rho, out=j)               # (jx, jy) = d residual / d centre
+        # j holds -J = d / rho, not J = -d / rho: negation is exact in floating point, so
+        # carrying the sign through (g and the numerators come out negated, and the step is
+        # numerators / det) gives the same bits with one call less per iteration.
+        np.divide(d, rho, out=j)
         np.subtract(rho, radius, out=residual)
-        np.multiply(jx, j, out=terms[::3])
-        np.multiply(j, residual, out=terms[1:3])
-        np.add.reduceat(terms, offsets, axis=1, out=normal[2:])
+        np.multiply(jx, j, out=squares_out)
+        np.multiply(j, residual, out=residual_terms_out)
+        np.add.reduceat(terms, offsets, axis=1, out=sums_out)
         np.subtract(n_points, a, out=c)        # jx^2 + jy^2 = 1
-        normal[1] = c
-        np.multiply(normal[:3], normal[2:5], out=products)   # c a, c gx, a gy
-        np.multiply(b, normal[5:2:-1], out=cross)             # b b, b gy, b gx
-        np.subtract(products, cross, out=products)            # det, c gx - b gy, a gy - b gx
+        c_copy[...] = c
+        np.multiply(left, right, out=products)          # c a, -c gx, -a gy
+        np.multiply(b, b_partners, out=cross)           # b b, -b gy, -b gx
+        np.subtract(products, cross, out=products)      # det, -(c gx - b gy), -(a gy - b gx)
         np.less_equal(det, singular, out=degenerate)
         if converged or iteration == iterations:
             break   # J and the residual above are those of the final centre
-        np.negative(products[1:], out=step)
         if np.count_nonzero(degenerate):
-            np.divide(step, np.where(degenerate, 1.0, det), out=step)
+            np.divide(numerators, np.where(degenerate, 1.0, det), out=step)
             step[:, degenerate] = 0.0
         else:
-            np.divide(step, det, out=step)
+            np.divide(numerators, det, out=step)
         np.add(centre, step, out=centre)
         np.absolute(step, out=step)
-        converged = float(np.maximum.reduce(np.add(step[0], step[1], out=work))) \
+        converged = float(np.maximum.reduce(np.add(step_x, step_y, out=work))) \
             < _FIT_TOLERANCE
         iteration += 1
+    np.negative(j, out=j)                     # J itself, for the covariance below
     cx, cy = centre
     # Centre covariance (J^T J)^-1 J^T W J (J^T J)^-1: unweighted fit, range noise sigma along
     # each beam, whose component along the circle's normal is sigma * cos(incidence).

@@ -53,7 +53,7 @@ from .geometry import compose
 from .kinematics import feasible_wheel_speeds
 from .localizer import EkfLocalizer
 from .odometry import MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
-from .simulator import SimConfig, Simulator
+from .simulator import SimConfig, Simulator, StepOutput
 from .trajectory import SquareConfig
 
 __all__ = ['CONTROLS', 'POSE_SOURCES', 'PRIMARY', 'EstimatorSpec', 'EstimatorTrace',
@@ -400,23 +400,40 @@ class Pipeline:
         if sim.step_count == 0 and not self._started:
             self._started = True
             self._control_tick(0.0)
-        out = sim.step()
-        published = out.encoders is not None and self._on_encoders(out)
-        if out.scan is not None:
-            self._on_scan(out)
-        if published:
-            # EKF rows after the scan of the same step: the estimate the node holds at t.
-            for estimator in self._estimators:
-                estimator.record()
-        if sim.step_count % self._steps_per_control == 0:
-            self._control_tick(out.time)
+        now, encoders, scan = sim.advance()
+        # The truth at the end of the physics step (the processing below does not move it).
+        out = StepOutput(time=now, ground_truth=sim.ground_truth(), encoders=encoders,
+                         scan=scan)
+        self._process(now, encoders, scan)
         return out
 
     def run(self) -> Trace:
         """Run to the end and return the Trace."""
-        while not self.finished:
-            self.step()
+        # step() without its StepOutput, and _process only on steps with something to do
+        # (one in ten: a sensor reading or a control tick), so the ~19k physics steps of a
+        # lap cost little more than the physics.
+        sim, process, advance = self.sim, self._process, self.sim.advance
+        if not self.finished and sim.step_count == 0 and not self._started:
+            self._started = True
+            self._control_tick(0.0)
+        per_control, end_step = self._steps_per_control, self._end_step
+        while not self._finished and sim.step_count < end_step:   # not self.finished
+            now, encoders, scan = advance()
+            if encoders is not None or scan is not None or sim.step_count % per_control == 0:
+                process(now, encoders, scan)
         return self.trace()
+
+    def _process(self, now: float, encoders, scan) -> None:
+        """Everything after one physics step: sensors, EKF rows, the control tick due."""
+        published = encoders is not None and self._on_encoders(encoders)
+        if scan is not None:
+            self._on_scan(now, scan)
+        if published:
+            # EKF rows after the scan of the same step: the estimate the node holds at t.
+            for estimator in self._estimators:
+                estimator.record()
+        if self.sim.step_count % self._steps_per_control == 0:
+            self._control_tick(now)
 
     # ------------------------------------------------------------------ internals
     def _control_tick(self, now: float) -> None:
@@ -442,9 +459,8 @@ class Pipeline:
         self._scale = command.scale
         self.sim.set_wheel_commands(command.wheel_speeds, stamp=now)
 
-    def _on_encoders(self, out) -> bool:
+    def _on_encoders(self, reading) -> bool:
         """Odometry and the EKFs' prediction; True when odometry was published."""
-        reading = out.encoders
         update = self.odometry.update(reading.ticks, reading.stamp)
         if not update.accepted or update.initialised:
             return False   # the odometry node publishes nothing for these
@@ -454,29 +470,28 @@ class Pipeline:
             if estimator.localizer is None:
                 estimator.start(self._odom_map, self._posts)
             estimator.localizer.on_odometry(stamp, pose, twist)
-        truth = out.ground_truth
+        sim = self.sim
         self._t.append(stamp)
-        self._truth.append(truth.pose_map)
+        self._truth.append(sim.pose)
         self._odom_pose.append(pose)
         self._odom_twist.append(twist)
         self._odom_map_rows.append(self._odom_map)
         self._commands.append(self._command)
         self._wheel_commands.append(self._wheel_command)
         self._scales.append(self._scale)
-        self._wheel_speeds.append(truth.wheel_speeds)
+        self._wheel_speeds.append(sim.wheel_speeds)
         self._reached.append(self.follower.reached)
         return True
 
-    def _on_scan(self, out) -> None:
-        scan = out.scan
+    def _on_scan(self, now: float, scan) -> None:
         result = self.detector.detect(scan.ranges, scan.angle_min, scan.angle_increment,
                                       scan.range_min, scan.range_max, self._laser_pose)
         # robmovil_msgs/Landmark carries float32 range and bearing.
         landmarks = np.array([(d.range, d.bearing) for d in result.detections],
                              dtype=np.float32).reshape(-1, 2).astype(float)
         self._scan_t.append(scan.stamp)
-        self._scan_delivered.append(out.time)
-        self._scan_truth.append(out.ground_truth.pose_map)
+        self._scan_delivered.append(now)
+        self._scan_truth.append(self.sim.pose)
         self._scan_count.append(len(landmarks))
         self._landmarks.append(landmarks)
         if self._primary.localizer is None:

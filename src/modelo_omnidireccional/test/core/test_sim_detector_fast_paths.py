@@ -283,3 +283,26 @@ def test_detections_hold_read_only_covariances_and_the_beam_cache_never_leaks():
             assert a.covariance.shape == (2, 2) and not a.covariance.flags.writeable
             with pytest.raises(ValueError):
                 a.covariance[0, 0] = 1.0
+
+
+@pytest.mark.parametrize('speeds, stamp', [
+    ([4.0, -3.0, 5.0, 2.0], None), ([4.0, -3.0, 5.0, 2.0], 0.25), ([4.0, -3.0, 5.0, 2.0], -1.0),
+    ([1.0, math.nan, 0.0, 0.0], None), ([1.0, 2.0, math.inf, 0.0], 0.1),
+    ([1.0, 2.0, 3.0, 4.0], math.inf), ([1.0, 2.0, 3.0, 4.0], math.nan)])
+def test_float_array_wheel_commands_act_like_the_general_path(speeds, stamp):
+    # set_wheel_commands takes float arrays in scalars; lists take the general path.
+    results = []
+    for dtype in (np.float64, np.float32, None):
+        sim = Simulator()
+        for _ in range(500):   # sim time 0.5 s: a stamp in the past is stale
+            sim.step()
+        sim.set_wheel_commands([0.5, 0.5, 0.5, 0.5], stamp=0.4)
+        given = list(speeds) if dtype is None else np.array(speeds, dtype=dtype)
+        result = sim.set_wheel_commands(given, stamp=stamp)
+        for _ in range(3):
+            sim.step()
+        results.append((result, sim._motors.commands.tolist(),
+                        sim._motors.command_stamps.tolist(), sim.wheel_speeds.tolist()))
+    assert results[0] == results[1] == results[2]
+    accepted = all(math.isfinite(v) for v in speeds) and (stamp is None or math.isfinite(stamp))
+    assert results[0][0].accepted == accepted

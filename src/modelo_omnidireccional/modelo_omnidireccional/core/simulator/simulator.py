@@ -256,6 +256,13 @@ class Simulator:
         The stamp (default: now) starts the command timeout; a stamp in the future is
         taken as now, so a command cannot outlive the watchdog. Non-finite values or a
         wrong length are rejected and the previous commands stay in force."""
+        if isinstance(speeds, np.ndarray) and speeds.dtype.kind == 'f' and speeds.shape == (4,):
+            # A float array (every control tick of core.pipeline): the same checks and the
+            # same stored values in Python floats, without _command's array calls.
+            values = speeds.tolist()
+            if not all(map(math.isfinite, values)):
+                return CommandResult(False, 'non-finite wheel speed')
+            return self._command_values(values, stamp)
         speeds = np.asarray(speeds, dtype=float) if _is_numeric(speeds) else None
         if speeds is None or speeds.shape != (4,):
             return CommandResult(False, 'need 4 wheel speeds (FL, FR, RL, RR)')
@@ -271,9 +278,21 @@ class Simulator:
             return CommandResult(False, f'speed must be a number, got {speed!r}')
         return self._command(int(wheel), np.array([float(speed)]), stamp)
 
+    def _command_values(self, values: list, stamp) -> CommandResult:
+        """_command for all four wheels given as finite Python floats."""
+        def store(stamp):
+            for wheel, value in enumerate(values):
+                self._motors.set_command(wheel, value, stamp)
+        return self._stamped_command(store, stamp)
+
     def _command(self, wheel, speeds: np.ndarray, stamp) -> CommandResult:
         if not np.all(np.isfinite(speeds)):
             return CommandResult(False, 'non-finite wheel speed')
+        return self._stamped_command(lambda stamp: self._motors.set_command(
+            wheel, speeds if isinstance(wheel, slice) else speeds[0], stamp), stamp)
+
+    def _stamped_command(self, store, stamp) -> CommandResult:
+        """Check the stamp (default now, clamped to now) and store(stamp) the command."""
         now = self.time
         if stamp is None:
             stamp = now
@@ -281,7 +300,7 @@ class Simulator:
                 or not math.isfinite(stamp):
             return CommandResult(False, f'non-finite stamp {stamp!r}')
         stamp = min(float(stamp), now)
-        self._motors.set_command(wheel, speeds if isinstance(wheel, slice) else speeds[0], stamp)
+        store(stamp)
         if now - stamp > self._config.motors.command_timeout:
             return CommandResult(True, 'stale: older than command_timeout, acts as zero')
         return CommandResult(True)
@@ -328,6 +347,16 @@ class Simulator:
     # ---------------------------------------------------------------- stepping
     def step(self) -> StepOutput:
         """Advance one physics step and return what it produced."""
+        now, encoders, scan = self.advance()
+        return StepOutput(time=now, ground_truth=self.ground_truth(), encoders=encoders,
+                          scan=scan)
+
+    def advance(self):
+        """step() without the StepOutput: (time [s], EncoderReading or None, Scan or None).
+
+        For in-process loops (core.pipeline) that read the truth (pose, wheel_speeds) only
+        on the few steps that need it: building GroundTruth's arrays every step costs more
+        than the physics."""
         # Scalar floats throughout the per-step physics (see WheelMotors, _forward_values).
         motors = self._motors
         start = self.time
@@ -362,8 +391,7 @@ class Simulator:
         # if the latency was lowered at run time; the later one then waits a step).
         if self._pending_scans and self._pending_scans[0][0] <= now + _TIME_TOLERANCE:
             scan = self._pending_scans.popleft()[1]
-        return StepOutput(time=now, ground_truth=self.ground_truth(), encoders=encoders,
-                          scan=scan)
+        return now, encoders, scan
 
     def run_until(self, t: float) -> Iterator[StepOutput]:
         """Step until sim time reaches t [s] (the last step ends at the first physics time
