@@ -9,11 +9,19 @@ deadlock (ros2/rclpy#944, #1646). We saw it: under load the simulator, which spe
 time in its stepping timer, now and then ignored SIGINT and SIGTERM until killed. Here a signal
 only sets a flag; the spin loop returns to Python at least every SPIN_PERIOD to look at it, and
 the node is destroyed and the context shut down outside any callback.
+
+Even so, the middleware can hang in its teardown now and then when a whole graph stops at once
+(seen about once in ten loaded `./omni up` stops with Fast DDS; cf. eProsima/Fast-DDS#235,
+ros2/rclpy#456). So the first stop signal also arms a watchdog: if the process is still alive
+STOP_GRACE later, it prints every thread's stack (where it hung) and one line, and exits.
 """
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
+import threading
 from typing import Callable
 
 import rclpy
@@ -24,6 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 from .params import ParameterError
 
 SPIN_PERIOD = 0.1   # [s] longest wait before a pending stop signal is seen
+STOP_GRACE = 5.0    # [s] from the stop signal to a forced exit (below supervisors' 10 s)
 
 # rclpy raises this from the executor when a received message cannot be turned into its
 # Python type (seen once under heavy load; cf. ros2/rclpy#848, ros/joint_state_publisher#117).
@@ -44,10 +53,21 @@ def _spin(executor, node, stop: list) -> None:
                                       f'({dropped} so far): {exc}', throttle_duration_sec=5.0)
 
 
+def _stuck(name: str) -> None:
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    print(f'{name}: still stopping {STOP_GRACE:g} s after the stop signal (the stacks above '
+          'show where); exiting', file=sys.stderr, flush=True)
+    os._exit(0)
+
+
 def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
     stop: list = []
 
     def on_signal(signum, _frame):
+        if not stop:
+            watchdog = threading.Timer(STOP_GRACE, _stuck, args=(name,))
+            watchdog.daemon = True
+            watchdog.start()
         stop.append(signum)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
