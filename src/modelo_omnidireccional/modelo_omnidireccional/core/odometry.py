@@ -157,6 +157,24 @@ def integrate(pose, body_delta, integration: str = 'exact') -> np.ndarray:
     raise ConfigError(f'integration must be one of {INTEGRATIONS}, got {integration!r}')
 
 
+def _step_terms(exact: bool, dx: float, dy: float, da: float, c: float, s: float) -> tuple:
+    """Scalars of one step from heading (c, s) = (cos, sin) theta by the body displacement
+    (dx, dy, da): the translation (tx, ty) in the start frame and the entries g00, g01, g10,
+    g11, g02, g12 of G = d pose' / d body_delta (its last row is (0, 0, 1))."""
+    if exact:
+        if da == 0.0:
+            p, q = 1.0, 0.0
+        else:
+            p, q = math.sin(da) / da, 2.0 * math.sin(0.5 * da) ** 2 / da
+        dp, dq = _arc_coefficient_derivatives(da)
+        # R(theta) V(a) and R(theta) V'(a) (dx, dy), V = [[p, -q], [q, p]].
+        ux, uy = dp * dx - dq * dy, dq * dx + dp * dy
+        return (p * dx - q * dy, q * dx + p * dy,
+                c * p - s * q, -c * q - s * p, s * p + c * q, -s * q + c * p,
+                c * ux - s * uy, s * ux + c * uy)
+    return dx, dy, c, -s, s, c, 0.0, 0.0                   # Euler: translation = (dx, dy)
+
+
 def step_jacobians(pose, body_delta, integration: str = 'exact') -> tuple[np.ndarray, np.ndarray]:
     """Jacobians (F, G) of one step pose' = step(pose, body_delta) for a single pose.
 
@@ -167,24 +185,9 @@ def step_jacobians(pose, body_delta, integration: str = 'exact') -> tuple[np.nda
     dx, dy, da = (float(v) for v in body_delta)
     c, s = math.cos(theta), math.sin(theta)
     # Scalar arithmetic: this runs on every reading and 3x3 numpy products cost more.
-    if integration == 'euler':
-        tx, ty = dx, dy                                  # step translation in the start frame
-        g00, g01, g10, g11 = c, -s, s, c                 # d(odom translation)/d(dx, dy)
-        g02 = g12 = 0.0                                  # d(odom translation)/d(dtheta)
-    elif integration == 'exact':
-        if da == 0.0:
-            p, q = 1.0, 0.0
-        else:
-            p, q = math.sin(da) / da, 2.0 * math.sin(0.5 * da) ** 2 / da
-        dp, dq = _arc_coefficient_derivatives(da)
-        tx, ty = p * dx - q * dy, q * dx + p * dy
-        # R(theta) V(a) and R(theta) V'(a) (dx, dy), V = [[p, -q], [q, p]].
-        g00, g01 = c * p - s * q, -c * q - s * p
-        g10, g11 = s * p + c * q, -s * q + c * p
-        ux, uy = dp * dx - dq * dy, dq * dx + dp * dy
-        g02, g12 = c * ux - s * uy, s * ux + c * uy
-    else:
+    if integration not in INTEGRATIONS:
         raise ConfigError(f'integration must be one of {INTEGRATIONS}, got {integration!r}')
+    tx, ty, g00, g01, g10, g11, g02, g12 = _step_terms(integration == 'exact', dx, dy, da, c, s)
     mx, my = c * tx - s * ty, s * tx + c * ty            # step translation in odom
     F = np.array([[1.0, 0.0, -my], [0.0, 1.0, mx], [0.0, 0.0, 1.0]])
     G = np.array([[g00, g01, g02], [g10, g11, g12], [0.0, 0.0, 1.0]])
@@ -535,21 +538,7 @@ class WheelOdometry:
         da = b20 * w0 + b21 * w1 + b22 * w2 + b23 * w3
         x, y, theta = self._pose.tolist()
         c, s = math.cos(theta), math.sin(theta)
-        if self._exact:
-            if da == 0.0:
-                p, q = 1.0, 0.0
-            else:
-                p, q = math.sin(da) / da, 2.0 * math.sin(0.5 * da) ** 2 / da
-            dp, dq = _arc_coefficient_derivatives(da)
-            tx, ty = p * dx - q * dy, q * dx + p * dy
-            g00, g01 = c * p - s * q, -c * q - s * p
-            g10, g11 = s * p + c * q, -s * q + c * p
-            ux, uy = dp * dx - dq * dy, dq * dx + dp * dy
-            g02, g12 = c * ux - s * uy, s * ux + c * uy
-        else:
-            tx, ty = dx, dy
-            g00, g01, g10, g11 = c, -s, s, c
-            g02 = g12 = 0.0
+        tx, ty, g00, g01, g10, g11, g02, g12 = _step_terms(self._exact, dx, dy, da, c, s)
         mx, my = c * tx - s * ty, s * tx + c * ty            # step translation in odom
         self._pose = np.array((x + mx, y + my, wrap_angle(theta + da)))
 
