@@ -130,11 +130,7 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
                 t = np.where(outside < 0.0, 0.0, outside / far)
                 valid = (outside < 0.0) | ((disc >= 0.0) & (far > 0.0))
                 t = np.where(valid, t, math.inf)
-                column = np.argmin(t, axis=1)
-                nearest = t[np.arange(n), column]
-                better = nearest < best
-                best = np.where(better, nearest, best)
-                hits = np.where(better, column + offset, hits)
+                best, hits = _keep_nearer(t, offset, best, hits)
             else:
                 # The same formulas on the (P,) candidate (beam, circle) pairs only. best is
                 # still all +inf (circles come first) and t is in [0, inf], so the per-beam
@@ -165,11 +161,7 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
             s = (ax * dy - ay * dx) / denom
             valid = (denom != 0.0) & (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
             t = np.where(valid, t, math.inf)
-            column = np.argmin(t, axis=1)
-            nearest = t[np.arange(n), column]
-            better = nearest < best
-            best = np.where(better, nearest, best)
-            hits = np.where(better, column + offset, hits)
+            best, hits = _keep_nearer(t, offset, best, hits)
     beyond = best > max_range
     best[beyond] = math.inf
     hits[beyond] = -1
@@ -179,6 +171,15 @@ def cast_rays(origin_xy, angles, circles=None, segments=None, max_range: float =
 # Windowed casting pays off only with enough beams; below this the dense form is as fast.
 _WINDOWED_MIN_BEAMS = 32
 _LINE_CACHE: dict = {}   # (beams, increment) -> increment * arange(beams), read-only
+
+
+def _keep_nearer(t, offset: int, best, hits):
+    """Per beam, the nearer of best and the smallest t over this group of objects (N, M),
+    with its object index (offset + column); earlier objects win ties."""
+    column = np.argmin(t, axis=1)
+    nearest = t[np.arange(t.shape[0]), column]
+    better = nearest < best
+    return np.where(better, nearest, best), np.where(better, column + offset, hits)
 
 
 def _even_line(n: int, increment: float) -> np.ndarray:
