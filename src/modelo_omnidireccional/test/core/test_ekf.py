@@ -31,6 +31,18 @@ def exact_detection(pose, post):
 
 # --- configuration --------------------------------------------------------------------------
 
+
+def central_difference_jacobian(f, x, eps):
+    """d f / d x by central differences; output row 2 is a yaw, wrapped."""
+    columns = []
+    for j in range(x.size):
+        step = np.zeros(x.size)
+        step[j] = eps
+        diff = f(x + step) - f(x - step)
+        diff[2] = wrap_angle(diff[2])
+        columns.append(diff / (2 * eps))
+    return np.stack(columns, axis=1)
+
 def test_config_defaults_and_seed_preset():
     seed = EkfConfig.seed()
     assert (seed.motion_model, seed.process_noise, seed.association, seed.scan_timing) == (
@@ -99,13 +111,7 @@ def test_motion_jacobian_matches_central_differences():
     for _ in range(50):
         x = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi)])
         delta = rng.normal(0.0, [0.2, 0.2, 0.3])
-        numeric = np.empty((3, 3))
-        for j in range(3):
-            step = np.zeros(3)
-            step[j] = eps
-            diff = motion_model(x + step, delta) - motion_model(x - step, delta)
-            diff[2] = wrap_angle(diff[2])
-            numeric[:, j] = diff / (2 * eps)
+        numeric = central_difference_jacobian(lambda v: motion_model(v, delta), x, eps)
         np.testing.assert_allclose(motion_jacobian(x, delta), numeric, atol=1e-8)
 
 
@@ -117,13 +123,7 @@ def test_scaled_motion_jacobian_matches_central_differences():
         x = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-math.pi, math.pi),
                       *rng.uniform(0.7, 1.3, 3)])
         delta = rng.normal(0.0, [0.2, 0.2, 0.3])
-        numeric = np.empty((6, 6))
-        for j in range(6):
-            step = np.zeros(6)
-            step[j] = eps
-            diff = scaled_motion_model(x + step, delta) - scaled_motion_model(x - step, delta)
-            diff[2] = wrap_angle(diff[2])
-            numeric[:, j] = diff / (2 * eps)
+        numeric = central_difference_jacobian(lambda v: scaled_motion_model(v, delta), x, eps)
         np.testing.assert_allclose(scaled_motion_jacobian(x, delta), numeric, atol=1e-8)
 
 
