@@ -60,6 +60,10 @@ POSE_SOURCE_NODES = ('trajectory_follower_node',)
 _PR_SET_PDEATHSIG = 1
 
 
+# Stopped before the others (NodeSet.stop): the simulator publishes most of the traffic.
+STOP_FIRST = (SIMULATOR,)
+
+
 class LaunchError(OmniError):
     """A node set that cannot be started as asked (missing executable, bad argument)."""
 
@@ -275,13 +279,29 @@ class NodeSet:
         self._hurry = True
 
     def stop(self) -> None:
-        """SIGINT to every child, bounded waits, then SIGTERM and SIGKILL; reaps them all."""
+        """SIGINT, bounded waits, then SIGTERM and SIGKILL: first to STOP_FIRST, then to the
+        other children; reaps them all."""
         if not self._stopping:
             self._stopping = True
             for child in self.children:
                 if child.proc.poll() is not None:
                     child.early = True
-        alive = [c for c in self.children if c.proc.poll() is None]
+        # The data source first, alone, while its readers still acknowledge: a reliable
+        # writer whose readers are all going away at once can block inside the middleware
+        # (Fast DDS) and then never see the signal. With the source gone the rest is quiet.
+        first = [c for c in self.children if c.spec.name in STOP_FIRST and c.proc.poll() is None]
+        if first:
+            self._stop_group(first)
+        self._stop_group([c for c in self.children if c.proc.poll() is None])
+        for child in self.children:
+            child.proc.wait()
+            # Anything the child left in its group (it was the leader) goes with it.
+            self._signal(child, signal.SIGKILL)
+            for reader in child.readers:
+                reader.join(timeout=2.0)
+
+    def _stop_group(self, alive: list[_Child]) -> None:
+        """SIGINT, then SIGTERM, each with its grace period, then SIGKILL."""
         for sig, grace in ((signal.SIGINT, self.stop_timeout),
                            (signal.SIGTERM, self.term_timeout)):
             for child in alive:
@@ -293,12 +313,6 @@ class NodeSet:
         for child in alive:
             child.killed = True
             self._signal(child, signal.SIGKILL)
-        for child in self.children:
-            child.proc.wait()
-            # Anything the child left in its group (it was the leader) goes with it.
-            self._signal(child, signal.SIGKILL)
-            for reader in child.readers:
-                reader.join(timeout=2.0)
 
     def _wait_all(self, children: list[_Child], grace: float) -> list[_Child]:
         deadline = time.monotonic() + grace
