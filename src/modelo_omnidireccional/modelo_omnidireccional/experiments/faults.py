@@ -109,7 +109,7 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
                            twist_schedule=[(0.0, 0.2, 0.0, 0.0), (CMD_SILENCE_AT, None)])
         record = LiveRun(spec).execute()
         results[name] = analyse(out / name, record.t0, fault_end, follower, total,
-                                silence_at=record.t0 + CMD_SILENCE_AT, rtf=rtf)
+                                silence_at=record.t0 + CMD_SILENCE_AT)
     metrics = {'scenarios': results,
                'goals': {'ate_rmse_m': ATE_GOAL_M, 'recovered_m': RECOVERED_M,
                          'recovered_in_s': RECOVERY_GOAL_S, 'cmd_timeout_s': CMD_TIMEOUT},
@@ -126,13 +126,14 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
         f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
         f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
         f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
-        f'period + two /clock steps ({stop_allowance(rtf):.2f} s at {rtf:g}x).\n\n'
+        f'period + two /clock steps (nominally {stop_allowance(0.01 * rtf):.2f} s at '
+        f'{rtf:g}x; the largest step seen is used).\n\n'
         + '\n'.join(lines)))
     return metrics
 
 
 def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
-            silence_at: float, rtf: float = 4.0) -> dict:
+            silence_at: float) -> dict:
     data = read_bag(out / 'bag')
     timeline = data.timeline()
     truth, ekf = timeline.ground_truth(), timeline.ekf()
@@ -171,18 +172,28 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
         result['stopped_in_s'] = float(stopped[0] - silence_at) if stopped else None
         result['note'] = (f'wheels zero {_seconds(result["wheels_zero_in_s"])}, body stopped '
                           f'{_seconds(result["stopped_in_s"])} after the last Twist')
+        result['clock_step_s'] = largest_clock_step(data, silence_at)
+        result['allowance_s'] = stop_allowance(result['clock_step_s'])
         passed &= (result['wheels_zero_in_s'] is not None
-                   and result['wheels_zero_in_s'] <= stop_allowance(rtf) + 1e-6)
+                   and result['wheels_zero_in_s'] <= result['allowance_s'] + 1e-6)
     result['passed'] = bool(passed)
     return result
 
 
-def stop_allowance(rtf: float) -> float:
+def stop_allowance(clock_step: float) -> float:
     """cmd_timeout, plus one 50 ms wheel-command period (the node checks the timeout at its
-    command rate), plus two steps of /clock (the simulator advances it every 10 ms of wall
-    time, 10 ms x rtf of sim time): one for the odometry node's sim-time timer, one for the
-    recorder's stamps, both of which only move when /clock does."""
-    return CMD_TIMEOUT + 0.05 + 2 * 0.01 * rtf
+    command rate), plus two steps of /clock (clock_step: the largest one seen around the
+    event): one for the odometry node's sim-time timer, one for the recorder's stamps, both of
+    which only move when /clock does. Nominally a step is 10 ms x rtf of sim time; on a busy
+    machine the simulator catches up in larger steps, and the measurement is only that fine."""
+    return CMD_TIMEOUT + 0.05 + 2.0 * clock_step
+
+
+def largest_clock_step(data, around: float, window: float = 1.0) -> float:
+    """[s] largest jump of the recorded /clock within `window` of `around` (sim time)."""
+    times = [m.clock.sec + m.clock.nanosec * 1e-9 for _, m in data.get('/clock')]
+    steps = [b - a for a, b in zip(times, times[1:]) if abs(b - around) <= window]
+    return max(steps) if steps else 0.0
 
 
 def _seconds(value) -> str:
