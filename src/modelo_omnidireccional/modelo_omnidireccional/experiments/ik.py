@@ -54,6 +54,11 @@ def analyse(out: Path, t0: float, twist: np.ndarray, duration: float) -> dict:
         msgs = data.get(topic)
         wheel_t.append(np.array([t for t, _ in msgs]))
         wheels.append(np.array([m.data for _, m in msgs]))
+    # The run starts when the first non-zero wheel command was sent (DDS decides when the
+    # first Twist lands, under load up to a second after t0), the transient TRANSIENT later.
+    moving = [t[np.abs(w) > 0.0] for t, w in zip(wheel_t, wheels)]
+    started = [m[0] for m in moving if m.size]
+    t0 = min(started) if started else t0
     # The steady command of each wheel: the median of what was sent after the transient.
     sent = np.array([np.median(w[(t - t0) >= TRANSIENT]) for t, w in zip(wheel_t, wheels)])
     scale = float(sent @ requested / (requested @ requested)) if requested.any() else 1.0
