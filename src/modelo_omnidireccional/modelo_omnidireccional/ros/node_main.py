@@ -13,7 +13,10 @@ the node is destroyed and the context shut down outside any callback.
 Even so, the middleware can hang in its teardown now and then when a whole graph stops at once
 (seen about once in ten loaded `./omni up` stops with Fast DDS; cf. eProsima/Fast-DDS#235,
 ros2/rclpy#456). So the first stop signal also arms a watchdog: if the process is still alive
-STOP_GRACE later, it prints every thread's stack (where it hung) and one line, and exits.
+STOP_GRACE later, it prints every thread's stack (where it hung) and one line, and exits. When
+the hang holds the GIL the watchdog cannot run either; the first signal therefore also gives
+SIGTERM back its default action, so a supervisor's SIGTERM (`./omni up` sends one after 10 s)
+still ends the process, with the status "terminated by SIGTERM".
 """
 from __future__ import annotations
 
@@ -68,6 +71,10 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             watchdog = threading.Timer(STOP_GRACE, _stuck, args=(name,))
             watchdog.daemon = True
             watchdog.start()
+            # A teardown stuck in the middleware's C code can hold the GIL, and then neither
+            # the watchdog nor any Python handler runs again: from now on SIGTERM (a
+            # supervisor's next step) ends the process by its default action.
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
         stop.append(signum)
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -89,6 +96,6 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
