@@ -47,7 +47,7 @@ def test_ik_scales_the_seed_twist_to_the_wheel_limit_and_the_body_slips(tmp_path
 
 
 def test_feasible_twist_is_not_scaled(tmp_path):
-    m = ik.run(tmp_path, twist=(0.1, 0.0, 0.0), duration=2.0)
+    m = ik.run(tmp_path, twist=(0.1, 0.0, 0.0), duration=3.0)
     assert m['saturated'] is False
     assert m['scale'] == pytest.approx(1.0, abs=1e-6)
     assert m['achieved_vx'] == pytest.approx(SCALE_X * 0.1, abs=0.003)
