@@ -126,8 +126,9 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
         f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
         f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
         f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
-        f'period + two /clock steps (nominally {stop_allowance(0.01 * rtf):.2f} s at '
-        f'{rtf:g}x; the largest step seen is used).\n\n'
+        f'period + two /clock steps + two DDS deliveries (without deliveries '
+        f'{stop_allowance(0.01 * rtf):.2f} s at {rtf:g}x; the largest step and delivery seen '
+        f'around the event are used).\n\n'
         + '\n'.join(lines)))
     return metrics
 
@@ -173,20 +174,24 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
         result['note'] = (f'wheels zero {_seconds(result["wheels_zero_in_s"])}, body stopped '
                           f'{_seconds(result["stopped_in_s"])} after the last Twist')
         result['clock_step_s'] = largest_clock_step(data, silence_at)
-        result['allowance_s'] = stop_allowance(result['clock_step_s'])
+        result['delivery_latency_s'] = largest_delivery_latency(data, silence_at)
+        result['allowance_s'] = stop_allowance(result['clock_step_s'],
+                                               result['delivery_latency_s'])
         passed &= (result['wheels_zero_in_s'] is not None
                    and result['wheels_zero_in_s'] <= result['allowance_s'] + 1e-6)
     result['passed'] = bool(passed)
     return result
 
 
-def stop_allowance(clock_step: float) -> float:
+def stop_allowance(clock_step: float, latency: float = 0.0) -> float:
     """cmd_timeout, plus one 50 ms wheel-command period (the node checks the timeout at its
     command rate), plus two steps of /clock (clock_step: the largest one seen around the
     event): one for the odometry node's sim-time timer, one for the recorder's stamps, both of
-    which only move when /clock does. Nominally a step is 10 ms x rtf of sim time; on a busy
-    machine the simulator catches up in larger steps, and the measurement is only that fine."""
-    return CMD_TIMEOUT + 0.05 + 2.0 * clock_step
+    which only move when /clock does; plus two DDS deliveries (latency: the largest seen
+    around the event), the last Twist's to the node and the zero command's to the recorder.
+    Nominally a step is 10 ms x rtf of sim time and a delivery a few ms x rtf; on a busy
+    machine both grow, and the bag's stamps are only that fine."""
+    return CMD_TIMEOUT + 0.05 + 2.0 * clock_step + 2.0 * latency
 
 
 def largest_clock_step(data, around: float, window: float = 1.0) -> float:
@@ -194,6 +199,15 @@ def largest_clock_step(data, around: float, window: float = 1.0) -> float:
     times = [m.clock.sec + m.clock.nanosec * 1e-9 for _, m in data.get('/clock')]
     steps = [b - a for a, b in zip(times, times[1:]) if abs(b - around) <= window]
     return max(steps) if steps else 0.0
+
+
+def largest_delivery_latency(data, around: float, window: float = 1.0) -> float:
+    """[s] largest delay, in sim time, from a ground-truth message's stamp (the simulator's
+    clock when it published it) to its reception by the recorder, within `window` of
+    `around`: how late messages were delivered at that moment of the run."""
+    late = [ts - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+            for ts, m in data.get('/robot/ground_truth') if abs(ts - around) <= window]
+    return max(0.0, max(late)) if late else 0.0
 
 
 def _seconds(value) -> str:

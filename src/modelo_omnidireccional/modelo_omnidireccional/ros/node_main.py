@@ -21,6 +21,7 @@ still ends the process, with the status "terminated by SIGTERM".
 from __future__ import annotations
 
 import faulthandler
+import inspect
 import os
 import signal
 import sys
@@ -56,6 +57,14 @@ def _spin(executor, node, stop: list) -> None:
                                       f'({dropped} so far): {exc}', throttle_duration_sec=5.0)
 
 
+def _prime_logging() -> None:
+    """rclpy names each log call's site with inspect.getframeinfo, and its first call maps every
+    loaded module to its file (inspect.getmodule): 25-60 ms here, with numpy loaded. Paid at
+    start-up, not inside a node's first warning: there it delayed the wheels' stop at
+    cmd_timeout by that much (x4 in sim time at 4x real time)."""
+    inspect.getframeinfo(inspect.currentframe())
+
+
 def _stuck(name: str) -> None:
     faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
     print(f'{name}: still stopping {STOP_GRACE:g} s after the stop signal (the stacks above '
@@ -86,6 +95,7 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
         except ParameterError as exc:
             print(f'{name}: invalid parameter: {exc}', file=sys.stderr)
             return 2
+        _prime_logging()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         _spin(executor, node, stop)

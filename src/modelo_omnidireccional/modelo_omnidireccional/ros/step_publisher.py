@@ -1,5 +1,5 @@
-"""A node's half of a processor (modelo_omnidireccional.processing): log a Step's lines on the
-node's logger, throttled per key, then publish its outputs on the node's publishers."""
+"""A node's half of a processor (modelo_omnidireccional.processing): publish a Step's outputs
+on the node's publishers, then log its lines on the node's logger, throttled per key."""
 from __future__ import annotations
 
 import time
@@ -16,6 +16,10 @@ class StepPublisher:
         self._last_logged: dict[str, float] = {}   # throttle key -> monotonic time [s]
 
     def __call__(self, step: Step) -> None:
+        # Outputs first: they are what the graph waits for (a wheel command at cmd_timeout),
+        # and a log line can take a while (rclpy inspects the caller's frame).
+        for topic, msg in step.outputs:
+            self._publishers[topic].publish(msg)
         for line in step.lines:
             if self._throttled(line.key, line.throttle):
                 continue
@@ -28,8 +32,6 @@ class StepPublisher:
                 self._logger.warning(line.text)
             else:
                 self._logger.error(line.text)
-        for topic, msg in step.outputs:
-            self._publishers[topic].publish(msg)
 
     def _throttled(self, key: str, seconds: float) -> bool:
         """rclpy's throttle (the first line logged, then none until `seconds` have passed),

@@ -131,9 +131,11 @@ def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
     assert kidnap['waypoints_reached'] == 20
     silence = m['scenarios']['cmd_silence']
     assert silence['wheels_zero_in_s'] is not None
-    # The bag's time only moves with /clock: the allowance is cmd_timeout + one command period
-    # + two of the /clock steps the run actually had (nominally 40 ms each at 4x).
+    # The bag's time only moves with /clock and messages take time to arrive: the allowance is
+    # cmd_timeout + one command period + two of the /clock steps and two of the deliveries the
+    # run actually had (nominally 40 ms and ~15 ms each at 4x); neither may hide a late stop.
     assert silence['clock_step_s'] < 0.2
+    assert silence['delivery_latency_s'] < 0.2
     assert faults.CMD_TIMEOUT <= silence['wheels_zero_in_s'] <= silence['allowance_s']
     assert silence['stopped_in_s'] is not None
     assert silence['wheels_zero_in_s'] < silence['stopped_in_s'] < silence['wheels_zero_in_s'] + 0.5
