@@ -151,7 +151,8 @@ def bench_pipeline(settings: Settings, checks: Checks) -> tuple[dict, Trace]:
 # Where a lap's time goes: (label, source file suffix, function) of the pipeline's stages;
 # cumulative times, so each includes the numpy calls it makes.
 PROFILE_STAGES = (
-    ('simulator step (physics, motors, slip, encoders)', 'simulator/simulator.py', 'step'),
+    ('simulator step (physics, motors, slip, encoders, LiDAR)', 'simulator/simulator.py',
+     'advance'),
     ('  of which the LiDAR scan (ray cast + noise)', 'simulator/simulator.py', '_measure_scan'),
     ('detector (PostDetector.detect)', 'core/detector.py', 'detect'),
     ('EKF on odometry (EkfLocalizer.on_odometry)', 'core/localizer.py', 'on_odometry'),
@@ -162,14 +163,15 @@ PROFILE_STAGES = (
 )
 
 
-def profile_pipeline() -> dict:
-    """cProfile of one lap: {'total_s', 'stages': [(label, cumulative s, share)]}. The
-    profiler slows everything down by a similar factor, so read the shares, not the seconds."""
+def profile_pipeline(config: PipelineConfig | None = None) -> dict:
+    """cProfile of one lap (or of config's run): {'total_s', 'stages': [(label, cumulative s,
+    share)]}. The profiler slows everything down by a similar factor, so read the shares, not
+    the seconds."""
     import cProfile
     import pstats
 
     profiler = cProfile.Profile()
-    config = pipeline_config()
+    config = pipeline_config() if config is None else config
     profiler.enable()
     run_pipeline(config)
     profiler.disable()
@@ -867,6 +869,32 @@ def machine_info() -> dict:
             'numpy': numpy.__version__, 'filterpy': filterpy_version}
 
 
+def machine_reference(repeats: int = 5) -> dict:
+    """[us] two fixed workloads that say how fast this machine runs the kind of code timed
+    here, so figures from different machines (or sessions on a shared one) can be compared:
+    'numpy_call', one np.add of two 3-vectors (the per-call overhead that bounds the EKF,
+    the detector and the pipeline on these small arrays), and 'python_loop', 1000 float
+    multiply-adds in a plain Python loop. Medians of repeats."""
+    a, b = np.ones(3), np.full(3, 0.5)
+    calls = 20000
+
+    def numpy_call() -> float:
+        start = time.perf_counter()
+        for _ in range(calls):
+            np.add(a, b)
+        return (time.perf_counter() - start) / calls * 1e6
+
+    def python_loop() -> float:
+        start = time.perf_counter()
+        total, x = 0.0, 1.000001
+        for _ in range(1000):
+            total = total * x + 0.5
+        return (time.perf_counter() - start) * 1e6
+
+    return {'numpy_call': _median_of_repeats(numpy_call, repeats, 1),
+            'python_loop': _median_of_repeats(python_loop, repeats * 20, 5)}
+
+
 def run(settings: Settings | None = None, graph: bool = True,
         progress: Callable[[str], None] | None = None) -> dict:
     """Every benchmark; a dict with KEYS (graph ones None without graph), extra figures,
@@ -876,6 +904,7 @@ def run(settings: Settings | None = None, graph: bool = True,
     checks = Checks()
     results: dict = {key: None for key in KEYS}
     machine = machine_info()
+    machine['reference_us'] = machine_reference()
     say('pipeline: one lap of the square, EKF feedback')
     figures, trace = bench_pipeline(settings, checks)
     results.update(figures)

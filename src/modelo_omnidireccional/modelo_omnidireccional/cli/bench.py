@@ -122,6 +122,11 @@ def table(results: dict) -> str:
                  f'{machine["load_average_end"][0]:.2f} at end; medians of '
                  f'{results["settings"]["repeats"]} repeats '
                  f'({results["settings"]["pipeline_repeats"]} for the pipeline)')
+    reference = machine.get('reference_us')
+    if reference:
+        lines.append(f'machine speed: {reference["numpy_call"]:.2f} us per small numpy call, '
+                     f'{reference["python_loop"]:.1f} us per 1000-step Python float loop '
+                     '(compare these before comparing figures across machines)')
     return '\n'.join(lines)
 
 

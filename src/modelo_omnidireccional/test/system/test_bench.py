@@ -92,3 +92,20 @@ def test_first_output_after_pairs_each_scan_with_the_next_output_at_or_after_its
     # Counted from the scan, but only outputs after a later event (its /landmarks) answer it.
     assert bench.first_output_after(scans, outputs, not_before=[2.0, 2.1, 3.0]) == \
         pytest.approx([1.2, 0.2, 0.4])
+
+
+def test_the_machine_speed_reference_is_reported(report):
+    results, _ = report
+    reference = results['machine']['reference_us']
+    assert positive_finite(reference['numpy_call']) and positive_finite(reference['python_loop'])
+
+
+def test_every_profiled_stage_is_seen_in_a_profiled_run():
+    """The profile sums cProfile rows by (file, function name): a stage whose function the
+    pipeline no longer calls would silently read 0 s (it did: the simulator's stage named
+    step() after the pipeline moved to advance())."""
+    import dataclasses
+    config = dataclasses.replace(bench.pipeline_config(), duration=3.0)
+    profile = bench.profile_pipeline(config)
+    for label, seconds, share in profile['stages']:
+        assert seconds > 0.0 and 0.0 < share < 1.0, label
