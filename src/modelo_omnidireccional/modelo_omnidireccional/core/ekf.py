@@ -454,21 +454,77 @@ def _innovation_terms(P, R, dx: float, dy: float, y_range: float, y_bearing: flo
 
 
 def _positive_definite(P) -> bool:
-    """Sylvester's criterion on a symmetric 3x3, Cholesky on larger ones (False for NaN/inf
-    too)."""
-    if P.shape[0] != 3:
-        # numpy's Cholesky does not refuse every NaN/inf entry: check them first.
-        if not np.isfinite(P).all():
-            return False
-        try:
-            np.linalg.cholesky(P)
-        except np.linalg.LinAlgError:
-            return False
-        return True
-    (a, b, c), (_, d, e), (_, _, f) = P.tolist()
-    minor2 = a * d - b * b
-    det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
-    return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
+    """P (symmetric) is positive definite, and finite: Sylvester's criterion on a 3x3, pivots
+    of an elimination on a 6x6, numpy's Cholesky on other sizes."""
+    if P.shape[0] == 3:
+        (a, b, c), (_, d, e), (_, _, f) = P.tolist()
+        minor2 = a * d - b * b
+        det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+        return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
+    if P.shape[0] == 6:
+        return _positive_definite_6(P.tolist())
+    # numpy's Cholesky does not refuse every NaN/inf entry: check them first.
+    if not np.isfinite(P).all():
+        return False
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _positive_definite_6(rows) -> bool:
+    """Symmetric Gaussian elimination (the D of L D L^T) of a 6x6 given as nested lists,
+    written out: it is positive definite iff every pivot is > 0. The six-state filter checks
+    every posterior; this takes about 2 us where the loop form or np.linalg.cholesky take
+    7-8 (test_ekf compares it with np.linalg.cholesky on seeded near-singular matrices).
+    Reads the lower triangle; a NaN or inf anywhere makes the sum non-finite."""
+    if not math.isfinite(sum(map(sum, rows))):
+        return False
+    (m00, _, _, _, _, _), (m10, m11, _, _, _, _), (m20, m21, m22, _, _, _), \
+        (m30, m31, m32, m33, _, _), (m40, m41, m42, m43, m44, _), \
+        (m50, m51, m52, m53, m54, m55) = rows
+    if not m00 > 0.0:
+        return False
+    f = m10 / m00
+    m11 -= f * m10
+    f = m20 / m00
+    m21 -= f * m10; m22 -= f * m20                                      # noqa: E702
+    f = m30 / m00
+    m31 -= f * m10; m32 -= f * m20; m33 -= f * m30                      # noqa: E702
+    f = m40 / m00
+    m41 -= f * m10; m42 -= f * m20; m43 -= f * m30; m44 -= f * m40      # noqa: E702
+    f = m50 / m00
+    m51 -= f * m10; m52 -= f * m20; m53 -= f * m30; m54 -= f * m40; m55 -= f * m50  # noqa: E702
+    if not m11 > 0.0:
+        return False
+    f = m21 / m11
+    m22 -= f * m21
+    f = m31 / m11
+    m32 -= f * m21; m33 -= f * m31                                      # noqa: E702
+    f = m41 / m11
+    m42 -= f * m21; m43 -= f * m31; m44 -= f * m41                      # noqa: E702
+    f = m51 / m11
+    m52 -= f * m21; m53 -= f * m31; m54 -= f * m41; m55 -= f * m51      # noqa: E702
+    if not m22 > 0.0:
+        return False
+    f = m32 / m22
+    m33 -= f * m32
+    f = m42 / m22
+    m43 -= f * m32; m44 -= f * m42                                      # noqa: E702
+    f = m52 / m22
+    m53 -= f * m32; m54 -= f * m42; m55 -= f * m52                      # noqa: E702
+    if not m33 > 0.0:
+        return False
+    f = m43 / m33
+    m44 -= f * m43
+    f = m53 / m33
+    m54 -= f * m43; m55 -= f * m53                                      # noqa: E702
+    if not m44 > 0.0:
+        return False
+    f = m54 / m44
+    m55 -= f * m54
+    return m55 > 0.0 and math.isfinite(m55)
 
 
 class LandmarkEkf:
@@ -786,13 +842,15 @@ class LandmarkEkf:
         det = s00 * s11 - s01 * s01
         if not (det > 0.0 and math.isfinite(det)):
             return UpdateResult(INVALID, 'innovation covariance is singular', post)
-        SI = np.array(((s11 / det, -s01 / det), (-s01 / det, s00 / det)))   # closed-form S^-1
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det                  # closed-form S^-1
         y = np.array((y_range, _wrap(y_bearing)))
-        H = np.array(((a, b, 0.0), (c, e, -1.0)))
         P = self.P
-        # P H^T = P[:, :3] H_pose^T: only the pose columns of P meet H (zero on the scales).
+        # K = P H^T S^-1 = P[:, :3] (H_pose^T S^-1): only the pose columns of P meet H (zero
+        # on the scales), and H_pose^T S^-1 (3x2) is cheaper in scalars than as two products.
         # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
-        K = P[:, :3].dot(H.T).dot(SI)
+        K = P[:, :3].dot(np.array(((a * i00 + c * i01, a * i01 + c * i11),
+                                   (b * i00 + e * i01, b * i01 + e * i11),
+                                   (-i01, -i11))))
         x = self.x + K.dot(y)
         if not math.isfinite(x.sum()):
             return UpdateResult(INVALID, 'update would make the state non-finite', post)
@@ -800,7 +858,9 @@ class LandmarkEkf:
         # Joseph form (I-KH) P (I-KH)^T + K R K^T: a sum of PSD terms, so P stays symmetric
         # positive definite under round-off, and it is right for any gain K, where the short
         # form (I-KH) P holds only for the exact optimal gain and drifts over many updates.
-        if self.dim != 3:
+        if self.dim == 3:
+            H = np.array(((a, b, 0.0), (c, e, -1.0)))
+        else:
             H = np.array(((a, b, 0.0, 0.0, 0.0, 0.0), (c, e, -1.0, 0.0, 0.0, 0.0)))
         I_KH = self._I - K.dot(H)
         P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
@@ -812,7 +872,6 @@ class LandmarkEkf:
         self.x, self.P = x, P
         self.H, self.R, self.K, self.y = H, R, K, y
         self.S = np.array(((s00, s01), (s01, s11)))
-        (i00, i01), (_, i11) = SI.tolist()
         y0, y1 = y.tolist()
         self.nis = y0 * (i00 * y0 + i01 * y1) + y1 * (i01 * y0 + i11 * y1)   # y^T S^-1 y
         self.x_post, self.P_post = x.copy(), P.copy()

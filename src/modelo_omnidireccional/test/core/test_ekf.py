@@ -11,6 +11,7 @@ from modelo_omnidireccional.core.ekf import (
     ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf, body_to_map_noise,
     chi2_threshold_2dof, measurement_jacobian, measurement_model, motion_jacobian, motion_model,
     scaled_motion_jacobian, scaled_motion_model)
+from modelo_omnidireccional.core import ekf as ekf_module
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
 from modelo_omnidireccional.core.localizer import EkfLocalizer
@@ -336,6 +337,43 @@ def test_joseph_form_keeps_the_covariance_symmetric_positive_definite():
         assert np.array_equal(ekf.P, ekf.P.T)
         assert np.linalg.eigvalsh(ekf.P).min() > 0.0
     assert short_form_failed   # the scenario is a real stress for the covariance update
+
+
+def _cholesky_says_positive_definite(P) -> bool:
+    if not np.isfinite(P).all():
+        return False
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize('size', [3, 6])
+def test_positive_definite_check_agrees_with_numpy_cholesky(size):
+    """The filter's own PD test (Sylvester on 3x3, written-out elimination on 6x6) against
+    np.linalg.cholesky on seeded symmetric matrices: plain ones, ones with an eigenvalue set
+    to -1e-3, -1e-10 or 1e-8 (near-singular; entries are ~1 to 10) and ones with a NaN or an
+    inf in a symmetric pair of entries. Eigenvalues within round-off of zero (~1e-14 here) are
+    left out: there the data do not decide the sign, and the 3x3 determinant and Cholesky
+    differ now and then."""
+    rng = np.random.default_rng(11)
+    kinds = {'pd': 0, 'not pd': 0, 'non-finite': 0}
+    for trial in range(3000):
+        A = rng.normal(size=(size, size))
+        P = A @ A.T
+        if trial % 3 == 0:
+            w, V = np.linalg.eigh(P)
+            w[rng.integers(size)] = rng.choice([-1e-3, -1e-10, 1e-8])
+            P = V @ np.diag(w) @ V.T
+        P = 0.5 * (P + P.T)
+        if trial % 7 == 0:
+            i, j = rng.integers(size, size=2)
+            P[i, j] = P[j, i] = rng.choice([np.nan, np.inf, -np.inf])
+        expected = _cholesky_says_positive_definite(P)
+        kinds['non-finite' if not np.isfinite(P).all() else 'pd' if expected else 'not pd'] += 1
+        assert ekf_module._positive_definite(P) == expected, (trial, P)
+    assert min(kinds.values()) > 300   # every kind was exercised
 
 
 def test_covariance_grows_without_landmarks_and_an_update_shrinks_it():
