@@ -259,53 +259,80 @@ def _l1_association(x, z, posts) -> int:
     return int(np.argmin(score))
 
 
+class FilterpySeedEkf:
+    """The seed's model in filterpy.kalman.ExtendedKalmanFilter: the same f, F, h, H, per-step
+    Q and R (the functions of core.ekf), filterpy's own predict/update algebra. The
+    independent reference our EKF is checked against, here and in the EKF tests."""
+
+    def __init__(self, config: EkfConfig, initial_pose):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        f = self.filter = ExtendedKalmanFilter(dim_x=3, dim_z=2)
+        f.x = np.array(initial_pose, dtype=float).reshape(3, 1)
+        f.P = np.diag(config.initial_covariance_diagonal)
+        f.R = self.R = config.measurement_covariance
+        f.Q = config.step_covariance
+        f.predict_x = self._predict_x
+
+    @property
+    def x(self) -> np.ndarray:
+        """(3,) the state (x, y, theta)."""
+        return self.filter.x.ravel()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.filter.P
+
+    def _predict_x(self, u) -> None:
+        self.filter.x = motion_model(self.filter.x.ravel(), u).reshape(3, 1)
+
+    def predict(self, delta) -> None:
+        """x <- f(x, delta) for a body-frame increment delta (dx, dy, dtheta), P <- F P F^T + Q."""
+        self.filter.F = motion_jacobian(self.filter.x.ravel(), delta)
+        self.filter.predict(u=delta)
+
+    def update(self, z, post) -> None:
+        """One detection z = (range, bearing) of the post at (x, y) in map."""
+        self.filter.update(np.asarray(z, dtype=float).reshape(2, 1), _filterpy_jacobian,
+                           _filterpy_hx, R=self.R, args=(post,), hx_args=(post,),
+                           residual=_filterpy_residual)
+
+
+def _filterpy_jacobian(x, post):
+    return measurement_jacobian(x.ravel(), post)
+
+
+def _filterpy_hx(x, post):
+    return measurement_model(x.ravel(), post).reshape(2, 1)
+
+
+def _filterpy_residual(a, b):
+    y = a - b
+    y[1] = wrap_angle(y[1])
+    return y
+
+
 def run_filterpy(seq: EkfSequence, config: EkfConfig):
-    """The seed's model in filterpy's ExtendedKalmanFilter: the same f, F, h, H, Q, R (the
-    functions of core.ekf, as test_targets_ekf does), filterpy's own predict/update algebra.
-    Returns (predict seconds, update seconds, poses, covariances, posts used)."""
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    f = ExtendedKalmanFilter(dim_x=3, dim_z=2)
-    f.x = np.array(seq.initial_pose, dtype=float).reshape(3, 1)
-    f.P = np.diag(config.initial_covariance_diagonal)
-    R = config.measurement_covariance
-    f.R = R
-    f.Q = config.step_covariance
-
-    def predict_x(u):
-        f.x = motion_model(f.x.ravel(), u).reshape(3, 1)
-    f.predict_x = predict_x
-
-    def jacobian(x, post):
-        return measurement_jacobian(x.ravel(), post)
-
-    def hx(x, post):
-        return measurement_model(x.ravel(), post).reshape(2, 1)
-
-    def residual(a, b):
-        y = a - b
-        y[1] = wrap_angle(y[1])
-        return y
-
+    """FilterpySeedEkf replaying seq, the seed's L1 association done on its state outside the
+    timed call. Returns (predict seconds, update seconds, poses, covariances, posts used)."""
+    ref = FilterpySeedEkf(config, seq.initial_pose)
     clock = time.perf_counter
     t_predict = t_update = 0.0
     poses, covariances, used = [], [], []
     for delta, zs in zip(seq.deltas, seq.landmarks):
         if delta is not None:
             start = clock()
-            f.F = motion_jacobian(f.x.ravel(), delta)
-            f.predict(u=delta)
+            ref.predict(delta)
             t_predict += clock() - start
         for z in zs:
-            index = _l1_association(f.x.ravel(), z, seq.posts)   # untimed: not filterpy's
+            index = _l1_association(ref.x, z, seq.posts)   # untimed: not filterpy's
             post = seq.posts[index]
             start = clock()
-            f.update(z.reshape(2, 1), jacobian, hx, R=R, args=(post,), hx_args=(post,),
-                     residual=residual)
+            ref.update(z, post)
             t_update += clock() - start
             used.append(index)
-        poses.append(f.x.ravel().copy())
-        covariances.append(f.P.copy())
+        poses.append(ref.x.copy())
+        covariances.append(ref.P.copy())
     return t_predict, t_update, np.array(poses), np.array(covariances), used
 
 

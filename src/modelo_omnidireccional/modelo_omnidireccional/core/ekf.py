@@ -463,6 +463,11 @@ def _positive_definite(P) -> bool:
         return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
     if P.shape[0] == 6:
         return _positive_definite_6(P.tolist())
+    return _positive_definite_cholesky(P)
+
+
+def _positive_definite_cholesky(P) -> bool:
+    """The general test (and the reference test_ekf checks the others against)."""
     # numpy's Cholesky does not refuse every NaN/inf entry: check them first.
     if not np.isfinite(P).all():
         return False

@@ -339,16 +339,6 @@ def test_joseph_form_keeps_the_covariance_symmetric_positive_definite():
     assert short_form_failed   # the scenario is a real stress for the covariance update
 
 
-def _cholesky_says_positive_definite(P) -> bool:
-    if not np.isfinite(P).all():
-        return False
-    try:
-        np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return True
-
-
 @pytest.mark.parametrize('size', [3, 6])
 def test_positive_definite_check_agrees_with_numpy_cholesky(size):
     """The filter's own PD test (Sylvester on 3x3, written-out elimination on 6x6) against
@@ -370,7 +360,7 @@ def test_positive_definite_check_agrees_with_numpy_cholesky(size):
         if trial % 7 == 0:
             i, j = rng.integers(size, size=2)
             P[i, j] = P[j, i] = rng.choice([np.nan, np.inf, -np.inf])
-        expected = _cholesky_says_positive_definite(P)
+        expected = ekf_module._positive_definite_cholesky(P)   # np.linalg.cholesky
         kinds['non-finite' if not np.isfinite(P).all() else 'pd' if expected else 'not pd'] += 1
         assert ekf_module._positive_definite(P) == expected, (trial, P)
     assert min(kinds.values()) > 300   # every kind was exercised
@@ -766,26 +756,14 @@ def test_pose_increment_and_velocity_models_agree_on_consistent_odometry():
 # --- cross-check with filterpy ------------------------------------------------------------------
 
 def test_seed_model_matches_filterpy_extended_kalman_filter():
-    from filterpy.kalman import ExtendedKalmanFilter
+    pytest.importorskip('filterpy')
+    from modelo_omnidireccional.bench import FilterpySeedEkf
 
     rng = np.random.default_rng(8)
     config = EkfConfig.seed()
     posts = seeded_posts(rng, half_side=5.0)
-    Q, R = config.step_covariance, config.measurement_covariance
     ours = LandmarkEkf(config, START, posts=posts)
-    theirs = ExtendedKalmanFilter(dim_x=3, dim_z=2)
-    theirs.x = np.array(START, dtype=float).reshape(3, 1)
-    theirs.P = np.diag(config.initial_covariance_diagonal)
-    theirs.R = R
-
-    def predict_x(u):
-        theirs.x = motion_model(theirs.x.ravel(), u).reshape(3, 1)
-    theirs.predict_x = predict_x
-
-    def residual(a, b):
-        y = a - b
-        y[1] = wrap_angle(y[1])
-        return y
+    theirs = FilterpySeedEkf(config, START)
 
     truth = np.array(START)
     dt, updates = 0.05, 0
@@ -793,31 +771,25 @@ def test_seed_model_matches_filterpy_extended_kalman_filter():
         twist = np.array([0.3, 0.1 * math.sin(step / 20), 0.3])
         truth = compose(truth, twist * dt)
         assert ours.predict_velocity(twist, dt).accepted
-        theirs.F = motion_jacobian(theirs.x.ravel(), twist * dt)
-        theirs.Q = Q
-        theirs.predict(u=twist * dt)
+        theirs.predict(twist * dt)
         if step % 2:
             continue
         for post_index in rng.choice(len(posts), 3, replace=False):
             z = exact_detection(truth, posts[post_index]) + rng.normal(0, [0.1, 0.08])
             # The seed's association, computed independently on filterpy's state.
-            scores = [abs(z[0] - measurement_model(theirs.x.ravel(), p)[0])
-                      + abs(wrap_angle(z[1] - measurement_model(theirs.x.ravel(), p)[1]))
+            scores = [abs(z[0] - measurement_model(theirs.x, p)[0])
+                      + abs(wrap_angle(z[1] - measurement_model(theirs.x, p)[1]))
                       for p in posts]
             chosen = posts[int(np.argmin(scores))]
             result = ours.update_landmark(z)
             assert result.accepted and result.post == int(np.argmin(scores))
-            theirs.update(z.reshape(2, 1),
-                          lambda x, p: measurement_jacobian(x.ravel(), p),
-                          lambda x, p: measurement_model(x.ravel(), p).reshape(2, 1),
-                          R=R, args=(chosen,), hx_args=(chosen,), residual=residual)
+            theirs.update(z, chosen)
             updates += 1
-            x_theirs = theirs.x.ravel()
-            np.testing.assert_allclose(ours.x[:2], x_theirs[:2], atol=1e-9, rtol=0)
-            assert abs(wrap_angle(ours.x[2] - x_theirs[2])) < 1e-9
+            np.testing.assert_allclose(ours.x[:2], theirs.x[:2], atol=1e-9, rtol=0)
+            assert abs(wrap_angle(ours.x[2] - theirs.x[2])) < 1e-9
             np.testing.assert_allclose(ours.P, theirs.P, atol=1e-9, rtol=0)
-            np.testing.assert_allclose(ours.K, theirs.K, atol=1e-9, rtol=0)
-            np.testing.assert_allclose(ours.S, theirs.S, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(ours.K, theirs.filter.K, atol=1e-9, rtol=0)
+            np.testing.assert_allclose(ours.S, theirs.filter.S, atol=1e-9, rtol=0)
     assert updates == 300
 
 

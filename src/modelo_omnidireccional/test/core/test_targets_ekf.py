@@ -20,8 +20,7 @@ import numpy as np
 import pytest
 
 from modelo_omnidireccional.core import metrics
-from modelo_omnidireccional.core.ekf import (EkfConfig, measurement_jacobian, measurement_model,
-                                             motion_jacobian, motion_model)
+from modelo_omnidireccional.core.ekf import EkfConfig, measurement_model
 from modelo_omnidireccional.core.geometry import wrap_angle
 from modelo_omnidireccional.core.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
                                                   run_pipeline)
@@ -229,45 +228,24 @@ def test_seed_filter_matches_filterpy_on_a_recorded_sequence(runs):
     """The seed's filter as run by the pipeline (odometry twist x dt, per-step Q, L1
     association, scans on arrival) against filterpy's ExtendedKalmanFilter replaying the
     same recorded odometry and landmarks: same posterior at every odometry row, to 1e-9."""
-    from filterpy.kalman import ExtendedKalmanFilter
+    pytest.importorskip('filterpy')
+    from modelo_omnidireccional.bench import FilterpySeedEkf
 
     trace = runs[0]
     seed = trace.estimates['seed']
-    config = EkfConfig.seed()
     posts = trace.posts
-    theirs = ExtendedKalmanFilter(dim_x=3, dim_z=2)
-    theirs.x = np.array(seed.initial_pose, dtype=float).reshape(3, 1)
-    theirs.P = np.diag(config.initial_covariance_diagonal)
-    theirs.R = config.measurement_covariance
-
-    def predict_x(u):
-        theirs.x = motion_model(theirs.x.ravel(), u).reshape(3, 1)
-    theirs.predict_x = predict_x
-
-    def residual(a, b):
-        y = a - b
-        y[1] = wrap_angle(y[1])
-        return y
-
+    theirs = FilterpySeedEkf(EkfConfig.seed(), seed.initial_pose)
     scans = {round(stamp, 6): landmarks for stamp, landmarks in zip(trace.scan_t, trace.landmarks)}
     updates = 0
     for row, stamp in enumerate(trace.t):
         if row > 0:
-            delta = trace.odom_twist[row] * (stamp - trace.t[row - 1])
-            theirs.F = motion_jacobian(theirs.x.ravel(), delta)
-            theirs.Q = config.step_covariance
-            theirs.predict(u=delta)
+            theirs.predict(trace.odom_twist[row] * (stamp - trace.t[row - 1]))
         for z in scans.get(round(stamp, 6), ()):
-            x = theirs.x.ravel()
-            expected = np.array([measurement_model(x, p) for p in posts])
+            expected = np.array([measurement_model(theirs.x, p) for p in posts])
             score = np.abs(z[0] - expected[:, 0]) + np.abs(wrap_angle(z[1] - expected[:, 1]))
-            post = posts[int(np.argmin(score))]
-            theirs.update(z.reshape(2, 1), lambda x, p: measurement_jacobian(x.ravel(), p),
-                          lambda x, p: measurement_model(x.ravel(), p).reshape(2, 1),
-                          R=config.measurement_covariance, args=(post,), hx_args=(post,),
-                          residual=residual)
+            theirs.update(z, posts[int(np.argmin(score))])
             updates += 1
-        x = theirs.x.ravel()
+        x = theirs.x
         np.testing.assert_allclose(seed.pose[row, :2], x[:2], atol=1e-9, rtol=0)
         assert abs(wrap_angle(seed.pose[row, 2] - x[2])) < 1e-9
         np.testing.assert_allclose(seed.covariance[row], theirs.P, atol=1e-9, rtol=0)
