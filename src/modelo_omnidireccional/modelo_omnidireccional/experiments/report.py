@@ -7,47 +7,48 @@ compared with it in map.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
+from ..core import metrics as core_metrics
 from .timeline import PoseSeries, Timeline
 
 REPORT_TOPICS = ('/tf', '/tf_static', '/robot/ground_truth', '/robot/odometry_ekf')
 
 
-def position_errors(estimate: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
-    """(times, |position error| [m]) of `estimate` at its own stamps against interpolated truth."""
+def _truth_at(estimate: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """(rows of estimate where the truth is known, the truth interpolated at those rows)."""
     truth_at = truth.at(estimate.t)
     ok = np.all(np.isfinite(truth_at), axis=1)
-    err = np.linalg.norm(estimate.pose[ok, :2] - truth_at[ok, :2], axis=1)
-    return estimate.t[ok], err
+    return ok, truth_at[ok]
+
+
+def position_errors(estimate: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """(times, |position error| [m]) of `estimate` at its own stamps against interpolated truth."""
+    ok, truth_at = _truth_at(estimate, truth)
+    return estimate.t[ok], core_metrics.position_errors(estimate.pose[ok], truth_at)
 
 
 def yaw_errors(estimate: PoseSeries, truth: PoseSeries) -> np.ndarray:
-    truth_at = truth.at(estimate.t)
-    ok = np.all(np.isfinite(truth_at), axis=1)
-    d = estimate.pose[ok, 2] - truth_at[ok, 2]
-    return np.arctan2(np.sin(d), np.cos(d))
+    ok, truth_at = _truth_at(estimate, truth)
+    return core_metrics.yaw_errors(estimate.pose[ok], truth_at)
 
 
 def rms(values) -> float:
+    """core.metrics.rmse as a float, NaN for no values."""
     values = np.asarray(values, dtype=float)
-    return float(math.sqrt(np.mean(values ** 2))) if values.size else float('nan')
+    return float(core_metrics.rmse(values)) if values.size else float('nan')
 
 
 def nees(estimate: PoseSeries, truth: PoseSeries) -> np.ndarray:
-    """Normalised estimation error squared per sample of an estimate that carries covariance."""
+    """Normalised estimation error squared per sample of an estimate that carries covariance
+    (samples whose covariance is not finite and invertible are left out)."""
     if estimate.cov is None:
         return np.array([])
-    truth_at = truth.at(estimate.t)
-    ok = np.all(np.isfinite(truth_at), axis=1)
-    e = estimate.pose[ok] - truth_at[ok]
-    e[:, 2] = np.arctan2(np.sin(e[:, 2]), np.cos(e[:, 2]))
-    cov = estimate.cov[ok]
-    good = np.all(np.isfinite(cov.reshape(len(cov), -1)), axis=1) & (np.linalg.det(cov) > 0)
-    return np.einsum('ni,nij,nj->n', e[good], np.linalg.inv(cov[good]), e[good])
+    ok, truth_at = _truth_at(estimate, truth)
+    values = core_metrics.nees(estimate.pose[ok], truth_at, estimate.cov[ok])
+    return values[np.isfinite(values)]
 
 
 def timeline_metrics(timeline: Timeline) -> dict:
