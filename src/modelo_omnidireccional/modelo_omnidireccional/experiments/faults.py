@@ -26,14 +26,14 @@ import numpy as np
 from ..launching import NODES, SIMULATOR
 from . import plots
 from .report import position_errors, rms, write_report
-from .runner import BASE_TOPICS, LiveRun, RunSpec, default_world, read_bag, twists_of
+from .runner import (BASE_TOPICS, CMD_TIMEOUT, LiveRun, RunSpec, default_world, read_bag,
+                     twists_of)
 
 FAULT_TIME = 30.0          # [s] sim time of the fault (the lap takes about 90 s)
 ATE_GOAL_M = 0.10
 RECOVERED_M = 0.05
 RECOVERY_GOAL_S = 10.0
 CMD_SILENCE_AT = 6.0       # [s] after the start
-CMD_TIMEOUT = 0.5          # [s] the odometry node's default cmd_timeout
 STOPPED_SPEED = 0.005      # [m/s] true body speed that counts as stopped
 TOPICS = BASE_TOPICS + ('/robot/odometry_ekf', '/landmarks', '/trajectory/waypoints_reached',
                         '/robot/front_left_wheel/cmd_vel')

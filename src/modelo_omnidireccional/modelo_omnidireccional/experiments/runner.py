@@ -40,6 +40,7 @@ SIMULATOR_NODE = 'omni_sim'
 CRAWL_RTF = 0.01                 # the simulator's factor while the graph connects
 DRIVER_RATE = 20.0               # [Hz] of sim time, the follower's default control rate
 CONNECT_TIMEOUT = 45.0           # [s] of wall time for discovery and subscription matching
+CMD_TIMEOUT = 0.5                # [s] omni_odometry_node's default cmd_timeout
 
 # Topics every run records (those that exist in it); experiments add their own.
 BASE_TOPICS = ('/tf', '/tf_static', '/robot/ground_truth', '/robot/odometry', '/robot/cmd_vel',
@@ -95,6 +96,25 @@ def twist_at(schedule: Sequence[tuple], t: float) -> Optional[tuple]:
         if t + 1e-9 >= row[0]:
             current = None if row[1] is None else tuple(float(v) for v in row[1:4])
     return current
+
+
+class TwistGaps:
+    """The largest sim-time gap between two Twists the driver sent while its schedule was
+    not silent. Beyond the odometry node's cmd_timeout the node stopped the wheels in
+    between: the machine did not keep the run's real-time factor, and the run is not the one
+    asked for."""
+
+    def __init__(self):
+        self.largest = 0.0   # [s] of sim time
+        self._last: Optional[float] = None
+
+    def sent(self, t: float) -> None:
+        if self._last is not None:
+            self.largest = max(self.largest, t - self._last)
+        self._last = t
+
+    def silent(self) -> None:
+        self._last = None
 
 
 class LiveRun:
@@ -202,6 +222,8 @@ class LiveRun:
                      f'{spec.real_time_factor:g}x real time')
 
             state = {'next_tick': t0, 'next_report': t0 + spec.progress_every, 'done': False}
+            gaps = TwistGaps()
+            wall_t0 = time.monotonic()
 
             def sim_now() -> float:
                 return node.get_clock().now().nanoseconds * 1e-9
@@ -219,6 +241,9 @@ class LiveRun:
                     msg = Twist()
                     msg.linear.x, msg.linear.y, msg.angular.z = vx, vy, wz
                     cmd_pub.publish(msg)
+                    gaps.sent(now)
+                else:
+                    gaps.silent()
                 if now >= state['next_report']:
                     state['next_report'] += spec.progress_every
                     self.log(f'{spec.label}: {elapsed:5.0f} / {spec.duration:.0f} s')
@@ -231,6 +256,14 @@ class LiveRun:
             spin_until(tick, wall_budget,
                        lambda: f'sim time reached {sim_now() - t0:.1f} of {spec.duration:.0f} s')
             t_end = sim_now()
+            rtf_seen = (t_end - t0) / max(time.monotonic() - wall_t0, 1e-9)
+            cmd_timeout = spec.params.get('omni_odometry', {}).get('cmd_timeout', CMD_TIMEOUT)
+            if gaps.largest > cmd_timeout:
+                self.log(f'{spec.label}: warning: the driver fell behind, {gaps.largest:.2f} s '
+                         f'of sim time between two Twists (the odometry node stops the wheels '
+                         f'after {cmd_timeout:g} s): this machine did not keep up at '
+                         f'{spec.real_time_factor:g}x, and the run is not the one asked for '
+                         '(try a lower --rtf)')
             if spec.twist_schedule and twist_at(spec.twist_schedule, t_end - t0) is not None:
                 cmd_pub.publish(Twist())
             recorder.drain(executor)
@@ -255,7 +288,9 @@ class LiveRun:
         (Path(spec.out_dir) / 'run.json').write_text(json.dumps(
             {'t0_s': t0, 't_end_s': t_end, 'wall_s': record.wall_s,
              'real_time_factor': spec.real_time_factor, 'executables': list(spec.executables),
-             'pose_source': spec.pose_source, 'messages': record.counts}, indent=2) + '\n')
+             'pose_source': spec.pose_source, 'messages': record.counts,
+             'real_time_factor_seen': rtf_seen, 'largest_twist_gap_s': gaps.largest},
+            indent=2) + '\n')
         return record
 
     @staticmethod

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from modelo_omnidireccional.experiments import ekf, faults, ik, kp_sweep, odometry, square
+from modelo_omnidireccional.experiments import runner
 from modelo_omnidireccional.experiments.runner import read_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
@@ -27,6 +28,21 @@ def quick_args(**changes):
 
 def stored_metrics(out):
     return json.loads((out / 'metrics.json').read_text())
+
+
+def test_twist_gaps_count_only_while_the_schedule_speaks():
+    gaps = runner.TwistGaps()
+    for t in (0.0, 0.05, 0.1, 0.7, 0.75):     # one 0.6 s stall of the driver
+        gaps.sent(t)
+    gaps.silent()                              # a (t, None) row: silence on purpose
+    for t in (5.0, 5.05):
+        gaps.sent(t)
+    assert gaps.largest == pytest.approx(0.6)
+
+
+def test_the_runner_knows_the_odometry_nodes_default_cmd_timeout():
+    from modelo_omnidireccional.nodes.omni_odometry_node import PARAMS
+    assert runner.CMD_TIMEOUT == next(p.default for p in PARAMS if p.name == 'cmd_timeout')
 
 
 def test_ik_scales_the_seed_twist_to_the_wheel_limit_and_the_body_slips(tmp_path):
@@ -55,6 +71,8 @@ def test_feasible_twist_is_not_scaled(tmp_path):
 
 def test_odometry_drift_follows_the_slip_of_each_motion(tmp_path):
     m = odometry.run(tmp_path, time_scale=0.4)['motions']
+    for run_json in tmp_path.rglob('run.json'):   # the machine kept up: the run is the one asked
+        assert json.loads(run_json.read_text())['largest_twist_gap_s'] <= runner.CMD_TIMEOUT
     assert set(m) == {'pure_x', 'pure_y', 'rotation', 'combined'}
     for figures in m.values():
         assert {'final_position_error_m', 'final_yaw_error_rad', 'path_length_m'} <= set(figures)
