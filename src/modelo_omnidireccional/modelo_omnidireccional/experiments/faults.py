@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..launching import NODES, SIMULATOR
+from ..processing.messages import stamp_to_seconds
 from . import plots
 from .report import position_errors, rms, write_report
 from .runner import (BASE_TOPICS, CMD_TIMEOUT, LiveRun, RunSpec, default_world, read_bag,
@@ -196,7 +197,7 @@ def stop_allowance(clock_step: float, latency: float = 0.0) -> float:
 
 def largest_clock_step(data, around: float, window: float = 1.0) -> float:
     """[s] largest jump of the recorded /clock within `window` of `around` (sim time)."""
-    times = [m.clock.sec + m.clock.nanosec * 1e-9 for _, m in data.get('/clock')]
+    times = [stamp_to_seconds(m.clock) for _, m in data.get('/clock')]
     steps = [b - a for a, b in zip(times, times[1:]) if abs(b - around) <= window]
     return max(steps) if steps else 0.0
 
@@ -205,7 +206,7 @@ def largest_delivery_latency(data, around: float, window: float = 1.0) -> float:
     """[s] largest delay, in sim time, from a ground-truth message's stamp (the simulator's
     clock when it published it) to its reception by the recorder, within `window` of
     `around`: how late messages were delivered at that moment of the run."""
-    late = [ts - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)
+    late = [ts - stamp_to_seconds(m.header.stamp)
             for ts, m in data.get('/robot/ground_truth') if abs(ts - around) <= window]
     return max(0.0, max(late)) if late else 0.0
 
