@@ -275,3 +275,20 @@ def test_a_kidnapped_filter_reacquires_the_posts():
         assert trace.done
         assert recovery_time(trace, 'ekf', 30.0) <= 10.0
         assert recovery_time(trace, 'never', 30.0) > 10.0
+
+
+@pytest.mark.parametrize('dx, dy, dyaw', [(0.7, 0.0, 0.0), (0.0, 0.0, 0.3), (0.3, 0.3, 0.3)],
+                         ids=['0.7 m along x', '0.3 rad', '0.3 m, 0.3 m, 0.3 rad'])
+def test_reacquisition_envelope(dx, dy, dyaw):
+    """Beyond issue 8's 0.3 m: pushes the re-acquisition still recovers from within 10 s
+    (measured 0.55, 0.65 and 0.75 s, seed 0; with reacquire_after_scans=0 none of the three
+    ever recovers). Its limit, measured on the same lap and left
+    alone (there is no global relocalisation): a 1 m push takes 22.6 s, a 0.6 rad turn 39 s
+    with a 3.2 m excursion on the way, and after a 1.5 m push the filter locks onto a wrong
+    pose (the posts are a jittered ring, nearly symmetric) and never recovers."""
+    kick = FaultConfig(kicks=(Kick(time=30.0, dx=dx, dy=dy, dyaw=dyaw),))
+    trace = run_pipeline(PipelineConfig(sim=dataclasses.replace(SimConfig(), faults=kick)))
+    assert trace.done
+    assert recovery_time(trace, 'ekf', 30.0) <= 10.0
+    yaw_error = np.abs(wrap_angle(trace.ekf.pose[-1, 2] - trace.truth[-1, 2]))
+    assert yaw_error < 0.02
