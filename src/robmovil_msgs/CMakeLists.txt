@@ -9,6 +9,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/MultiEncoderTicks.msg"
   "msg/Landmark.msg"
   "msg/LandmarkArray.msg"
+  "msg/LockstepAck.msg"
   DEPENDENCIES std_msgs
 )
 

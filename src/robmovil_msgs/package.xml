@@ -3,7 +3,7 @@
 <package format="3">
   <name>robmovil_msgs</name>
   <version>1.0.0</version>
-  <description>Messages of the course's omnidirectional robot: encoder ticks and LiDAR landmarks.</description>
+  <description>Messages of the course's omnidirectional robot: encoder ticks and LiDAR landmarks; the built-in simulator's lock-step acknowledgement.</description>
   <maintainer email="maintainers@modelo-omnidireccional.org">modelo_omnidireccional maintainers</maintainer>
   <license>Apache-2.0</license>
 

@@ -12,6 +12,7 @@ laser_detector:
     residual_sigmas: 2.5          # [-] RMS fit residual <= max(floor, sigmas * range_noise_std)
     residual_floor: 0.005         # [m]
     base_frame: base_link         # frame of the published landmarks
+    static_laser_mount: true      # laser mount from /tf_static only (false: /tf too)
     laser_x: 0.2736               # [m] laser pose in base_link, used only where TF has none
     laser_y: 0.0                  # [m]
     laser_yaw: 0.0                # [rad]

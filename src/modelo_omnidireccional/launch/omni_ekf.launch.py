@@ -1,7 +1,8 @@
 """The whole system on a full ROS 2 install: the simulator and the four nodes.
 
     ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
-        [pose_source:=odom|ekf] [params_file:=FILE] [real_time_factor:=X] [rviz:=true]
+        [pose_source:=odom|ekf] [params_file:=FILE] [real_time_factor:=X|max] [sync:=true|false]
+        [rviz:=true]
 
 - use_sim (default true): start omni_sim_node (the stand-in for the course's CoppeliaSim scene,
   which publishes /clock) and run every other node with use_sim_time. With use_sim:=false the
@@ -10,7 +11,11 @@
   parameters files' value (odom).
 - params_file: an extra ROS 2 parameters file applied to every node after its defaults
   (config/<node>.yaml); `node_name: ros__parameters:` or `/**: ros__parameters:` entries.
-- real_time_factor: the simulator's; empty (default) keeps its parameters' value (1.0).
+- real_time_factor: the simulator's; empty (default) keeps its parameters' value (1.0); with
+  sync, max (or 0) runs as fast as the nodes answer.
+- sync (default true): the simulator runs lock-step with the four nodes (it moves its clock
+  only once they have processed everything up to it; README, "Lock-step simulation"); false:
+  on wall time.
 - rviz (default false): also start RViz with config/omni_ekf.rviz.
 
 If any node exits, the launch shuts down (as `./omni up` stops the others). `./omni up` starts
@@ -34,6 +39,13 @@ NODES = (
     ('ekf_node', 'ekf.yaml'),
     ('trajectory_follower_node', 'trajectory_follower.yaml'),
 )
+# The node name each executable gives itself: the nodes a lock-step simulator waits for.
+NODE_NAMES = {
+    'omni_odometry_node': 'omni_odometry',
+    'laser_detector_node': 'laser_detector',
+    'ekf_node': 'ekf_localizer',
+    'trajectory_follower_node': 'trajectory_follower',
+}
 POSE_SOURCES = ('odom', 'ekf')
 POSE_SOURCE_NODES = ('trajectory_follower_node',)
 RVIZ_CONFIG = 'omni_ekf.rviz'
@@ -58,15 +70,17 @@ def _nodes(context, *args, **kwargs):
     pose_source = _text(context, 'pose_source')
     params_file = _text(context, 'params_file')
     rtf = _text(context, 'real_time_factor')
+    sync = _flag(context, 'sync')
     if pose_source and pose_source not in POSE_SOURCES:
         raise ValueError(f'pose_source must be one of {POSE_SOURCES}, got {pose_source!r}')
     if params_file and not os.path.isfile(params_file):
         raise ValueError(f'params_file {params_file} does not exist')
     if rtf and not use_sim:
         raise ValueError('real_time_factor needs the simulator (use_sim:=true)')
-    real_time_factor = float(rtf) if rtf else None
-    if real_time_factor is not None and not real_time_factor > 0:
-        raise ValueError(f'real_time_factor must be positive, got {rtf}')
+    real_time_factor = (0.0 if rtf == 'max' else float(rtf)) if rtf else None
+    if real_time_factor is not None and not (real_time_factor > 0 or
+                                             (real_time_factor == 0 and sync)):
+        raise ValueError(f'real_time_factor must be positive (or max with sync), got {rtf}')
 
     actions = []
     for executable, config in ([SIMULATOR] if use_sim else []) + list(NODES):
@@ -81,6 +95,9 @@ def _nodes(context, *args, **kwargs):
             # The simulator is the clock: it always runs on wall time.
             if real_time_factor is not None:
                 overrides['real_time_factor'] = real_time_factor
+            overrides['sync'] = sync
+            if sync:
+                overrides['sync_nodes'] = [NODE_NAMES[exe] for exe, _ in NODES]
         elif use_sim:
             overrides['use_sim_time'] = True
         if pose_source and executable in POSE_SOURCE_NODES:
@@ -109,6 +126,9 @@ def generate_launch_description():
                                           'its defaults'),
         DeclareLaunchArgument('real_time_factor', default_value='',
                               description="simulator's real-time factor (empty: its default)"),
+        DeclareLaunchArgument('sync', default_value='true',
+                              description='lock-step simulation (false: the simulator on wall '
+                                          'time)'),
         DeclareLaunchArgument('rviz', default_value='false', description='also start RViz'),
         OpaqueFunction(function=_nodes),
     ])

@@ -111,6 +111,8 @@ def ros_value(value) -> str:
         return 'true' if value else 'false'
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(ros_value(v) for v in value) + ']'
     return str(value)
 
 
@@ -131,19 +133,25 @@ def node_spec(executable: str, *, params_files: Sequence[str] = (),
 
 def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
                  real_time_factor: float | None = None, params_file: str | None = None,
-                 executables: Iterable[str] | None = None) -> list[ProcessSpec]:
+                 executables: Iterable[str] | None = None, sync: bool = True,
+                 sync_extra: Sequence[str] = ()) -> list[ProcessSpec]:
     """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
     every node but the simulator when use_sim. pose_source / real_time_factor override the
-    parameters files only when given; params_file applies to every node after its defaults.
-    `executables` restricts the set (default: all)."""
+    parameters files only when given (a factor of 0: as fast as the nodes answer, sync only);
+    params_file applies to every node after its defaults. `executables` restricts the set
+    (default: all). With sync (and use_sim) the simulator runs lock-step and waits for every
+    node started here, and for the nodes named in sync_extra (e.g. an experiment's recorder)."""
     if pose_source is not None and pose_source not in POSE_SOURCES:
         raise LaunchError(f'pose_source must be one of {", ".join(POSE_SOURCES)}, '
                           f'got {pose_source!r}')
     if real_time_factor is not None:
         if not use_sim:
             raise LaunchError('a real-time factor needs the simulator (drop --no-sim)')
-        if not (math.isfinite(real_time_factor) and real_time_factor > 0):
+        if not (math.isfinite(real_time_factor) and real_time_factor >= 0):
             raise LaunchError(f'the real-time factor must be positive, got {real_time_factor!r}')
+        if real_time_factor == 0 and not sync:
+            raise LaunchError('a real-time factor of 0 (max: as fast as the nodes answer) '
+                              'needs lock-step (drop --no-sync)')
     if params_file is not None and not os.path.isfile(params_file):
         raise LaunchError(f'parameters file {params_file} does not exist')
     chosen = list((SIMULATOR,) if use_sim else ()) + list(NODES)
@@ -160,6 +168,10 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
         if exe == SIMULATOR:
             if real_time_factor is not None:
                 overrides['real_time_factor'] = float(real_time_factor)
+            overrides['sync'] = bool(sync)
+            if sync:
+                overrides['sync_nodes'] = [NODE_NAMES[e] for e in chosen if e != SIMULATOR] \
+                    + list(sync_extra)
         elif use_sim:
             overrides['use_sim_time'] = True
         if pose_source is not None and exe in POSE_SOURCE_NODES:

@@ -160,9 +160,14 @@ class Recorder:
                                       else ReliabilityPolicy.RELIABLE),
                          durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                                      else DurabilityPolicy.VOLATILE))
+        if self.use_sim_time:
+            # Stamped with the node's clock: no MessageInfo needed (rclpy's EventsExecutor
+            # fails on callbacks that take one, rclpy 7.1.6).
+            callback = lambda raw, t=topic: self.on_message(t, raw, None)   # noqa: E731
+        else:
+            callback = lambda raw, info, t=topic: self.on_message(t, raw, info)   # noqa: E731
         self.subscriptions[topic] = self.node.create_subscription(
-            msg_class, topic, lambda raw, info, t=topic: self.on_message(t, raw, info), qos,
-            raw=True)
+            msg_class, topic, callback, qos, raw=True)
         log.info(f'recording {topic} ({msgtype}, {"best effort" if best_effort else "reliable"}'
                  f'{", transient local" if latched else ""})')
 

@@ -1,5 +1,5 @@
-"""./omni demo (make demo): the main job. The square with the EKF in the loop, the simulator at
-4x real time (about 30 s), then the key figures and where the report is."""
+"""./omni demo (make demo): the main job. The square with the EKF in the loop, the simulator in
+lock-step as fast as the nodes go, then the key figures and where the report is."""
 from __future__ import annotations
 
 import argparse
@@ -10,18 +10,22 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', '-o', metavar='DIR', default='results/demo',
                         help='output directory (default results/demo)')
-    parser.add_argument('--rtf', type=float, default=4.0, metavar='X',
-                        help='real-time factor of the simulator (default 4)')
+    from .experiment import add_run_arguments
+    add_run_arguments(parser, 'max')
     parser.add_argument('--seed', type=int, default=0, help="simulator's random seed (0)")
 
 
 def main(args: argparse.Namespace) -> int:
     from ..experiments import square
     out = Path(args.out)
+    from .experiment import check_run_arguments
+    check_run_arguments(args)
+    pace = 'as fast as the nodes go' if args.rtf == 0 else f'at {args.rtf:g}x real time'
+    mode = 'in lock-step' if args.sync else 'on wall time'
     print('omni demo: the simulator, odometry, detector, EKF and follower, each a process over '
-          f'DDS; the square with the EKF in the loop at {args.rtf:g}x real time',
+          f'DDS; the square with the EKF in the loop, {mode}, {pace}',
           file=sys.stderr, flush=True)
-    m = square.run(out, seed=args.seed, rtf=args.rtf, pose_source='ekf')
+    m = square.run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, pose_source='ekf')
     lap = f'{m["lap_time_s"]:.1f} s' if m['lap_time_s'] is not None else 'not completed'
     print(f'waypoints reached      {m["waypoints_reached"]} / {m["waypoints_total"]}\n'
           f'lap time               {lap}\n'

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -17,6 +18,36 @@ EXPERIMENTS = {
     'square': ('square', 'the whole system on the square, --pose-source odom|ekf'),
     'faults': ('faults', 'the square with the EKF under injected faults, one per scenario'),
 }
+
+
+def real_time_factor(text: str) -> float:
+    """--rtf X: simulated seconds per wall second, or 'max' (0.0): as fast as the nodes go.
+    Only the form is checked here; the value where it is used, with the reason."""
+    if text.strip().lower() == 'max':
+        return 0.0
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'max', got {text!r}") from None
+
+
+def add_run_arguments(parser: argparse.ArgumentParser, default_rtf: str) -> None:
+    """--rtf and --no-sync, shared by the commands that start the simulator."""
+    parser.add_argument('--rtf', type=real_time_factor, default=real_time_factor(default_rtf),
+                        metavar='X|max',
+                        help='real-time factor of the simulator: at most X simulated seconds '
+                             "per wall second, or 'max', as fast as the nodes answer (lock-step "
+                             f'only; default {default_rtf})')
+    parser.add_argument('--no-sync', dest='sync', action='store_false',
+                        help='run the simulator on wall time instead of lock-step: it then '
+                             'does not wait for the nodes, and a busy machine changes the run')
+
+
+def check_run_arguments(args) -> None:
+    from ..core.errors import OmniError
+    if not (math.isfinite(args.rtf) and args.rtf >= 0) or (args.rtf == 0 and not args.sync):
+        raise OmniError(f'--rtf must be positive, or max in lock-step; got {args.rtf:g}'
+                        + (' with --no-sync' if not args.sync else ''))
 
 
 def _twist(text: str) -> tuple:
@@ -35,8 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', '-o', metavar='DIR', default=None,
                         help='output directory (default: results/NAME)')
     parser.add_argument('--seed', type=int, default=0, help="simulator's random seed (0)")
-    parser.add_argument('--rtf', type=float, default=4.0, metavar='X',
-                        help='real-time factor of the simulator (default 4)')
+    add_run_arguments(parser, 'max')
     parser.add_argument('--pose-source', choices=('odom', 'ekf'), default='ekf',
                         help='square: the pose the follower closes its loop on (ekf)')
     parser.add_argument('--twist', type=_twist, default=None, metavar='VX,VY,WZ',
@@ -49,9 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import importlib
 
-    from ..core.errors import OmniError
-    if not (args.rtf > 0):
-        raise OmniError(f'--rtf must be positive, got {args.rtf}')
+    check_run_arguments(args)
     module = importlib.import_module(f'..experiments.{EXPERIMENTS[args.name][0]}', __package__)
     out = Path(args.out or Path('results') / args.name)
     out.mkdir(parents=True, exist_ok=True)

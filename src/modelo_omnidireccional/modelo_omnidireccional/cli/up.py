@@ -2,8 +2,9 @@
 `ros2 launch modelo_omnidireccional omni_ekf.launch.py` starts them on a full ROS 2 install.
 
 Each child gets `--ros-args --params-file <its config/*.yaml> [--params-file FILE]
-[-p use_sim_time:=true] [-p pose_source:=...] [-p real_time_factor:=X]`; its output is prefixed
-with its name. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
+[-p use_sim_time:=true] [-p pose_source:=...] [-p real_time_factor:=X]`, the simulator also
+`-p sync:=true -p sync_nodes:=[...]` (lock-step with the nodes started here; --no-sync: wall
+time); its output is prefixed with its name. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
 bounded waits; a second Ctrl-C skips the waits). When a child exits on its own the others are
 stopped too. Exit status 0 when every node ran until asked to stop and stopped cleanly, 1
 otherwise (a node crashed, died early or had to be killed).
@@ -21,9 +22,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--pose-source', choices=POSE_SOURCES, default=None,
                         help='pose the trajectory follower closes its loop on (default: the '
                              "parameters files', odom)")
-    parser.add_argument('--rtf', type=float, default=None, metavar='X',
-                        help="simulator's real-time factor, simulated seconds per wall second "
-                             '(default: its parameters, 1.0)')
+    from .experiment import real_time_factor
+    parser.add_argument('--rtf', type=real_time_factor, default=None, metavar='X|max',
+                        help="simulator's real-time factor: at most X simulated seconds per "
+                             "wall second, or 'max', as fast as the nodes answer (lock-step "
+                             'only; default: its parameters, 1.0)')
+    parser.add_argument('--no-sync', dest='sync', action='store_false',
+                        help='simulator on wall time instead of lock-step (it then does not '
+                             'wait for the nodes)')
     parser.add_argument('--params', metavar='FILE', default=None,
                         help='extra ROS 2 parameters file applied to every node after its '
                              'defaults (node_name: ros__parameters: ..., or /**: for all)')
@@ -36,7 +42,7 @@ def main(args: argparse.Namespace) -> int:
     from ..launching import NodeSet, system_specs
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
-                         real_time_factor=args.rtf, params_file=args.params)
+                         real_time_factor=args.rtf, params_file=args.params, sync=args.sync)
     nodes = NodeSet(specs)
     requested: list[str] = []
 

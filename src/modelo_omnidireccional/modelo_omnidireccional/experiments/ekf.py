@@ -29,7 +29,7 @@ TOPICS = BASE_TOPICS + ('/robot/odometry_ekf', '/landmarks', '/ekf/diagnostics')
 
 
 def main(out: Path, args) -> dict:
-    return run(out, seed=args.seed, rtf=args.rtf, duration=25.0 if args.quick else 90.0)
+    return run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, duration=25.0 if args.quick else 90.0)
 
 
 def world_with_few_posts() -> dict:
@@ -41,10 +41,10 @@ def world_with_few_posts() -> dict:
     return world
 
 
-def run(out: Path, *, seed: int = 0, rtf: float = 4.0, duration: float = 90.0) -> dict:
+def run(out: Path, *, seed: int = 0, rtf: float = 0.0, sync: bool = True, duration: float = 90.0) -> dict:
     spec = RunSpec(out_dir=out, executables=(SIMULATOR, 'omni_odometry_node',
                                              'laser_detector_node', 'ekf_node'),
-                   record_topics=TOPICS, duration=duration, real_time_factor=rtf,
+                   record_topics=TOPICS, duration=duration, real_time_factor=rtf, sync=sync,
                    params={'omni_sim': {'seed': seed}}, world=world_with_few_posts(),
                    twist_schedule=[(0.0,) + CIRCLE_TWIST], label='ekf')
     record = LiveRun(spec).execute()

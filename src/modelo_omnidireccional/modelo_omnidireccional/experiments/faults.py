@@ -35,6 +35,7 @@ ATE_GOAL_M = 0.10
 RECOVERED_M = 0.05
 RECOVERY_GOAL_S = 10.0
 CMD_SILENCE_AT = 6.0       # [s] after the start
+COMMAND_PERIOD = 0.05      # [s] omni_odometry_node's default command_rate, 20 Hz
 STOPPED_SPEED = 0.005      # [m/s] true body speed that counts as stopped
 TOPICS = BASE_TOPICS + ('/robot/odometry_ekf', '/landmarks', '/trajectory/waypoints_reached',
                         '/robot/front_left_wheel/cmd_vel')
@@ -76,10 +77,10 @@ def main(out: Path, args) -> dict:
     names = list(scenarios())
     if args.quick:
         names = ['kidnap', 'cmd_silence']
-    return run(out, names, seed=args.seed, rtf=args.rtf)
+    return run(out, names, seed=args.seed, rtf=args.rtf, sync=args.sync)
 
 
-def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
+def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
         waypoints_per_side: int = 20) -> dict:
     from std_msgs.msg import Int32
     table = scenarios()
@@ -94,7 +95,7 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
             executables = (SIMULATOR,) + tuple(NODES)
             params['trajectory_follower'] = {'waypoints_per_side': waypoints_per_side}
             spec = RunSpec(out_dir=out / name, executables=executables, record_topics=TOPICS,
-                           duration=150.0, real_time_factor=rtf, pose_source='ekf',
+                           duration=150.0, real_time_factor=rtf, sync=sync, pose_source='ekf',
                            params=params, world=world, label=f'faults {name}',
                            stop_when=lambda _t, latest: (
                                latest.get('/trajectory/waypoints_reached') is not None
@@ -105,12 +106,12 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
             spec = RunSpec(out_dir=out / name, executables=executables,
                            record_topics=tuple(t for t in TOPICS
                                                if t != '/trajectory/waypoints_reached'),
-                           duration=CMD_SILENCE_AT + 4.0, real_time_factor=rtf, params=params,
+                           duration=CMD_SILENCE_AT + 4.0, real_time_factor=rtf, sync=sync, params=params,
                            world=world, label=f'faults {name}',
                            twist_schedule=[(0.0, 0.2, 0.0, 0.0), (CMD_SILENCE_AT, None)])
         record = LiveRun(spec).execute()
         results[name] = analyse(out / name, record.t0, fault_end, follower, total,
-                                silence_at=record.t0 + CMD_SILENCE_AT)
+                                silence_at=record.t0 + CMD_SILENCE_AT, sync=sync)
     metrics = {'scenarios': results,
                'goals': {'ate_rmse_m': ATE_GOAL_M, 'recovered_m': RECOVERED_M,
                          'recovered_in_s': RECOVERY_GOAL_S, 'cmd_timeout_s': CMD_TIMEOUT},
@@ -123,19 +124,21 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 4.0,
                      f'{r["ate_rmse_m"]:.4f} | {r["max_error_m"]:.4f} | {rec} | '
                      f'{r.get("note", "")} |')
     written = [_plot(out, results)]
+    stop_goal = (f'wheels commanded to zero {CMD_TIMEOUT + COMMAND_PERIOD:g} s after the last '
+                 f'Twist: cmd_timeout {CMD_TIMEOUT} s, then the first tick of the 20 Hz command '
+                 'timer (lock-step: exact, on sim time)') if sync else (
+        f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
+        'period + two /clock steps + two DDS deliveries (wall time: the largest step and '
+        'delivery seen around the event are used)')
     write_report(out, 'Faults on the square (EKF in the loop)', metrics, written, notes=(
         f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
         f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
-        f'wheels commanded to zero within cmd_timeout {CMD_TIMEOUT} s + one 50 ms command '
-        f'period + two /clock steps + two DDS deliveries (without deliveries '
-        f'{stop_allowance(0.01 * rtf):.2f} s at {rtf:g}x; the largest step and delivery seen '
-        f'around the event are used).\n\n'
-        + '\n'.join(lines)))
+        f'{stop_goal}.\n\n' + '\n'.join(lines)))
     return metrics
 
 
 def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
-            silence_at: float) -> dict:
+            silence_at: float, sync: bool = True) -> dict:
     data = read_bag(out / 'bag')
     timeline = data.timeline()
     truth, ekf = timeline.ground_truth(), timeline.ekf()
@@ -174,10 +177,15 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
         result['stopped_in_s'] = float(stopped[0] - silence_at) if stopped else None
         result['note'] = (f'wheels zero {_seconds(result["wheels_zero_in_s"])}, body stopped '
                           f'{_seconds(result["stopped_in_s"])} after the last Twist')
-        result['clock_step_s'] = largest_clock_step(data, silence_at)
-        result['delivery_latency_s'] = largest_delivery_latency(data, silence_at)
-        result['allowance_s'] = stop_allowance(result['clock_step_s'],
-                                               result['delivery_latency_s'])
+        if sync:
+            # Every message of an instant is taken before the clock moves: the Twist reaches
+            # the node and the zero command the recorder at the instants they were sent.
+            result['allowance_s'] = CMD_TIMEOUT + COMMAND_PERIOD
+        else:
+            result['clock_step_s'] = largest_clock_step(data, silence_at)
+            result['delivery_latency_s'] = largest_delivery_latency(data, silence_at)
+            result['allowance_s'] = stop_allowance(result['clock_step_s'],
+                                                   result['delivery_latency_s'])
         passed &= (result['wheels_zero_in_s'] is not None
                    and result['wheels_zero_in_s'] <= result['allowance_s'] + 1e-6)
     result['passed'] = bool(passed)
@@ -185,14 +193,14 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
 
 
 def stop_allowance(clock_step: float, latency: float = 0.0) -> float:
-    """cmd_timeout, plus one 50 ms wheel-command period (the node checks the timeout at its
-    command rate), plus two steps of /clock (clock_step: the largest one seen around the
+    """On wall time: cmd_timeout, plus one 50 ms wheel-command period (the node checks the
+    timeout at its command rate), plus two steps of /clock (clock_step: the largest one seen around the
     event): one for the odometry node's sim-time timer, one for the recorder's stamps, both of
     which only move when /clock does; plus two DDS deliveries (latency: the largest seen
     around the event), the last Twist's to the node and the zero command's to the recorder.
     Nominally a step is 10 ms x rtf of sim time and a delivery a few ms x rtf; on a busy
     machine both grow, and the bag's stamps are only that fine."""
-    return CMD_TIMEOUT + 0.05 + 2.0 * clock_step + 2.0 * latency
+    return CMD_TIMEOUT + COMMAND_PERIOD + 2.0 * clock_step + 2.0 * latency
 
 
 def largest_clock_step(data, around: float, window: float = 1.0) -> float:

@@ -32,15 +32,15 @@ UNITS = ('m/s', 'm/s', 'rad/s')
 
 
 def main(out: Path, args) -> dict:
-    return run(out, twist=args.twist or SEED_TWIST, seed=args.seed, rtf=args.rtf,
+    return run(out, twist=args.twist or SEED_TWIST, seed=args.seed, rtf=args.rtf, sync=args.sync,
                duration=4.0 if args.quick else 8.0)
 
 
-def run(out: Path, *, twist=SEED_TWIST, seed: int = 0, rtf: float = 4.0,
+def run(out: Path, *, twist=SEED_TWIST, seed: int = 0, rtf: float = 0.0, sync: bool = True,
         duration: float = 8.0) -> dict:
     spec = RunSpec(out_dir=out, executables=(SIMULATOR, 'omni_odometry_node'),
                    record_topics=BASE_TOPICS + WHEEL_TOPICS, duration=duration,
-                   real_time_factor=rtf, params={'omni_sim': {'seed': seed}},
+                   real_time_factor=rtf, sync=sync, params={'omni_sim': {'seed': seed}},
                    twist_schedule=[(0.0,) + tuple(twist)], label='ik')
     record = LiveRun(spec).execute()
     return analyse(out, record.t0, np.asarray(twist, dtype=float), duration)

@@ -44,7 +44,7 @@ def gain_sets(quick: bool = False) -> list:
 
 
 def main(out: Path, args) -> dict:
-    return run(out, seed=args.seed, rtf=args.rtf, quick=args.quick)
+    return run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, quick=args.quick)
 
 
 def start_world() -> dict:
@@ -55,7 +55,7 @@ def start_world() -> dict:
     return world
 
 
-def run(out: Path, *, seed: int = 0, rtf: float = 4.0, quick: bool = False) -> dict:
+def run(out: Path, *, seed: int = 0, rtf: float = 0.0, sync: bool = True, quick: bool = False) -> dict:
     from std_msgs.msg import Int32
     runs, series = [], []
     duration = 12.0 if quick else 18.0
@@ -64,7 +64,7 @@ def run(out: Path, *, seed: int = 0, rtf: float = 4.0, quick: bool = False) -> d
         spec = RunSpec(
             out_dir=out / name, executables=(SIMULATOR, 'omni_odometry_node',
                                              'trajectory_follower_node'),
-            record_topics=TOPICS, duration=duration, real_time_factor=rtf, pose_source='odom',
+            record_topics=TOPICS, duration=duration, real_time_factor=rtf, sync=sync, pose_source='odom',
             world=start_world(),
             params={'omni_sim': {'seed': seed},
                     'trajectory_follower': {'half_side': STEP / 2.0, 'waypoints_per_side': 1,

@@ -36,15 +36,15 @@ PATH_STRIDE = int(round(PATH_SAMPLE * 50))  # ground truth is published at 50 Hz
 
 
 def main(out: Path, args) -> dict:
-    return run(out, seed=args.seed, rtf=args.rtf, time_scale=0.4 if args.quick else 1.0)
+    return run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, time_scale=0.4 if args.quick else 1.0)
 
 
-def run(out: Path, *, seed: int = 0, rtf: float = 4.0, time_scale: float = 1.0) -> dict:
+def run(out: Path, *, seed: int = 0, rtf: float = 0.0, sync: bool = True, time_scale: float = 1.0) -> dict:
     motions = {}
     for name, (vx, vy, wz, duration) in MOTIONS.items():
         duration *= time_scale
         spec = RunSpec(out_dir=out / name, executables=(SIMULATOR, 'omni_odometry_node'),
-                       record_topics=BASE_TOPICS, duration=duration, real_time_factor=rtf,
+                       record_topics=BASE_TOPICS, duration=duration, real_time_factor=rtf, sync=sync,
                        params={'omni_sim': {'seed': seed}},
                        twist_schedule=[(0.0, vx, vy, wz)], label=f'odometry {name}')
         record = LiveRun(spec).execute()

@@ -6,17 +6,20 @@ What happens, in order:
 1. The run's parameters are written to `OUT/params.yaml` (one section per node, applied after
    each node's config/*.yaml) and, when the experiment changes the world, `OUT/world.yaml`:
    the run can be repeated by hand with `./omni up --params OUT/params.yaml`.
-2. The nodes start as `./omni up` starts them (launching.NodeSet), the simulator at a crawl
-   (real-time factor 0.01), so that nothing of interest happens before this process has found
-   every publisher and subscribed: DDS discovery takes a second or two, and a recorder that
-   joins late loses the start of the run.
-3. When every required topic is recorded (subscribed and matched), the simulator's
-   `real_time_factor` is set to the run's factor through its parameter service; that sim time
-   is the run's start `t0` (seconds of sim time in the bag are absolute, `t0` is small).
-4. An optional twist schedule is published on /robot/cmd_vel at 20 Hz of sim time (the
-   odometry node's input, as the follower's); the run ends at `t0 + duration` or when
-   `stop_when` says so, then the last messages are drained into the bag and every node is
-   stopped (SIGINT first).
+2. The nodes start as `./omni up` starts them (launching.NodeSet). This process records the
+   run's topics into `OUT/bag` and, for experiments that command a Twist themselves, drives
+   /robot/cmd_vel at 20 Hz of sim time.
+3. Lock-step (sync, the default): this process takes part in the lock-step run like the nodes
+   (ros.lockstep): it acknowledges once its recorder has subscribed to every required topic,
+   and the simulator does not start its clock before that, nor move it before the recorder
+   has taken every message of an instant. The run starts at sim time 0 (`t0`), the bag holds
+   it from its first instant, and it is the same run whatever the machine's load.
+   Wall time (sync false): the simulator starts at a crawl (real-time factor 0.01) until the
+   recorder has found every publisher, then runs at the run's factor from `t0`; a busy
+   machine changes the run (see `largest_twist_gap_s`).
+4. The run ends at `t0 + duration` or when `stop_when` says so; this process then stops
+   acknowledging (a lock-step simulator waits there), drains the last messages into the bag
+   and stops every node (SIGINT first).
 The bag's timestamps are this process's ROS time (/clock) at reception, as
 `ros2 bag record --use-sim-time` writes them.
 """
@@ -37,7 +40,7 @@ import yaml
 from ..core.errors import OmniError
 
 SIMULATOR_NODE = 'omni_sim'
-CRAWL_RTF = 0.01                 # the simulator's factor while the graph connects
+CRAWL_RTF = 0.01                 # wall time: the simulator's factor while the graph connects
 DRIVER_RATE = 20.0               # [Hz] of sim time, the follower's default control rate
 CONNECT_TIMEOUT = 45.0           # [s] of wall time for discovery and subscription matching
 CMD_TIMEOUT = 0.5                # [s] omni_odometry_node's default cmd_timeout
@@ -57,7 +60,8 @@ class RunSpec:
     executables: Sequence[str]                 # the nodes of the run (launching names)
     record_topics: Sequence[str]               # recorded; each must appear, or the run fails
     duration: float                            # [s] of sim time after t0 (an upper bound)
-    real_time_factor: float = 4.0
+    real_time_factor: float = 0.0              # 0: as fast as the nodes go (lock-step only)
+    sync: bool = True                          # lock-step (see the module doc)
     pose_source: Optional[str] = None
     params: dict = field(default_factory=dict)   # node name -> {parameter: value}
     world: Optional[dict] = None               # a world file's content, written to world.yaml
@@ -142,25 +146,31 @@ class LiveRun:
     def execute(self) -> RunRecord:
         import rclpy
         import rclpy.logging
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile
 
         from geometry_msgs.msg import Twist
 
+        from ..ros.node_main import make_executor
         from ..bags import McapBagWriter
         from ..cli.bag import Recorder
         from ..launching import NodeSet, system_specs
 
         spec = self.spec
+        if not (math.isfinite(spec.real_time_factor) and spec.real_time_factor >= 0) or \
+                (spec.real_time_factor == 0 and not spec.sync):
+            raise ExperimentError(f'{spec.label}: real-time factor {spec.real_time_factor!r}: '
+                                  'positive, or 0 (as fast as possible) in lock-step')
         params_file = self._write_inputs()
         bag_path = Path(spec.out_dir) / 'bag'
         if bag_path.exists():
             import shutil
             shutil.rmtree(bag_path)
+        node_name = f'omni_experiment_{os.getpid()}'
         specs = system_specs(use_sim=True, pose_source=spec.pose_source,
-                             real_time_factor=CRAWL_RTF, params_file=params_file,
-                             executables=spec.executables)
+                             real_time_factor=spec.real_time_factor if spec.sync else CRAWL_RTF,
+                             params_file=params_file, executables=spec.executables,
+                             sync=spec.sync, sync_extra=[node_name])
         stop_requested: list[str] = []
 
         def on_signal(signum, _frame):
@@ -174,16 +184,16 @@ class LiveRun:
         nodes = NodeSet(specs, stdout=node_log, stderr=node_log)
         wall_start = time.monotonic()
         try:
-            node = rclpy.create_node(f'omni_experiment_{os.getpid()}', context=context,
+            node = rclpy.create_node(node_name, context=context,
                                      parameter_overrides=[Parameter('use_sim_time', value=True)])
             # The recorder's "recording TOPIC" lines are noise here; warnings still show.
             node.get_logger().set_level(rclpy.logging.LoggingSeverity.WARN)
-            executor = SingleThreadedExecutor(context=context)
+            executor = make_executor(context=context)
             executor.add_node(node)
             writer = McapBagWriter(bag_path)
             recorder = Recorder(node, writer, list(spec.record_topics), use_sim_time=True)
-            # Its graph polling runs on wall time here: a sim-time timer would crawl with
-            # the simulator until the graph is connected.
+            # Its graph polling runs on wall time here: a sim-time timer would not move
+            # until the graph is connected.
             recorder.timer.cancel()
             next_poll = [0.0]
             latest: dict = {}
@@ -192,6 +202,13 @@ class LiveRun:
                                          lambda m, t=topic: latest.__setitem__(t, m),
                                          QoSProfile(depth=10))
             cmd_pub = node.create_publisher(Twist, '/robot/cmd_vel', 10)
+            participant = [None]
+            if spec.sync:
+                from ..ros.lockstep import LockstepParticipant
+                # Made before anything is taken (each message must be counted), silent until
+                # the recorder is connected: the simulator does not start before that.
+                participant[0] = LockstepParticipant(node)
+                participant[0].pause()
             nodes.start()
 
             def spin_until(done: Callable[[], bool], timeout: float, what: str) -> None:
@@ -201,10 +218,17 @@ class LiveRun:
                     wall = time.monotonic()
                     if wall > deadline:
                         raise ExperimentError(f'{spec.label}: {what()} after {timeout:.0f} s')
-                    if wall >= next_poll[0]:
+                    if wall >= next_poll[0] and not state['running']:
                         next_poll[0] = wall + Recorder.POLL_PERIOD
                         recorder.poll()
-                    executor.spin_once(timeout_sec=0.005)
+                        if participant[0] is not None:
+                            participant[0].adopt()   # the new subscriptions, before they spin
+                    if participant[0] is None:
+                        executor.spin_once(timeout_sec=0.005)
+                    else:
+                        before = participant[0].activity
+                        executor.spin_once(timeout_sec=0.05)
+                        participant[0].settle(executor, idle=participant[0].activity == before)
 
             def connected() -> bool:
                 subs = recorder.subscriptions
@@ -216,30 +240,25 @@ class LiveRun:
                 gone = [t for t in spec.record_topics if t not in recorder.subscriptions]
                 return 'never published: ' + ', '.join(gone) if gone else 'not matched'
 
+            state = {'done': False, 't0': 0.0, 'running': False}
             spin_until(connected, CONNECT_TIMEOUT, missing)
-            t0 = self._set_rate(node, executor, spin_until, spec.real_time_factor)
-            self.log(f'{spec.label}: running {spec.duration:.0f} s of sim time at '
-                     f'{spec.real_time_factor:g}x real time')
-
-            state = {'next_tick': t0, 'next_report': t0 + spec.progress_every, 'done': False}
+            state['running'] = True
             gaps = TwistGaps()
-            wall_t0 = time.monotonic()
 
             def sim_now() -> float:
                 return node.get_clock().now().nanoseconds * 1e-9
 
-            def tick() -> bool:
+            def tick() -> None:
+                """The driver, on sim time: Twists, progress lines, the end of the run."""
+                if state['done']:
+                    return
                 now = sim_now()
-                if now + 1e-9 < state['next_tick']:
-                    return False
-                state['next_tick'] = now + 1.0 / DRIVER_RATE
-                elapsed = now - t0
+                elapsed = now - state['t0']
                 command = twist_at(spec.twist_schedule, elapsed) if spec.twist_schedule \
                     else None
                 if command is not None:
-                    vx, vy, wz = command
                     msg = Twist()
-                    msg.linear.x, msg.linear.y, msg.angular.z = vx, vy, wz
+                    msg.linear.x, msg.linear.y, msg.angular.z = command
                     cmd_pub.publish(msg)
                     gaps.sent(now)
                 else:
@@ -250,12 +269,31 @@ class LiveRun:
                 if elapsed >= spec.duration or (spec.stop_when and
                                                 spec.stop_when(elapsed, latest)):
                     state['done'] = True
-                return state['done']
+                    if participant[0] is not None:
+                        participant[0].pause()   # the simulator waits here from now on
 
-            wall_budget = spec.duration / spec.real_time_factor * 4.0 + 60.0
-            spin_until(tick, wall_budget,
-                       lambda: f'sim time reached {sim_now() - t0:.1f} of {spec.duration:.0f} s')
-            t_end = sim_now()
+            if spec.sync:
+                node.create_timer(1.0 / DRIVER_RATE, tick)
+                participant[0].adopt()
+                participant[0].resume()
+                state['next_report'] = spec.progress_every
+                rate = 'as fast as the nodes go' if spec.real_time_factor == 0 \
+                    else f'at most {spec.real_time_factor:g}x real time'
+                self.log(f'{spec.label}: running {spec.duration:.0f} s of sim time in '
+                         f'lock-step, {rate}')
+            else:
+                state['t0'] = self._set_rate(node, executor, spin_until, spec.real_time_factor)
+                state['next_report'] = state['t0'] + spec.progress_every
+                node.create_timer(1.0 / DRIVER_RATE, tick)
+                self.log(f'{spec.label}: running {spec.duration:.0f} s of sim time at '
+                         f'{spec.real_time_factor:g}x real time')
+            wall_t0 = time.monotonic()
+            # A generous bound: a lock-step run at "max" is assumed no slower than real time.
+            wall_budget = spec.duration / max(spec.real_time_factor, 1.0) * 4.0 + 60.0
+            spin_until(lambda: state['done'], wall_budget,
+                       lambda: f'sim time reached {sim_now() - state["t0"]:.1f} of '
+                               f'{spec.duration:.0f} s')
+            t0, t_end = state['t0'], sim_now()
             rtf_seen = (t_end - t0) / max(time.monotonic() - wall_t0, 1e-9)
             cmd_timeout = spec.params.get('omni_odometry', {}).get('cmd_timeout', CMD_TIMEOUT)
             if gaps.largest > cmd_timeout:
@@ -263,7 +301,7 @@ class LiveRun:
                          f'of sim time between two Twists (the odometry node stops the wheels '
                          f'after {cmd_timeout:g} s): this machine did not keep up at '
                          f'{spec.real_time_factor:g}x, and the run is not the one asked for '
-                         '(try a lower --rtf)')
+                         '(try a lower --rtf, or lock-step)')
             if spec.twist_schedule and twist_at(spec.twist_schedule, t_end - t0) is not None:
                 cmd_pub.publish(Twist())
             recorder.drain(executor)
@@ -287,7 +325,8 @@ class LiveRun:
                            dict(writer.counts))
         (Path(spec.out_dir) / 'run.json').write_text(json.dumps(
             {'t0_s': t0, 't_end_s': t_end, 'wall_s': record.wall_s,
-             'real_time_factor': spec.real_time_factor, 'executables': list(spec.executables),
+             'real_time_factor': spec.real_time_factor, 'sync': spec.sync,
+             'executables': list(spec.executables),
              'pose_source': spec.pose_source, 'messages': record.counts,
              'real_time_factor_seen': rtf_seen, 'largest_twist_gap_s': gaps.largest},
             indent=2) + '\n')

@@ -30,7 +30,7 @@ SIDE_WAYPOINTS = 20
 HALF_SIDE = 2.0
 
 
-def run(out: Path, *, seed: int = 0, rtf: float = 4.0, pose_source: str = 'ekf',
+def run(out: Path, *, seed: int = 0, rtf: float = 0.0, sync: bool = True, pose_source: str = 'ekf',
         duration: float = 150.0, half_side: float = HALF_SIDE,
         waypoints_per_side: int = SIDE_WAYPOINTS, label: str = 'square') -> dict:
     from std_msgs.msg import Int32
@@ -41,7 +41,7 @@ def run(out: Path, *, seed: int = 0, rtf: float = 4.0, pose_source: str = 'ekf',
         return msg is not None and msg.data >= total
 
     spec = RunSpec(out_dir=out, executables=(SIMULATOR,) + tuple(NODES), record_topics=TOPICS,
-                   duration=duration, real_time_factor=rtf, pose_source=pose_source,
+                   duration=duration, real_time_factor=rtf, sync=sync, pose_source=pose_source,
                    params={'omni_sim': {'seed': seed},
                            'trajectory_follower': {'half_side': half_side,
                                                    'waypoints_per_side': waypoints_per_side}},
@@ -53,9 +53,9 @@ def run(out: Path, *, seed: int = 0, rtf: float = 4.0, pose_source: str = 'ekf',
 
 def main(out: Path, args) -> dict:
     if args.quick:   # the same square with 5 waypoints a side (0.8 m apart): half the time
-        return run(out, seed=args.seed, rtf=args.rtf, pose_source=args.pose_source,
+        return run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, pose_source=args.pose_source,
                    duration=90.0, waypoints_per_side=5)
-    return run(out, seed=args.seed, rtf=args.rtf, pose_source=args.pose_source)
+    return run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, pose_source=args.pose_source)
 
 
 def analyse(out: Path, t0: float, pose_source: str, total: int, half_side: float) -> dict:

@@ -248,7 +248,8 @@ class EkfNode(Node):
             except ConfigError as error:
                 raise ParameterError(f'map_file: {error}') from None
             map_source = cfg.map_file
-        self.tf = TransformCache(self)
+        # /tf only for map -> odom at the start (see on_odometry); /tf_static always.
+        self.tf = TransformCache(self, dynamic=cfg.initial_pose_source == 'tf')
         self.processor = EkfProcessor(cfg, RclpyMessages(), self.tf, posts, map_source)
         self.initialised_at = None            # node-clock Time of the filter's start
         self.last_accept_time = None          # node-clock Time of the last accepted landmark
@@ -317,6 +318,8 @@ class EkfNode(Node):
         step = self.processor.on_odometry(msg)
         if waiting and self.processor.localizer is not None:
             self.initialised_at = self.get_clock().now()
+            # map -> odom was only needed for the start: no more /tf messages to handle.
+            self.tf.stop_dynamic()
         self.emit(step)
 
     def on_landmarks(self, msg: LandmarkArray) -> None:

@@ -62,6 +62,11 @@ PARAMS = [
           'Floor of the accepted RMS fit residual [m]', (0.0, 1.0)),
     Param('base_frame', 'base_link', 'Robot body frame: the frame of the published landmarks',
           read_only=True),
+    Param('static_laser_mount', True,
+          'The laser mount (base_frame -> scan frame) is static: read it from /tf_static only, '
+          'as REP 105 robots publish sensor mounts (the node then handles no /tf message of '
+          'the robot\'s motion); false: also from /tf, for a mount that moves',
+          read_only=True),
     Param('laser_x', DEFAULT_LASER_POSE[0],
           'Laser x in base_link, used only where TF has no base_frame -> scan frame [m]',
           (-100.0, 100.0)),
@@ -83,6 +88,7 @@ class LaserDetectorNodeConfig:
     detector: DetectorConfig
     base_frame: str
     laser_pose: tuple[float, float, float]   # fallback (x [m], y [m], yaw [rad]) in base_link
+    static_laser_mount: bool = True
 
 
 def build_config(v: dict) -> LaserDetectorNodeConfig:
@@ -92,7 +98,8 @@ def build_config(v: dict) -> LaserDetectorNodeConfig:
     laser_pose = (v['laser_x'], v['laser_y'], v['laser_yaw'])
     if not all_finite(laser_pose):
         raise ConfigError(f'laser_x, laser_y, laser_yaw must be finite, got {laser_pose}')
-    return LaserDetectorNodeConfig(detector, v['base_frame'], laser_pose)
+    return LaserDetectorNodeConfig(detector, v['base_frame'], laser_pose,
+                                   v['static_laser_mount'])
 
 
 class LaserDetectorNode(Node):
@@ -101,7 +108,7 @@ class LaserDetectorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('laser_detector', **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters_changed)
-        self.tf = TransformCache(self)
+        self.tf = TransformCache(self, dynamic=not self.params.config.static_laser_mount)
         self.processor = DetectorProcessor(self.params.config, RclpyMessages(), self.tf)
 
         self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)

@@ -1,6 +1,7 @@
 """omni_sim_node: the built-in stand-in for the course's CoppeliaSim scene, same topics and frames.
 
 Subscribes  /robot/{front_left,front_right,rear_left,rear_right}_wheel/cmd_vel (std_msgs/Float64, rad/s)
+            /lockstep/ack (robmovil_msgs/LockstepAck), with sync
 Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
             /robot/front_laser/scan (sensor_msgs/LaserScan, frame front_laser, 10 Hz)
             /posts (geometry_msgs/PoseArray in map, transient-local)
@@ -8,8 +9,19 @@ Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
             /tf: odom -> base_link_gt;  /tf_static: map -> odom, base_link -> front_laser
             /clock (rosgraph_msgs/Clock): the simulation time, for nodes run with use_sim_time
 
-The simulator core is stepped from a wall-clock timer so that sim time runs `real_time_factor`
-times faster than wall time. This node is the clock: it always runs on wall time itself.
+This node is the clock; it runs on wall time itself. Two ways to move the clock:
+- wall time (sync false): a wall timer steps the simulator so that sim time runs
+  real_time_factor times faster than wall time, whether or not the nodes keep up;
+- lock-step (sync true): the simulator publishes the /clock of an instant, waits until the
+  graph has settled (processing.lockstep: every node of sync_nodes has acknowledged it and
+  taken every message sent to it), publishes the encoder reading of that instant (with the
+  ground-truth samples since the last instant), waits again, publishes the scan, waits
+  again, and only then steps the physics to the next instant at which something happens: a
+  reading, a scan, or the earliest timer of a node. The run is then the same whatever the
+  machine's speed or load. real_time_factor paces it at most that fast; 0 (or 'max') not at
+  all. A node that does not answer within sync_timeout (wall seconds) is named in a warning
+  and no longer waited for until it catches up (sync_timeout_action continue), or the
+  simulator stops with status 1 (stop).
 """
 from __future__ import annotations
 
@@ -22,7 +34,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from robmovil_msgs.msg import MultiEncoderTicks
+from robmovil_msgs.msg import LockstepAck, MultiEncoderTicks
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
@@ -32,19 +44,45 @@ from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
 from ..core.simulator import Simulator, load_world
 from ..core.simulator.world import default_world_path
+from ..processing.lockstep import ACK_TOPIC, Ack, Coordinator, node_key
 from ..ros import qos
 from ..ros.conversions import pose_msg, seconds_to_stamp, transform_stamped
+from ..ros.lockstep import ACK_QOS, LockstepParticipant
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param, ParameterError
+
+# The course system's nodes (launching.NODE_NAMES): the ones a lock-step run waits for.
+SYSTEM_NODES = ['omni_odometry', 'laser_detector', 'ekf_localizer', 'trajectory_follower']
+TIMEOUT_ACTIONS = ('continue', 'stop')
 
 PARAMS = [
     Param('world', '', 'World file (YAML); empty: the default course-scene stand-in',
           read_only=True),
     Param('seed', -1, 'Random seed; -1: the world file\'s', (-1, 2**31 - 1), read_only=True),
-    Param('real_time_factor', 1.0, 'Simulated seconds per wall second', (0.01, 1000.0)),
+    Param('real_time_factor', 1.0,
+          'Simulated seconds per wall second; with sync, the most it paces to, and 0 (or '
+          'max) as fast as the nodes answer', (0.0, 1000.0), aliases={'max': 0.0}),
+    Param('sync', False,
+          'Lock-step: advance the clock only once the nodes of sync_nodes have processed '
+          'everything published up to it (see README, "Lock-step simulation")',
+          read_only=True),
+    Param('sync_nodes', list(SYSTEM_NODES),
+          'Nodes a lock-step run waits for (names, as ros2 node list shows them)',
+          read_only=True),
+    Param('sync_timeout', 10.0,
+          'Lock-step: wall time to wait for the graph to settle before naming the nodes that '
+          'did not answer [s]', (0.1, 3600.0)),
+    Param('sync_start_timeout', 60.0,
+          'Lock-step: wall time to wait for every node of sync_nodes to answer before the '
+          'first instant (node start-up and DDS discovery) [s]', (0.1, 3600.0)),
+    Param('sync_timeout_action', 'continue',
+          'Lock-step, after sync_timeout: continue without the nodes that did not answer '
+          '(until they catch up), or stop the simulation (exit status 1)',
+          choices=TIMEOUT_ACTIONS),
     # Each tick publishes /clock to every node: 100 Hz of wall time keeps that load low while
     # the clock still advances in 4 x 10 ms = 40 ms steps at a real-time factor of 4.
-    Param('step_period', 0.01, 'Wall period of the stepping timer, and of /clock [s]',
+    Param('step_period', 0.01,
+          'Wall period of the stepping timer, and of /clock, without sync [s]',
           (1e-4, 0.1), read_only=True),
     Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth (true pose in map) [Hz]',
           (1.0, 1000.0), read_only=True),
@@ -66,7 +104,12 @@ PARAMS = [
 class SimNodeConfig:
     world: str
     seed: int
-    real_time_factor: float
+    real_time_factor: float      # 0: unpaced (sync only)
+    sync: bool
+    sync_nodes: tuple
+    sync_timeout: float
+    sync_start_timeout: float
+    sync_timeout_action: str
     step_period: float
     ground_truth_rate: float
     ground_truth_tf_rate: float
@@ -80,11 +123,22 @@ def build_config(v: dict) -> SimNodeConfig:
     for name, frame in frames.items():
         if not frame:
             raise ConfigError(f'{name} must not be empty')
-    if not (math.isfinite(v['real_time_factor']) and v['real_time_factor'] > 0):
-        raise ConfigError(f"real_time_factor must be positive, got {v['real_time_factor']!r}")
-    return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'],
-                         v['real_time_factor'], v['step_period'], v['ground_truth_rate'],
-                         v['ground_truth_tf_rate'], v['publish_map_to_odom'], frames)
+    rtf = v['real_time_factor']
+    if not (math.isfinite(rtf) and rtf >= 0):
+        raise ConfigError(f'real_time_factor must be positive (or 0 / max with sync), got {rtf!r}')
+    if rtf == 0 and not v['sync']:
+        raise ConfigError('real_time_factor 0 (max: as fast as the nodes answer) needs sync: '
+                          'true; without it the clock follows the wall')
+    nodes = tuple(node_key(n) for n in v['sync_nodes'] if n.strip())
+    if v['sync'] and not nodes:
+        raise ConfigError('sync needs at least one node in sync_nodes')
+    if len(set(nodes)) != len(nodes):
+        raise ConfigError(f'sync_nodes names a node twice: {list(nodes)}')
+    return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'], rtf, v['sync'],
+                         nodes, v['sync_timeout'], v['sync_start_timeout'],
+                         v['sync_timeout_action'], v['step_period'],
+                         v['ground_truth_rate'], v['ground_truth_tf_rate'],
+                         v['publish_map_to_odom'], frames)
 
 
 class OmniSimNode(Node):
@@ -101,6 +155,7 @@ class OmniSimNode(Node):
         except ConfigError as exc:
             raise ParameterError(f'world: {exc}') from None
         self.sim = Simulator(sim_config, seed=None if cfg.seed < 0 else cfg.seed)
+        self.ns_per_step = 1e9 / sim_config.physics_rate
         f = cfg.frames
 
         self.clock_pub = self.create_publisher(Clock, '/clock', qos.DEFAULT)
@@ -115,6 +170,12 @@ class OmniSimNode(Node):
             self.create_subscription(Float64, f'/robot/{name}_wheel/cmd_vel',
                                      lambda msg, i=index: self.on_wheel_command(i, msg),
                                      qos.DEFAULT)
+        self.lockstep = None
+        if cfg.sync:
+            self.lockstep = Coordinator(cfg.sync_nodes)
+            self.create_subscription(LockstepAck, ACK_TOPIC, self.on_ack, ACK_QOS)
+            # Our own messages, counted from here on, the latched ones below included.
+            self.counter = LockstepParticipant(self, acknowledge=False)
 
         zero = seconds_to_stamp(0.0)
         static = [transform_stamped(f['base_frame'], f['laser_frame'], self.sim.laser_pose, zero)]
@@ -133,11 +194,17 @@ class OmniSimNode(Node):
         self.anchor_wall = time.monotonic()
         self.anchor_sim = self.sim.time
         self.report_wall, self.report_sim = self.anchor_wall, self.anchor_sim
-        self.publish_clock()
-        self.create_timer(cfg.step_period, self.on_step_timer)
+        if cfg.sync:
+            self._start_lockstep()
+        else:
+            self.publish_clock()
+            self.create_timer(cfg.step_period, self.on_step_timer)
+        rate = 'as fast as the nodes answer' if cfg.real_time_factor == 0 \
+            else f'real-time factor {cfg.real_time_factor:g}'
+        mode = f'lock-step with {", ".join(cfg.sync_nodes)}, ' if cfg.sync else ''
         self.get_logger().info(
             f'world {cfg.world}, seed {self.sim.seed}, {len(self.sim.posts)} posts, '
-            f'real-time factor {cfg.real_time_factor:g}')
+            f'{mode}{rate}')
 
     def on_change(self, config: SimNodeConfig, changed: set[str]) -> None:
         if 'real_time_factor' in changed:   # re-anchor so sim time does not jump
@@ -148,8 +215,10 @@ class OmniSimNode(Node):
         if not result.accepted:
             self.get_logger().warn(f'{WHEEL_NAMES[wheel]} wheel command refused: {result.reason}',
                                    throttle_duration_sec=2.0)
+        if self.lockstep is not None and self._phase == 'settling':
+            self._sync_check()   # this may have been the last message the instant waited for
 
-    # --- stepping -------------------------------------------------------------------------------
+    # --- wall-time stepping -------------------------------------------------------------------
     def on_step_timer(self) -> None:
         cfg = self.params.config
         wall = time.monotonic()
@@ -170,28 +239,219 @@ class OmniSimNode(Node):
         self.publish_clock()
         for out in outputs:
             self.publish_step(out)
+        self._report_rate(wall)
+
+    def _report_rate(self, wall: float) -> None:
         if wall - self.report_wall >= 10.0:
             achieved = (self.sim.time - self.report_sim) / (wall - self.report_wall)
             self.get_logger().info(f'sim time {self.sim.time:.1f} s, real-time factor '
                                    f'{achieved:.2f} over the last {wall - self.report_wall:.0f} s')
             self.report_wall, self.report_sim = wall, self.sim.time
 
+    # --- lock-step ----------------------------------------------------------------------------
+    # _phase: 'joining' (waiting for every node before the first instant), 'settling' (waiting
+    # after a publication), 'pacing' (waiting for the wall clock), 'stopped'.
+    def _start_lockstep(self) -> None:
+        self._phase = 'joining'
+        self._batches: list = []          # what is still to publish at this instant
+        self._clock_ns = 0
+        self._phase_wall = time.monotonic()
+        self._clock_sent_wall = self._phase_wall
+        self._pacing_timer = None
+        self.create_timer(0.25, self._on_watchdog)
+
+    def on_ack(self, msg: LockstepAck) -> None:
+        try:
+            ack = Ack.from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().warn(f'lock-step acknowledgement refused: {exc}',
+                                   throttle_duration_sec=5.0)
+            return
+        self.lockstep.receive(ack)
+        if self._phase == 'settling' and ack.node not in self.lockstep.awaited \
+                and ack.node in self.lockstep.expected:
+            self._readmit()
+        if self._phase in ('joining', 'settling'):
+            self._sync_check()
+
+    def _readmit(self) -> None:
+        self._own_counts()
+        back = self.lockstep.readmit(self._clock_ns)
+        if back:
+            self.get_logger().info(f'lock-step: {", ".join(back)} caught up; waiting for '
+                                   'it again')
+
+    def _own_counts(self) -> None:
+        subscriptions, publishers = self.counter.counts()
+        matched = self.counter.matched() if self._phase == 'joining' else ((), ())
+        self.lockstep.own(subscriptions, publishers, *matched)
+
+    def _sync_check(self) -> None:
+        self._own_counts()
+        if self._phase == 'joining':
+            if self.lockstep.start_blockers():
+                return
+            self.lockstep.started = True
+            self.get_logger().info('lock-step: every node answered; the clock starts')
+            self._batches = []
+            self._publish_clock_now()
+            self._own_counts()
+            if not self.lockstep.settled(self._clock_ns):
+                return
+        elif not self.lockstep.settled(self._clock_ns):
+            return
+        self._next_phase()
+
+    def _next_phase(self) -> None:
+        """Publish what comes next, for as long as nobody has to answer it."""
+        while True:
+            if self._batches:
+                for publisher, msg in self._batches.pop(0):
+                    publisher.publish(msg)
+                self._phase, self._phase_wall = 'settling', time.monotonic()
+            else:
+                self._advance_to_next_instant()
+                if self._paced():
+                    return
+                self._publish_clock_now()
+            self._own_counts()
+            if not self.lockstep.settled(self._clock_ns):
+                return
+
+    def _publish_clock_now(self) -> None:
+        self._send_clock()
+        self._phase, self._phase_wall = 'settling', self._clock_sent_wall
+        self._report_rate(self._phase_wall)
+
+    def _send_clock(self) -> None:
+        sec, nanosec = divmod(self._clock_ns, 1_000_000_000)
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = sec, nanosec
+        self.clock_pub.publish(msg)
+        self._clock_sent_wall = time.monotonic()
+
+    def _paced(self) -> bool:
+        """True if the wall clock must catch up first (a timer then resumes the run)."""
+        rtf = self.params.config.real_time_factor
+        if rtf == 0:
+            return False
+        due = self.anchor_wall + (self._clock_ns * 1e-9 - self.anchor_sim) / rtf
+        wait = due - time.monotonic()
+        if wait <= 0:
+            if wait < -0.25:   # fell behind the pace: do not race to catch up
+                self.anchor_wall, self.anchor_sim = time.monotonic(), self._clock_ns * 1e-9
+            return False
+        self._phase = 'pacing'
+        self._pacing_timer = self.create_timer(wait, self._on_paced)
+        return True
+
+    def _on_paced(self) -> None:
+        if self._pacing_timer is not None:
+            self.destroy_timer(self._pacing_timer)
+            self._pacing_timer = None
+        if self._phase != 'pacing':
+            return
+        self._publish_clock_now()
+        self._own_counts()
+        if self.lockstep.settled(self._clock_ns):
+            self._next_phase()
+
+    def _advance_to_next_instant(self) -> None:
+        """Step the physics to the next instant that matters: an encoder reading, a scan, the
+        earliest timer of an awaited node (or at most a second of sim time). The ground-truth
+        samples on the way go out with the instant's first batch; bag stamps therefore lag
+        their header stamps by up to the instant spacing."""
+        sim = self.sim
+        next_timer = self.lockstep.next_timer_ns()
+        limit = sim.step_count + round(1e9 / self.ns_per_step)
+        if next_timer is not None:
+            limit = min(limit, max(sim.step_count + 1,
+                                   math.ceil(next_timer / self.ns_per_step - 1e-6)))
+        first: list = []
+        encoders = scan = None
+        while True:
+            _, encoders, scan = sim.advance()
+            step = sim.step_count
+            if step % self.truth_every == 0 or step % self.truth_tf_every == 0:
+                first += self.truth_messages(step, sim.ground_truth())
+            if encoders is not None or scan is not None or step >= limit:
+                break
+        self._clock_ns = round(sim.step_count * self.ns_per_step)
+        if encoders is not None:
+            first.append((self.encoder_pub, self.encoder_msg(encoders)))
+        self._batches = [b for b in (first, [(self.scan_pub, self.scan_msg(scan))]
+                                     if scan is not None else []) if b]
+
+    def _on_watchdog(self) -> None:
+        """Wall-time checks of a lock-step run: nodes that do not answer, lost clocks."""
+        cfg = self.params.config
+        now = time.monotonic()
+        if self._phase == 'joining':
+            if now - self._phase_wall <= cfg.sync_start_timeout:
+                return
+            self._own_counts()
+            blockers = '; '.join(self.lockstep.start_blockers())
+            if cfg.sync_timeout_action == 'stop':
+                self.get_logger().error(f'lock-step: cannot start after '
+                                        f'{cfg.sync_start_timeout:g} s: {blockers}; stopping '
+                                        '(sync_timeout_action stop)')
+                self._phase, self.exit_status = 'stopped', 1
+                return
+            absent = sorted(self.lockstep.expected - set(self.lockstep.acks))
+            self.get_logger().warn(f'lock-step: starting after {cfg.sync_start_timeout:g} s '
+                                   f'without what is missing: {blockers}')
+            self.lockstep.drop(absent)
+            self.lockstep.forgive()
+            self.lockstep.started = True
+            self._publish_clock_now()
+            self._sync_check()
+            return
+        if self._phase != 'settling':
+            return
+        self._readmit()
+        lagging = self.lockstep.lagging(self._clock_ns)
+        if lagging and now - self._clock_sent_wall > 0.5:
+            # /clock is best effort (rclpy subscribes it so): a lost one is sent again.
+            self._send_clock()
+        if now - self._phase_wall <= cfg.sync_timeout:
+            return
+        self._own_counts()
+        owed = self.lockstep.owed(self._clock_ns)
+        if cfg.sync_timeout_action == 'stop':
+            self.get_logger().error(f'lock-step: no answer within {cfg.sync_timeout:g} s at '
+                                    f'{self._clock_ns * 1e-9:.3f} s of sim time: '
+                                    + '; '.join(owed) + '; stopping (sync_timeout_action stop)')
+            self._phase = 'stopped'
+            self.exit_status = 1
+            return
+        behind = self.lockstep.behind(self._clock_ns)
+        self.get_logger().warn(f'lock-step: no answer within {cfg.sync_timeout:g} s at '
+                               f'{self._clock_ns * 1e-9:.3f} s of sim time: '
+                               + '; '.join(owed) + '; going on without '
+                               + (', '.join(behind) if behind else 'the missing messages')
+                               + ' until it catches up')
+        self.lockstep.drop(behind)
+        self.lockstep.forgive()
+        self._sync_check()
+
+    # --- messages -----------------------------------------------------------------------------
     def publish_clock(self) -> None:
         self.clock_pub.publish(Clock(clock=seconds_to_stamp(self.sim.time)))
 
     def publish_step(self, out) -> None:
-        f = self.params.config.frames
         if out.encoders is not None:
-            msg = MultiEncoderTicks()
-            msg.header.stamp = seconds_to_stamp(out.encoders.stamp)
-            msg.header.frame_id = f['base_frame']
-            msg.ticks = out.encoders.ticks.astype(int).tolist()
-            self.encoder_pub.publish(msg)
+            self.encoder_pub.publish(self.encoder_msg(out.encoders))
         if out.scan is not None:
             self.scan_pub.publish(self.scan_msg(out.scan))
-        step = round(out.time / self.sim.dt)
-        gt = out.ground_truth
+        for publisher, msg in self.truth_messages(round(out.time / self.sim.dt),
+                                                  out.ground_truth):
+            publisher.publish(msg)
+
+    def truth_messages(self, step: int, gt) -> list:
+        """The ground-truth messages due at physics step `step`: (publisher, message)."""
+        f = self.params.config.frames
         stamp = seconds_to_stamp(gt.stamp)
+        due = []
         if step % self.truth_every == 0:
             odom = Odometry()
             odom.header.stamp = stamp
@@ -201,10 +461,19 @@ class OmniSimNode(Node):
             odom.twist.twist.linear.x = float(gt.twist_body[0])
             odom.twist.twist.linear.y = float(gt.twist_body[1])
             odom.twist.twist.angular.z = float(gt.twist_body[2])
-            self.truth_pub.publish(odom)
+            due.append((self.truth_pub, odom))
         if step % self.truth_tf_every == 0:
-            self.tf_pub.publish(TFMessage(transforms=[
-                transform_stamped(f['odom_frame'], f['ground_truth_frame'], gt.pose_odom, stamp)]))
+            due.append((self.tf_pub, TFMessage(transforms=[
+                transform_stamped(f['odom_frame'], f['ground_truth_frame'], gt.pose_odom,
+                                  stamp)])))
+        return due
+
+    def encoder_msg(self, encoders) -> MultiEncoderTicks:
+        msg = MultiEncoderTicks()
+        msg.header.stamp = seconds_to_stamp(encoders.stamp)
+        msg.header.frame_id = self.params.config.frames['base_frame']
+        msg.ticks = encoders.ticks.astype(int).tolist()
+        return msg
 
     def scan_msg(self, scan) -> LaserScan:
         msg = LaserScan()

@@ -23,6 +23,7 @@ class OdometryProcessor:
         self.odometry = WheelOdometry(config.odometry)
         self.wheel_command = np.zeros(4)
         self.last_cmd_ns = None      # node-clock time of the last valid Twist
+        self.last_sent_ns = None     # node-clock time of the last wheel commands sent
         self.timed_out = True
 
     # --- commands -------------------------------------------------------------------------------
@@ -50,10 +51,13 @@ class OdometryProcessor:
                      key='cmd_vel_saturated', throttle=5.0)
         self.last_cmd_ns = now_ns
         self.timed_out = False
+        self.last_sent_ns = now_ns
         return self._send_wheels(step, command.wheel_speeds)
 
     def on_command_timer(self, now_ns: int) -> Step:
-        """Re-send the wheel command, or zero once no Twist came for cmd_timeout."""
+        """Re-send the wheel command, or zero once no Twist came for cmd_timeout. A command a
+        Twist sent at this very instant of the node clock is not sent twice (in lock-step the
+        follower's Twist and this timer share each instant)."""
         step = Step()
         timeout = self.config.cmd_timeout
         fresh = self.last_cmd_ns is not None and (now_ns - self.last_cmd_ns) * 1e-9 <= timeout
@@ -62,6 +66,9 @@ class OdometryProcessor:
                 step.log('warn', f'no cmd_vel for {timeout:g} s: wheels stopped')
             self.timed_out = True
             self.wheel_command = np.zeros(4)
+        elif self.last_sent_ns == now_ns:
+            return step
+        self.last_sent_ns = now_ns
         return self._send_wheels(step, self.wheel_command)
 
     def _stop(self, step: Step) -> Step:

@@ -33,6 +33,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from .lockstep import LockstepParticipant
 from .params import ParameterError
 
 SPIN_PERIOD = 0.1   # [s] longest wait before a pending stop signal is seen
@@ -44,17 +45,37 @@ STOP_GRACE = 5.0    # [s] from the stop signal to a forced exit (below superviso
 _UNTAKEABLE = 'to Python object'
 
 
-def _spin(executor, node, stop: list) -> None:
+def _spin(executor, node, stop: list, participant: LockstepParticipant | None) -> None:
     dropped = 0
-    while not stop:
+    while not stop and getattr(node, 'exit_status', None) is None:
         try:
-            executor.spin_once(timeout_sec=SPIN_PERIOD)
+            if participant is None:
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+            else:
+                before = participant.activity
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
+                participant.settle(executor, idle=participant.activity == before)
         except RuntimeError as exc:
             if _UNTAKEABLE not in str(exc):
                 raise
             dropped += 1
             node.get_logger().warning(f'a received message could not be read and was dropped '
                                       f'({dropped} so far): {exc}', throttle_duration_sec=5.0)
+
+
+def make_executor(context=None):
+    """rclpy's EventsExecutor where this rclpy has it (Jazzy 7.1.5 and later; its dispatch is
+    C++, about four times cheaper per message than SingleThreadedExecutor's Python wait-set
+    loop, measured by ./omni bench), else the SingleThreadedExecutor. OMNI_EXECUTOR=single
+    forces the latter."""
+    if os.environ.get('OMNI_EXECUTOR', '') != 'single':
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def _prime_logging() -> None:
@@ -96,9 +117,14 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             print(f'{name}: invalid parameter: {exc}', file=sys.stderr)
             return 2
         _prime_logging()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
-        _spin(executor, node, stop)
+        participant = LockstepParticipant(node) if node.get_parameter('use_sim_time').value \
+            else None
+        _spin(executor, node, stop, participant)
+        status = getattr(node, 'exit_status', None)
+        if status is not None:
+            return int(status)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -8,7 +8,7 @@ and a bad value at start-up stops the node with that reason (see `ParameterError
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -30,12 +30,19 @@ class Param:
     range: tuple[float, float] | None = None   # inclusive bounds, enforced by rclpy too
     read_only: bool = False                     # geometry: fixed for the node's lifetime
     choices: Sequence[str] = ()                 # for string parameters
+    # Words that stand for a value ('max' for a real-time factor of 0): the parameter then
+    # also takes a string (dynamic typing), and the word is read as its value.
+    aliases: Mapping[str, Any] | None = None
 
     def descriptor(self) -> ParameterDescriptor:
         text = self.description
         if self.choices:
             text += f" (one of: {', '.join(self.choices)})"
-        d = ParameterDescriptor(description=text, read_only=self.read_only)
+        if self.aliases:
+            text += ' (or ' + ', '.join(f"'{word}' for {value!r}"
+                                         for word, value in self.aliases.items()) + ')'
+        d = ParameterDescriptor(description=text, read_only=self.read_only,
+                                dynamic_typing=bool(self.aliases))
         if self.range is not None:
             lo, hi = self.range
             if isinstance(self.default, bool):
@@ -46,6 +53,19 @@ class Param:
                 d.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                              to_value=float(hi), step=0.0)]
         return d
+
+
+def _value_of(spec: Param, value: Any) -> Any:
+    """The value a given parameter value stands for: aliases resolved, ints widened to float
+    where the default is a float."""
+    if spec.aliases and isinstance(value, str):
+        if value not in spec.aliases:
+            raise ConfigError(f"{spec.name} must be a {type(spec.default).__name__} or one of "
+                              f"{', '.join(spec.aliases)}, got {value!r}")
+        return spec.aliases[value]
+    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
 
 
 def _check_choice(spec: Param, value: Any) -> None:
@@ -72,10 +92,13 @@ class DeclaredParameters:
                 param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
             except Exception as exc:  # rclpy raises several types for out-of-range / wrong type
                 raise ParameterError(f'parameter {spec.name}: {_one_line(exc)}') from None
-            value = param.value
-            if isinstance(spec.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
+            try:
+                value = _value_of(spec, param.value)
+            except ConfigError as exc:
+                raise ParameterError(str(exc)) from None
+            if spec.aliases and type(value) is not type(spec.default):   # dynamic typing
+                raise ParameterError(f'{spec.name} must be a {type(spec.default).__name__}, '
+                                     f'got {type(value).__name__}')
             self.values[spec.name] = value
         try:
             for spec in specs:
@@ -93,10 +116,10 @@ class DeclaredParameters:
             if p.name not in self._specs:
                 continue  # use_sim_time and other rclpy-owned parameters
             spec = self._specs[p.name]
-            value = p.value
-            if isinstance(spec.default, float) and isinstance(value, int) \
-                    and not isinstance(value, bool):
-                value = float(value)
+            try:
+                value = _value_of(spec, p.value)
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
             if type(value) is not type(spec.default):
                 return SetParametersResult(
                     successful=False,

@@ -13,7 +13,7 @@ import pytest
 
 from modelo_omnidireccional.experiments import ekf, faults, ik, kp_sweep, odometry, square
 from modelo_omnidireccional.experiments import runner
-from modelo_omnidireccional.experiments.runner import read_bag
+from modelo_omnidireccional.experiments.runner import read_bag, stamp_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
 
@@ -21,7 +21,7 @@ SCALE_X, SCALE_Y, SCALE_YAW = 0.98, 0.90, 1.10
 
 
 def quick_args(**changes):
-    values = dict(seed=0, rtf=4.0, quick=True, twist=None, pose_source='ekf')
+    values = dict(seed=0, rtf=0.0, sync=True, quick=True, twist=None, pose_source='ekf')
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -69,17 +69,30 @@ def test_feasible_twist_is_not_scaled(tmp_path):
     assert m['achieved_vx'] == pytest.approx(SCALE_X * 0.1, abs=0.003)
 
 
+MOTOR_LAG = 0.05   # [s] the simulator's motor time constant: how far a ramp lags its command
+
+
+def odometry_span(bag) -> float:
+    """[s] from the first to the last odometry message that the analysis uses (those the
+    recorded ground truth covers)."""
+    data = read_bag(bag, ['/robot/odometry', '/robot/ground_truth'])
+    last_truth = stamp_of(data.get('/robot/ground_truth')[-1][1])
+    stamps = [stamp_of(m) for _, m in data.get('/robot/odometry') if stamp_of(m) <= last_truth]
+    return stamps[-1] - stamps[0]
+
+
 def test_odometry_drift_follows_the_slip_of_each_motion(tmp_path):
     m = odometry.run(tmp_path, time_scale=0.4)['motions']
-    for run_json in tmp_path.rglob('run.json'):   # the machine kept up: the run is the one asked
-        assert json.loads(run_json.read_text())['largest_twist_gap_s'] <= runner.CMD_TIMEOUT
+    for run_json in tmp_path.rglob('run.json'):   # lock-step: a Twist at every 20 Hz tick
+        assert json.loads(run_json.read_text())['largest_twist_gap_s'] == pytest.approx(0.05)
     assert set(m) == {'pure_x', 'pure_y', 'rotation', 'combined'}
     for figures in m.values():
         assert {'final_position_error_m', 'final_yaw_error_rad', 'path_length_m'} <= set(figures)
-    # Pure y: the body goes 0.9 of what the encoders say (about 0.8 m in 4 s at 0.2 m/s; the
-    # lengths are compared, not the command, since DDS decides when the first Twist lands).
+    # Pure y at 0.2 m/s: the encoders roll 0.2 m/s over the odometry's span, less the motors'
+    # lag at the start; the body goes 0.9 of it.
     rolled = m['pure_y']['odometry_path_length_m']
-    assert rolled == pytest.approx(0.8, abs=0.15)
+    assert rolled == pytest.approx(0.2 * odometry_span(tmp_path / 'pure_y' / 'bag'),
+                                   abs=0.2 * MOTOR_LAG)
     assert m['pure_y']['path_length_m'] == pytest.approx(SCALE_Y * rolled, abs=0.03)
     assert m['pure_y']['final_position_error_m'] == pytest.approx((1 - SCALE_Y) * rolled,
                                                                   abs=0.03)
@@ -87,7 +100,8 @@ def test_odometry_drift_follows_the_slip_of_each_motion(tmp_path):
     assert m['pure_x']['final_position_error_m'] < m['pure_y']['final_position_error_m']
     # Rotation: the body turns 1.1 times what odometry says, so the error is -0.1 of that.
     counted = m['rotation']['odometry_path_angle_rad']
-    assert counted == pytest.approx(0.5 * 0.4 * 4 * math.pi, abs=0.4)
+    assert counted == pytest.approx(0.5 * odometry_span(tmp_path / 'rotation' / 'bag'),
+                                    abs=0.5 * MOTOR_LAG)
     assert m['rotation']['path_angle_rad'] == pytest.approx(SCALE_YAW * counted, rel=0.03)
     assert m['rotation']['final_yaw_error_rad'] == pytest.approx(-(SCALE_YAW - 1) * counted,
                                                                  abs=0.06)
@@ -148,13 +162,10 @@ def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
     assert kidnap['recovered_in_s'] is not None and kidnap['recovered_in_s'] <= 10.0
     assert kidnap['waypoints_reached'] == 20
     silence = m['scenarios']['cmd_silence']
-    assert silence['wheels_zero_in_s'] is not None
-    # The bag's time only moves with /clock and messages take time to arrive: the allowance is
-    # cmd_timeout + one command period + two of the /clock steps and two of the deliveries the
-    # run actually had (nominally 40 ms and ~15 ms each at 4x); neither may hide a late stop.
-    assert silence['clock_step_s'] < 0.2
-    assert silence['delivery_latency_s'] < 0.2
-    assert faults.CMD_TIMEOUT <= silence['wheels_zero_in_s'] <= silence['allowance_s']
+    # Lock-step, on sim time: the last Twist at t, the timeout passes at t + cmd_timeout, and
+    # the first tick of the 20 Hz command timer after it sends the zero: exactly one command
+    # period later.
+    assert silence['wheels_zero_in_s'] == pytest.approx(faults.CMD_TIMEOUT + 0.05, abs=1e-9)
     assert silence['stopped_in_s'] is not None
     assert silence['wheels_zero_in_s'] < silence['stopped_in_s'] < silence['wheels_zero_in_s'] + 0.5
     assert silence['passed'] and kidnap['passed']

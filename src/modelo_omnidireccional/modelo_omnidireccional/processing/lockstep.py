@@ -1,0 +1,282 @@
+"""Lock-step simulation, the simulator's half, without rclpy: when has the graph settled?
+
+In lock-step the simulator publishes something (the /clock of an instant, then each sensor
+message of that instant in a fixed order) and waits until the graph has settled before it
+publishes the next thing. Each node taking part says what it has done with a
+robmovil_msgs/LockstepAck (parsed into `Ack`) whenever it is idle: its clock, its next timer,
+and, per subscription and per publisher, how many messages it has taken and sent.
+
+The graph has settled for instant t when every awaited node
+  - has acknowledged clock t (it processed the /clock and every timer due by t), and
+  - has taken, on each of its subscriptions, every message that the simulator and the nodes
+    that acknowledged have published on that topic (/clock excepted: the stamp says it).
+Acknowledgements are snapshots taken at different moments, yet this cannot settle too soon:
+a message a node has not yet taken was either already counted by its publisher (then the
+counts do not balance) or published after the publisher's own last acknowledgement, which
+needs an input that publisher took after it, and following that chain back ends at a message
+that was counted and not yet taken. Nodes act only on messages and on timers, and timers
+only fire when the simulator moves the clock, so there is no other start to such a chain.
+
+Counting per topic (not per connection) lets any number of publishers and subscribers share
+a topic. Messages of publishers that do not take part are taken but never waited for.
+A subscription that first appears once the run has started is counted from what had been
+published by then (its `baseline`): it cannot have received what came before it matched.
+
+Start: before the first instant every expected node must have acknowledged, every publisher
+of a topic must be matched with every subscription to it among them (and the reverse), and
+the latched messages already published (the map of posts, /tf_static) must have been taken.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Optional
+
+CLOCK = '/clock'
+ACK_TOPIC = '/lockstep/ack'
+# Topics a node publishes or takes that are not part of the data flow being waited for.
+NOT_COUNTED = frozenset({ACK_TOPIC, '/parameter_events', '/rosout'})
+
+
+def node_key(name: str) -> str:
+    """Fully qualified node name: 'ekf_localizer' and '/ekf_localizer' are one node."""
+    name = name.strip()
+    return name if name.startswith('/') else '/' + name
+
+
+@dataclass(frozen=True)
+class Ack:
+    """One acknowledgement: see robmovil_msgs/msg/LockstepAck for the fields."""
+
+    node: str                       # fully qualified
+    stamp_ns: int                   # the node's clock [ns]
+    next_timer_ns: int              # [ns] of sim time; -1: none
+    subscriptions: tuple            # ((topic, received), ...), one per subscription
+    publishers: tuple               # ((topic, published), ...), one per publisher
+    matched_publishers: tuple = ()  # per subscription; () when not reported
+    matched_subscriptions: tuple = ()   # per publisher; () when not reported
+
+    @property
+    def keys(self) -> tuple:
+        """(topic, k) per subscription, k counting the node's earlier ones on that topic: the
+        same subscription keeps its key when another of the node's is destroyed."""
+        seen: dict = {}
+        keys = []
+        for topic, _ in self.subscriptions:
+            k = seen.get(topic, 0)
+            seen[topic] = k + 1
+            keys.append((topic, k))
+        return tuple(keys)
+
+    @classmethod
+    def from_msg(cls, msg) -> 'Ack':
+        """From a LockstepAck (rclpy or rosbags). Raises ValueError on inconsistent lengths."""
+        subs, received = list(msg.subscription_topics), list(msg.received)
+        pubs, published = list(msg.publisher_topics), list(msg.published)
+        if len(subs) != len(received) or len(pubs) != len(published):
+            raise ValueError(f'{len(subs)} subscription topics for {len(received)} counts, '
+                             f'{len(pubs)} publisher topics for {len(published)} counts')
+        matched_pubs, matched_subs = tuple(msg.matched_publishers), \
+            tuple(msg.matched_subscriptions)
+        if matched_pubs and len(matched_pubs) != len(subs):
+            raise ValueError('matched_publishers must have one entry per subscription')
+        if matched_subs and len(matched_subs) != len(pubs):
+            raise ValueError('matched_subscriptions must have one entry per publisher')
+        if not msg.node:
+            raise ValueError('node name is empty')
+        stamp = msg.header.stamp
+        return cls(node_key(msg.node), int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
+                   int(msg.next_timer_ns), tuple(zip(subs, (int(n) for n in received))),
+                   tuple(zip(pubs, (int(n) for n in published))), matched_pubs, matched_subs)
+
+
+OWN = ''   # the simulator's own counters, keyed like a node
+
+
+class Coordinator:
+    """Which acknowledgements the simulator still waits for; see the module doc.
+
+    `own(subscriptions, publishers, matched_publishers, matched_subscriptions)` gives the
+    simulator's own counters (always current); `receive(ack)` each acknowledgement."""
+
+    def __init__(self, expected: Iterable[str]):
+        self.expected = frozenset(node_key(n) for n in expected)
+        self.awaited = set(self.expected)          # expected and not dropped
+        self.acks: dict[str, Ack] = {}
+        self.started = False
+        self._own = Ack(OWN, 0, -1, (), ())
+        self._baseline: dict[tuple, int] = {}      # (node, subscription key) -> messages
+        self._keys: dict[str, tuple] = {}          # node -> its subscription keys
+        self._topics: dict[str, tuple] = {}        # node -> its subscriptions' topics
+        self._baseline_new(self._own)
+
+    # --- inputs -------------------------------------------------------------------------------
+    def own(self, subscriptions, publishers, matched_publishers=(), matched_subscriptions=()):
+        self._own = Ack(OWN, 0, -1, tuple(subscriptions), tuple(publishers),
+                        tuple(matched_publishers), tuple(matched_subscriptions))
+        self._baseline_new(self._own)
+
+    def receive(self, ack: Ack) -> None:
+        """Keep the node's latest acknowledgement (DDS keeps one writer's samples in order)."""
+        self.acks[ack.node] = ack
+        self._baseline_new(ack)
+
+    def _baseline_new(self, ack: Ack) -> None:
+        topics = tuple(topic for topic, _ in ack.subscriptions)
+        if self._topics.get(ack.node) == topics:
+            return      # the usual case: the same subscriptions as last time
+        self._topics[ack.node] = topics
+        known = self._keys.get(ack.node)
+        keys = ack.keys
+        if self.started:
+            old = set(known or ())
+            totals = None
+            for key, (topic, received) in zip(keys, ack.subscriptions):
+                if key not in old:
+                    totals = totals or self.published_totals()
+                    self._baseline[(ack.node, key)] = max(0, totals.get(topic, 0) - received)
+        self._keys[ack.node] = keys
+
+    # --- queries ------------------------------------------------------------------------------
+    def published_totals(self) -> dict:
+        """topic -> messages published on it by the simulator and every node that answered."""
+        totals: dict = {}
+        for ack in (self._own, *self.acks.values()):
+            for topic, count in ack.publishers:
+                totals[topic] = totals.get(topic, 0) + count
+        return totals
+
+    def _subscribers(self):
+        yield self._own
+        for name in self.awaited:
+            ack = self.acks.get(name)
+            if ack is not None:
+                yield ack
+
+    def settled(self, clock_ns: int) -> bool:
+        """True when the graph owes nothing for instant clock_ns (see the module doc)."""
+        for name in self.awaited:
+            ack = self.acks.get(name)
+            if ack is None or ack.stamp_ns < clock_ns:
+                return False
+        totals = self.published_totals()
+        baseline = self._baseline
+        for ack in self._subscribers():
+            for (topic, received), key in zip(ack.subscriptions, self._keys[ack.node]):
+                if topic == CLOCK:
+                    continue
+                owed = totals.get(topic, 0) - received
+                if owed > 0 and owed > baseline.get((ack.node, key), 0):
+                    return False
+        return True
+
+    def owed(self, clock_ns: int) -> list[str]:
+        """What is missing for instant clock_ns, one phrase per node (empty: settled)."""
+        totals = self.published_totals()
+        lines = []
+        for name in sorted(self.awaited):
+            ack = self.acks.get(name)
+            if ack is None:
+                lines.append(f'{name} has not answered')
+                continue
+            if ack.stamp_ns < clock_ns:
+                lines.append(f'{name} is at {ack.stamp_ns * 1e-9:.3f} s of sim time')
+                continue
+        for ack in self._subscribers():
+            missing = self._missing(ack, totals)
+            if missing:
+                who = 'the simulator' if ack.node == OWN else ack.node
+                lines.append(f'{who} has not taken ' + ', '.join(
+                    f'{count} on {topic}' for topic, count in missing))
+        return lines
+
+    def _missing(self, ack: Ack, totals: dict) -> list:
+        missing = []
+        for (topic, received), key in zip(ack.subscriptions, self._keys[ack.node]):
+            if topic == CLOCK:
+                continue
+            owed = totals.get(topic, 0) - received - self._baseline.get((ack.node, key), 0)
+            if owed > 0:
+                missing.append((topic, owed))
+        return missing
+
+    def start_blockers(self) -> list[str]:
+        """Why the first instant cannot start yet (empty: it can): nodes not heard from,
+        publishers and subscriptions not matched yet, latched messages not taken yet."""
+        lines = [f'{name} has not answered' for name in sorted(self.expected - set(self.acks))]
+        if lines:
+            return lines
+        members = [self._own] + [self.acks[n] for n in sorted(self.awaited)]
+        readers: dict = {}
+        writers: dict = {}
+        for ack in members:
+            for topic, _ in ack.subscriptions:
+                readers[topic] = readers.get(topic, 0) + 1
+            for topic, _ in ack.publishers:
+                writers[topic] = writers.get(topic, 0) + 1
+        for ack in members:
+            who = 'the simulator' if ack.node == OWN else ack.node
+            for (topic, _), matched in zip(ack.subscriptions, ack.matched_publishers):
+                if matched < writers.get(topic, 0):
+                    lines.append(f'{who}: its subscription to {topic} sees {matched} of '
+                                 f'{writers[topic]} publishers')
+            for (topic, _), matched in zip(ack.publishers, ack.matched_subscriptions):
+                if matched < readers.get(topic, 0):
+                    lines.append(f'{who}: its publisher on {topic} sees {matched} of '
+                                 f'{readers[topic]} subscriptions')
+        if not lines:
+            totals = self.published_totals()
+            for ack in members:
+                missing = self._missing(ack, totals)
+                if missing:
+                    who = 'the simulator' if ack.node == OWN else ack.node
+                    lines.append(f'{who} has not taken ' + ', '.join(
+                        f'{count} on {topic}' for topic, count in missing))
+        return lines
+
+    def next_timer_ns(self) -> Optional[int]:
+        """Earliest next timer call among the awaited nodes [ns], None if none has one."""
+        times = [self.acks[n].next_timer_ns for n in self.awaited
+                 if n in self.acks and self.acks[n].next_timer_ns >= 0]
+        return min(times) if times else None
+
+    # --- after a timeout ----------------------------------------------------------------------
+    def lagging(self, clock_ns: int) -> list[str]:
+        """Awaited nodes that have not acknowledged clock_ns."""
+        return sorted(n for n in self.awaited
+                      if n not in self.acks or self.acks[n].stamp_ns < clock_ns)
+
+    def behind(self, clock_ns: int) -> list[str]:
+        """Awaited nodes that have not acknowledged clock_ns or still owe messages."""
+        totals = self.published_totals()
+        return sorted(n for n in self.awaited
+                      if n not in self.acks or self.acks[n].stamp_ns < clock_ns
+                      or self._missing(self.acks[n], totals))
+
+    def drop(self, names: Iterable[str]) -> None:
+        """Stop waiting for these nodes (they did not answer in time)."""
+        self.awaited -= {node_key(n) for n in names}
+
+    def forgive(self) -> None:
+        """Take what is owed now as lost (messages dropped by the middleware): from here on
+        each subscription is counted from what has been published so far."""
+        totals = self.published_totals()
+        for ack in self._subscribers():
+            for (topic, received), key in zip(ack.subscriptions, self._keys[ack.node]):
+                owed = totals.get(topic, 0) - received
+                if owed > 0:
+                    self._baseline[(ack.node, key)] = owed
+
+    def readmit(self, clock_ns: int) -> list[str]:
+        """Dropped nodes that have caught up (clock acknowledged, nothing owed) wait again."""
+        back = []
+        totals = None
+        for name in sorted(self.expected - self.awaited):
+            ack = self.acks.get(name)
+            if ack is None or ack.stamp_ns < clock_ns:
+                continue
+            if totals is None:
+                totals = self.published_totals()
+            if not self._missing(ack, totals):
+                self.awaited.add(name)
+                back.append(name)
+        return back

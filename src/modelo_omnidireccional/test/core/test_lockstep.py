@@ -1,0 +1,275 @@
+"""The lock-step coordinator (processing.lockstep): when the graph has settled.
+
+The central claim is checked on a model of the graph: nodes that take messages in any order,
+publish in reaction to them, and acknowledge snapshots of their counts that reach the
+coordinator late and in any order across nodes. Whatever the schedule, `settled` must never
+say yes while a message is still on its way to, or queued at, an awaited node."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from modelo_omnidireccional.processing.lockstep import CLOCK, Ack, Coordinator, node_key
+
+
+def ack(node, stamp_ns=0, subs=(), pubs=(), next_timer_ns=-1, matched_pubs=(),
+        matched_subs=()):
+    return Ack(node_key(node), stamp_ns, next_timer_ns, tuple(subs), tuple(pubs),
+               tuple(matched_pubs), tuple(matched_subs))
+
+
+def test_node_names_are_fully_qualified():
+    assert node_key('ekf_localizer') == node_key('/ekf_localizer') == '/ekf_localizer'
+    assert Coordinator(['a', '/b']).expected == {'/a', '/b'}
+
+
+def test_settled_needs_every_awaited_node_at_the_clock():
+    c = Coordinator(['a', 'b'])
+    c.own((), ((CLOCK, 1),))
+    c.receive(ack('a', 50))
+    assert not c.settled(50)                     # b has not answered
+    c.receive(ack('b', 0))
+    assert not c.settled(50)                     # b is behind the clock
+    c.receive(ack('b', 50))
+    assert c.settled(50)
+    assert not c.settled(100)
+
+
+def test_clock_is_checked_by_stamp_not_by_count():
+    # /clock is best effort in rclpy: a resent clock must not leave anyone owing one.
+    c = Coordinator(['a'])
+    c.own((), ((CLOCK, 3),))
+    c.receive(ack('a', 50, subs=((CLOCK, 1),)))
+    assert c.settled(50)
+
+
+def test_a_message_published_and_not_yet_taken_keeps_the_graph_busy():
+    c = Coordinator(['odometry', 'ekf'])
+    c.own((), (('/robot/encoders', 1),))
+    c.receive(ack('odometry', 50, subs=(('/robot/encoders', 0),), pubs=(('/robot/odometry', 0),)))
+    c.receive(ack('ekf', 50, subs=(('/robot/odometry', 0),)))
+    assert not c.settled(50)                     # the encoders are not taken yet
+    c.receive(ack('odometry', 50, subs=(('/robot/encoders', 1),),
+                  pubs=(('/robot/odometry', 1),)))
+    assert not c.settled(50)                     # the odometry is not taken yet
+    assert c.owed(50) == ['/ekf has not taken 1 on /robot/odometry']
+    c.receive(ack('ekf', 50, subs=(('/robot/odometry', 1),)))
+    assert c.settled(50) and c.owed(50) == []
+
+
+def test_the_simulators_own_subscriptions_count():
+    c = Coordinator(['odometry'])
+    c.own((('/wheel', 3),), ())
+    c.receive(ack('odometry', 50, pubs=(('/wheel', 4),)))
+    assert not c.settled(50)
+    assert c.owed(50) == ['the simulator has not taken 1 on /wheel']
+    c.own((('/wheel', 4),), ())
+    assert c.settled(50)
+
+
+def test_messages_of_nodes_that_take_no_part_are_taken_but_not_waited_for():
+    c = Coordinator(['a'])
+    c.receive(ack('a', 50, subs=(('/cmd', 7),)))   # 7 from a publisher that never answers
+    assert c.settled(50)
+
+
+def test_several_subscriptions_of_one_topic_in_one_node_each_count():
+    c = Coordinator(['a'])
+    c.own((), (('/tf', 2),))
+    c.receive(ack('a', 50, subs=(('/tf', 2), ('/tf', 1))))
+    assert not c.settled(50)
+    c.receive(ack('a', 50, subs=(('/tf', 2), ('/tf', 2))))
+    assert c.settled(50)
+
+
+def test_a_subscription_made_after_the_start_counts_from_then():
+    c = Coordinator(['rec'])
+    c.own((), (('/scan', 10),))
+    c.receive(ack('rec', 0))
+    c.started = True
+    c.receive(ack('rec', 50, subs=(('/scan', 0),)))    # it could not have the first 10
+    assert c.settled(50)
+    c.own((), (('/scan', 11),))
+    assert not c.settled(50)
+    c.receive(ack('rec', 50, subs=(('/scan', 1),)))
+    assert c.settled(50)
+
+
+def test_a_destroyed_subscription_is_not_waited_for_and_the_others_keep_their_count():
+    c = Coordinator(['ekf'])
+    c.started = True
+    c.own((), (('/tf', 5), ('/odom', 5)))
+    c.receive(ack('ekf', 50, subs=(('/tf', 5), ('/odom', 5))))
+    assert c.settled(50)
+    c.own((), (('/tf', 9), ('/odom', 6)))
+    c.receive(ack('ekf', 50, subs=(('/odom', 5),)))   # /tf gone, one odometry owed
+    assert not c.settled(50)
+    c.receive(ack('ekf', 50, subs=(('/odom', 6),)))
+    assert c.settled(50)
+
+
+def test_start_waits_for_every_node_for_matching_and_for_latched_messages():
+    c = Coordinator(['ekf', 'follower'])
+    c.own((), (('/posts', 1), (CLOCK, 0)), (), (1, 2))
+    assert c.start_blockers() == ['/ekf has not answered', '/follower has not answered']
+    c.receive(ack('ekf', 0, subs=(('/posts', 0), (CLOCK, 0)), matched_pubs=(1, 1)))
+    c.receive(ack('follower', 0, subs=((CLOCK, 0),), matched_pubs=(0,)))
+    assert c.start_blockers() == ['/follower: its subscription to /clock sees 0 of 1 publishers']
+    c.receive(ack('follower', 0, subs=((CLOCK, 0),), matched_pubs=(1,)))
+    assert c.start_blockers() == ['/ekf has not taken 1 on /posts']   # latched, in flight
+    c.receive(ack('ekf', 0, subs=(('/posts', 1), (CLOCK, 0)), matched_pubs=(1, 1)))
+    assert c.start_blockers() == []
+
+
+def test_a_publisher_must_see_every_subscription_before_the_start():
+    c = Coordinator(['a', 'b'])
+    c.receive(ack('a', 0, pubs=(('/x', 0),), matched_subs=(1,)))
+    c.receive(ack('b', 0, subs=(('/x', 0),), matched_pubs=(1,)))
+    c.receive(ack('c', 0, subs=(('/x', 0),), matched_pubs=(1,)))   # not awaited: not counted
+    assert c.start_blockers() == []
+    c.own((('/x', 0),), (), (1,), ())
+    assert c.start_blockers() == ['/a: its publisher on /x sees 1 of 2 subscriptions']
+
+
+def test_next_timer_is_the_earliest_among_awaited_nodes():
+    c = Coordinator(['a', 'b'])
+    assert c.next_timer_ns() is None
+    c.receive(ack('a', 0, next_timer_ns=100))
+    c.receive(ack('b', 0, next_timer_ns=-1))
+    c.receive(ack('other', 0, next_timer_ns=10))      # not awaited
+    assert c.next_timer_ns() == 100
+    c.receive(ack('b', 0, next_timer_ns=70))
+    assert c.next_timer_ns() == 70
+    c.drop(['b'])
+    assert c.next_timer_ns() == 100
+
+
+def test_after_a_timeout_the_laggard_is_dropped_lost_messages_forgiven_and_it_comes_back():
+    c = Coordinator(['a', 'b'])
+    c.started = True
+    c.own((), (('/scan', 3),))
+    c.receive(ack('a', 50, subs=(('/scan', 2),)))      # one scan lost by the middleware
+    c.receive(ack('b', 0))
+    assert c.lagging(50) == ['/b']
+    c.drop(c.lagging(50))
+    c.forgive()
+    assert c.settled(50)
+    c.own((), (('/scan', 4),))
+    assert not c.settled(50)                           # a new scan is owed again
+    c.receive(ack('a', 50, subs=(('/scan', 3),)))
+    assert c.settled(50)
+    assert c.readmit(50) == []                         # b is still behind
+    c.receive(ack('b', 50))
+    assert c.readmit(50) == ['/b'] and c.awaited == {'/a', '/b'}
+
+
+def test_acks_parse_from_messages_and_refuse_inconsistent_ones():
+    msg = SimpleNamespace(
+        node='ekf_localizer', next_timer_ns=150_000_000,
+        header=SimpleNamespace(stamp=SimpleNamespace(sec=1, nanosec=50)),
+        subscription_topics=['/tf', '/odom'], received=[3, 4], publisher_topics=['/out'],
+        published=[2], matched_publishers=[], matched_subscriptions=[1])
+    a = Ack.from_msg(msg)
+    assert a.node == '/ekf_localizer' and a.stamp_ns == 1_000_000_050
+    assert a.subscriptions == (('/tf', 3), ('/odom', 4)) and a.publishers == (('/out', 2),)
+    assert a.matched_publishers == () and a.matched_subscriptions == (1,)
+    for field, value in (('received', [3]), ('published', []), ('matched_publishers', [1]),
+                         ('node', '')):
+        bad = SimpleNamespace(**{**vars(msg), field: value})
+        with pytest.raises(ValueError):
+            Ack.from_msg(bad)
+
+
+# --- the central claim, on a model of the graph --------------------------------------------------
+class Graph:
+    """Nodes with subscriptions and reactions; messages queue per subscriber and are taken
+    one at a time in an order the scheduler picks; acknowledgements are snapshots that
+    travel to the coordinator with arbitrary delays (in order per node, as DDS keeps them)."""
+
+    def __init__(self, rng, n_nodes: int, n_topics: int):
+        self.rng = rng
+        self.names = [f'n{i}' for i in range(n_nodes)]
+        topics = [f'/t{k}' for k in range(n_topics)]
+        # Each node subscribes to some topics and, on taking one, publishes on some others
+        # (acyclic: a node only publishes on topics of higher index than the one it took).
+        self.subs = {n: sorted(rng.choice(topics, rng.integers(1, 3), replace=False))
+                     for n in self.names}
+        self.reactions = {}
+        for n in self.names:
+            for t in self.subs[n]:
+                later = [u for u in topics if u > t]
+                k = min(len(later), int(rng.integers(0, 3)))
+                self.reactions[(n, t)] = list(rng.choice(later, k, replace=False)) if k else []
+        self.queues = {(n, t): 0 for n in self.names for t in self.subs[n]}
+        self.received = {(n, t): 0 for n in self.names for t in self.subs[n]}
+        self.published = {n: {} for n in self.names + ['sim']}
+        self.in_flight_acks = {n: [] for n in self.names}
+
+    def publish(self, publisher: str, topic: str) -> None:
+        self.published[publisher][topic] = self.published[publisher].get(topic, 0) + 1
+        for n in self.names:
+            if topic in self.subs[n]:
+                self.queues[(n, topic)] += 1
+
+    def take(self, node: str, topic: str) -> None:
+        self.queues[(node, topic)] -= 1
+        self.received[(node, topic)] += 1
+        for out in self.reactions[(node, topic)]:
+            self.publish(node, out)
+
+    def snapshot(self, node: str, clock_ns: int) -> Ack:
+        return ack(node, clock_ns, subs=[(t, self.received[(node, t)]) for t in self.subs[node]],
+                   pubs=sorted(self.published[node].items()))
+
+    def busy(self) -> bool:
+        return any(self.queues.values())
+
+
+@pytest.mark.parametrize('seed', range(40))
+def test_settled_never_says_yes_while_a_message_is_on_its_way(seed):
+    rng = np.random.default_rng(seed)
+    graph = Graph(rng, n_nodes=int(rng.integers(2, 6)), n_topics=int(rng.integers(3, 7)))
+    coordinator = Coordinator(graph.names)
+    clock = 0
+    for node in graph.names:
+        coordinator.receive(graph.snapshot(node, clock))
+    settled_seen = 0
+    for instant in range(1, 30):
+        clock = instant * 50
+        for node in graph.names:                 # the clock reaches every node
+            graph.in_flight_acks[node].append(graph.snapshot(node, clock))
+        for _ in range(int(rng.integers(1, 4))):  # the simulator publishes a batch
+            graph.publish('sim', str(rng.choice(['/t0', '/t1', '/t2'])))
+        coordinator.own((), sorted(graph.published['sim'].items()))
+        for _ in range(10_000):
+            choice = rng.random()
+            pending = [key for key, count in graph.queues.items() if count]
+            if choice < 0.5 and pending:
+                node, topic = pending[int(rng.integers(len(pending)))]
+                graph.take(node, topic)
+                if rng.random() < 0.7:           # an idle moment: the node acknowledges
+                    graph.in_flight_acks[node].append(graph.snapshot(node, clock))
+            else:
+                waiting = [n for n in graph.names if graph.in_flight_acks[n]]
+                if not waiting:
+                    if not pending:
+                        break
+                    continue
+                node = waiting[int(rng.integers(len(waiting)))]
+                coordinator.receive(graph.in_flight_acks[node].pop(0))
+            if coordinator.settled(clock):
+                assert not graph.busy(), 'settled while a message was still queued'
+                settled_seen += 1
+                break
+        # Every node idles and acknowledges at the end: the instant must then settle.
+        for node in graph.names:
+            graph.in_flight_acks[node].append(graph.snapshot(node, clock))
+        while graph.busy():
+            node, topic = next(k for k, c in graph.queues.items() if c)
+            graph.take(node, topic)
+            graph.in_flight_acks[node].append(graph.snapshot(node, clock))
+        for node in graph.names:
+            while graph.in_flight_acks[node]:
+                coordinator.receive(graph.in_flight_acks[node].pop(0))
+        assert coordinator.settled(clock)
+    assert settled_seen > 0

@@ -1,0 +1,210 @@
+"""Lock-step over real DDS: a node's participant (ros.lockstep) and omni_sim_node with sync.
+
+The probe is a node on sim time with a LockstepParticipant, spun with the simulator in one
+executor: every check is on what was published, with bounded spins, never a sleep."""
+import math
+
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from robmovil_msgs.msg import LockstepAck, MultiEncoderTicks
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64, Header
+
+from modelo_omnidireccional.core.kinematics import WHEEL_NAMES
+from modelo_omnidireccional.nodes.omni_sim_node import OmniSimNode
+from modelo_omnidireccional.processing.lockstep import ACK_TOPIC
+from modelo_omnidireccional.ros.lockstep import ACK_QOS, LockstepParticipant
+from modelo_omnidireccional.ros.params import ParameterError
+
+pytestmark = pytest.mark.ros
+
+DEEP = QoSProfile(depth=1000)
+PROBE_RATE = 30.0   # [Hz] not a divisor of the encoder rate: its instants are its own
+
+
+class Probe:
+    """A node that takes the encoders and, on a 30 Hz sim-time timer, commands the wheels."""
+
+    def __init__(self, ros, name='lockstep_probe', timer=True):
+        self.ros = ros
+        self.node = ros.add(rclpy.create_node(name, context=ros.context, parameter_overrides=[
+            Parameter('use_sim_time', value=True)]))
+        n = self.node
+        self.encoders, self.clock, self.ticks = [], [], []
+        n.create_subscription(MultiEncoderTicks, '/robot/encoders', self.encoders.append, DEEP)
+        n.create_subscription(Clock, '/clock', self.clock.append, DEEP)
+        self.wheels = [n.create_publisher(Float64, f'/robot/{w}_wheel/cmd_vel', 10)
+                       for w in WHEEL_NAMES]
+        if timer:
+            n.create_timer(1.0 / PROBE_RATE, self.on_timer)
+        self.participant = LockstepParticipant(n)
+        if not hasattr(ros, 'probes'):
+            ros.probes = []
+        ros.probes.append(self)
+
+    def on_timer(self):
+        self.ticks.append(self.node.get_clock().now().nanoseconds)
+        for pub in self.wheels:
+            pub.publish(Float64(data=1.0))
+
+    def spin_until(self, condition, timeout=10.0):
+        """Spin the shared executor; every probe acknowledges after each spin, as node_main
+        has a node do."""
+        def step():
+            before = [p.participant.activity for p in self.ros.probes]
+            self.ros.executor.spin_once(timeout_sec=0.01)
+            for probe, activity in zip(self.ros.probes, before):
+                probe.participant.settle(self.ros.executor,
+                                         idle=probe.participant.activity == activity)
+            return condition()
+        return self.ros.spin_until(step, timeout)
+
+    def instants(self):
+        return {c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in self.clock}
+
+    def clock_ns(self):
+        c = self.clock[-1].clock if self.clock else None
+        return 0 if c is None else c.sec * 1_000_000_000 + c.nanosec
+
+
+def start_sim(ros, **overrides):
+    values = {'sync': True, 'sync_nodes': ['lockstep_probe'], 'real_time_factor': 0.0}
+    values.update(overrides)
+    return ros.add(OmniSimNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in values.items()]))
+
+
+def test_the_clock_waits_for_the_probe_then_moves_to_each_reading_and_timer(ros):
+    sim = start_sim(ros)
+    probe = Probe(ros)
+    probe.participant.pause()
+    # Without its acknowledgement the simulator does not start: 50 spins, no clock beyond 0.
+    for _ in range(50):
+        probe.spin_until(lambda: False, timeout=0.0)
+    assert sim._phase == 'joining' and probe.clock_ns() == 0
+    probe.participant.resume()
+    assert probe.spin_until(lambda: probe.clock_ns() >= 1_000_000_000)
+    instants = sorted({c.clock.sec * 10**9 + c.clock.nanosec for c in probe.clock})
+    encoder_ns = [e.header.stamp.sec * 10**9 + e.header.stamp.nanosec for e in probe.encoders]
+    # Every reading goes out at its instant (20 Hz), every probe timer call at its own (30 Hz,
+    # on the 5 ms physics grid), and there is no other instant.
+    step = 5_000_000
+    timer_instants = {math.ceil(k * 1e9 / PROBE_RATE / step) * step for k in range(1, 31)}
+    expected = {0} | {k * 50_000_000 for k in range(1, 21)} | timer_instants
+    assert set(instants) == {t for t in expected if t <= instants[-1]}
+    assert encoder_ns == [k * 50_000_000 for k in range(1, len(encoder_ns) + 1)]
+    # The probe's timer ran at each of its instants, exactly, on the simulator's clock.
+    assert len(probe.ticks) >= 29 and probe.ticks == sorted(timer_instants)[:len(probe.ticks)]
+    # The simulator took each wheel command before moving on: its count matches the probe's.
+    subscriptions, _ = sim.counter.counts()
+    taken = sum(n for topic, n in subscriptions if topic.endswith('_wheel/cmd_vel'))
+    assert taken >= 4 * (len(probe.ticks) - 1)
+
+
+def test_the_clock_stops_while_the_probe_owes_an_acknowledgement(ros):
+    start_sim(ros)
+    probe = Probe(ros)
+    assert probe.spin_until(lambda: probe.clock_ns() >= 200_000_000)
+    probe.participant.pause()
+    held = len(probe.instants())
+    for _ in range(50):
+        probe.spin_until(lambda: False, timeout=0.0)
+    # At most the instant already under way (its clock may be sent again: /clock is best
+    # effort); then nothing until the probe answers again.
+    assert len(probe.instants()) <= held + 1
+    stopped_at = probe.clock_ns()
+    for _ in range(20):
+        probe.spin_until(lambda: False, timeout=0.0)
+    assert probe.clock_ns() == stopped_at
+    probe.participant.resume()
+    assert probe.spin_until(lambda: probe.clock_ns() > stopped_at + 100_000_000)
+
+
+def test_a_node_that_does_not_answer_is_named_and_the_run_goes_on(ros):
+    sim = start_sim(ros, sync_nodes=['lockstep_probe', 'silent_node'], sync_timeout=0.3)
+    probe = Probe(ros)
+    silent = Probe(ros, name='silent_node', timer=False)
+    assert probe.spin_until(lambda: probe.clock_ns() >= 100_000_000)
+    silent.participant.pause()
+    warnings = []
+    sim.get_logger().warning = lambda text, **_: warnings.append(text)
+    sim.get_logger().warn = sim.get_logger().warning
+    at = probe.clock_ns()
+    assert probe.spin_until(lambda: probe.clock_ns() > at + 500_000_000)
+    named = [w for w in warnings if 'no answer within 0.3 s' in w]
+    assert len(named) == 1 and '/silent_node' in named[0]
+    assert '/silent_node' not in sim.lockstep.awaited
+    silent.participant.resume()          # it catches up and is waited for again
+    assert probe.spin_until(lambda: '/silent_node' in sim.lockstep.awaited)
+
+
+def test_a_node_that_never_comes_is_named_and_the_run_starts_without_it(ros):
+    sim = start_sim(ros, sync_nodes=['lockstep_probe', 'never_started'],
+                    sync_start_timeout=0.3)
+    probe = Probe(ros)
+    warnings = []
+    sim.get_logger().warning = lambda text, **_: warnings.append(text)
+    sim.get_logger().warn = sim.get_logger().warning
+    assert probe.spin_until(lambda: probe.clock_ns() >= 100_000_000)
+    assert len(warnings) == 1 and '/never_started has not answered' in warnings[0]
+
+
+def test_stop_on_timeout_sets_the_exit_status(ros):
+    sim = start_sim(ros, sync_nodes=['lockstep_probe', 'never_started'],
+                    sync_start_timeout=0.3, sync_timeout_action='stop')
+    probe = Probe(ros)
+    assert probe.spin_until(lambda: getattr(sim, 'exit_status', None) == 1)
+    assert sim._phase == 'stopped' and probe.clock_ns() == 0
+
+
+def test_sync_parameters_are_checked(ros):
+    for overrides, reason in (({'sync': False, 'real_time_factor': 0.0}, 'needs sync'),
+                              ({'sync': True, 'sync_nodes': ['a', '/a']}, 'twice'),
+                              ({'sync': True, 'sync_timeout_action': 'pause'}, 'one of')):
+        with pytest.raises(ParameterError, match=reason):
+            OmniSimNode(context=ros.context, parameter_overrides=[
+                Parameter(k, value=v) for k, v in overrides.items()]).destroy_node()
+    node = ros.add(OmniSimNode(context=ros.context, parameter_overrides=[
+        Parameter('sync', value=True), Parameter('real_time_factor', value='max')]))
+    assert node.params.config.real_time_factor == 0.0
+
+
+def test_a_participant_counts_takes_and_sends_and_acknowledges_only_to_a_listener(ros):
+    node = ros.add(rclpy.create_node('counted', context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    other = ros.add(rclpy.create_node('other', context=ros.context))
+    got = []
+    sub = node.create_subscription(Header, '/in', got.append, 10)
+    out = node.create_publisher(Header, '/out', 10)
+    node.create_timer(0.25, lambda: out.publish(Header()))
+    participant = LockstepParticipant(node)
+    pub = other.create_publisher(Header, '/in', 10)
+    acks = []
+
+    def spin():
+        before = participant.activity
+        ros.executor.spin_once(timeout_sec=0.01)
+        participant.settle(ros.executor, idle=participant.activity == before)
+
+    assert ros.spin_until(lambda: (spin(), pub.get_subscription_count() > 0)[1])
+    for _ in range(3):
+        pub.publish(Header())
+    assert ros.spin_until(lambda: (spin(), len(got) == 3)[1])
+    # The /clock subscription is the one rclpy makes for use_sim_time.
+    assert participant.counts() == ((('/clock', 0), ('/in', 3)), (('/out', 0),))
+    assert participant.next_timer_ns(0) == 250_000_000
+    # Nobody listens on /lockstep/ack yet: nothing was sent.
+    listener = other.create_subscription(LockstepAck, ACK_TOPIC, acks.append, ACK_QOS)
+    assert ros.spin_until(lambda: (spin(), len(acks) > 0)[1])
+    last = acks[-1]
+    assert last.node == '/counted' and list(last.subscription_topics) == ['/clock', '/in']
+    assert list(last.received) == [0, 3] and list(last.published) == [0]
+    assert last.next_timer_ns == 250_000_000
+    assert list(last.matched_publishers) == [0, 1]   # discovery, reported before the start
+    # A destroyed subscription is no longer reported.
+    node.destroy_subscription(sub)
+    pub.publish(Header())
+    assert ros.spin_until(lambda: (spin(), list(acks[-1].subscription_topics) == ['/clock'])[1])
+    other.destroy_subscription(listener)
