@@ -12,7 +12,7 @@ omni_odometry:
     max_plausible_wheel_speed: 31.2   # [rad/s] faster increments are encoder glitches
     max_wheel_speed: 10.4         # [rad/s] motor saturation measured on the course scene
     cmd_timeout: 0.5              # [s] no Twist for this long: wheels to 0
-    command_rate: 20.0            # [Hz] wheel commands re-sent at this rate
+    command_rate: 20.0            # [Hz] command timer: re-sends commands no Twist sent for a period; cmd_timeout
     odom_frame: odom
     base_frame: base_link
     publish_tf: true

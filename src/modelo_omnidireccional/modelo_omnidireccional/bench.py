@@ -1,4 +1,4 @@
-"""Benchmarks of `./omni bench` (issue 8): measured speed of the core and of the node graph.
+"""Benchmarks of `./omni bench`: measured speed of the core and of the node graph.
 
 Every figure is timed with time.perf_counter after a warm-up, over several repeats, and the
 MEDIAN over repeats is reported; within a repeat the figure is the mean per call over the
@@ -30,7 +30,11 @@ Figures (JSON keys; times in microseconds per call unless the name says otherwis
   centroid_us_683      the same scans with method='centroid'.
   scaling              {ekf_update_association: {n: us}, scan_cast: {n: us}, each with
                        'exponent': the log-log slope of time vs n} for 16, 64, 256 posts.
-  graph_latency_ms_p50/_p99, rss_mb   the DDS graph (see bench_graph).
+  graph_rtf_lockstep   the DDS graph in lock-step (`./omni up --rtf max`): its achieved real-time
+                       factor (see bench_graph); graph_messages_per_sim_s its messages per
+                       second of sim time, graph_messages_per_sim_s_wall the same on wall time
+                       at 4x (the simulator then sends /clock at 100 Hz of wall time).
+  graph_latency_ms_p50/_p99, rss_mb   scan to EKF output in lock-step, memory per node.
 """
 from __future__ import annotations
 
@@ -56,10 +60,14 @@ from .core.simulator.world import default_world_path, load_world
 KEYS = ('pipeline_rtf', 'ekf_predict_us', 'ekf_update_us', 'ekf_update_default_us',
         'filterpy_update_us', 'filterpy_speed_ratio', 'filterpy_max_abs_diff',
         'detector_us_683', 'detector_us_2880', 'centroid_us_683', 'scaling',
+        'graph_rtf_lockstep', 'graph_messages_per_sim_s', 'graph_messages_per_sim_s_wall',
         'graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
-GRAPH_KEYS = ('graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
+GRAPH_KEYS = ('graph_rtf_lockstep', 'graph_messages_per_sim_s', 'graph_messages_per_sim_s_wall',
+              'graph_latency_ms_p50', 'graph_latency_ms_p99', 'rss_mb')
+WALL_RTF = 4.0                # the wall-time graph's factor, for comparison
 # key -> (comparison, goal) as issue 8 states them.
 GOALS = {'pipeline_rtf': ('>=', 100.0), 'filterpy_speed_ratio': ('<=', 1.0),
+         'graph_rtf_lockstep': ('>=', 8.0),
          'filterpy_max_abs_diff': ('<=', 1e-9),
          'ekf_update_us': ('<=', 50.0), 'ekf_update_default_us': ('<=', 50.0)}   # issue 5
 SCALING_POSTS = (16, 64, 256)
@@ -763,10 +771,17 @@ def read_rss_mb(pid: int) -> tuple[Optional[float], Optional[float]]:
     return values.get('VmRSS'), values.get('VmHWM')
 
 
-def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.0) -> dict:
-    """The five processes of `./omni up --rtf 4 --pose-source ekf` and a probe node in this
-    process (its own rclpy context, ROS_DOMAIN_ID from the environment, use_sim_time).
+def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.0,
+                sync: bool = True, real_time_factor: float = 0.0) -> dict:
+    """The five processes of `./omni up --rtf max --pose-source ekf` (lock-step; or, with
+    sync=False, on wall time at real_time_factor) and a probe node in this process (its own
+    rclpy context, ROS_DOMAIN_ID from the environment, use_sim_time). The probe does not take
+    part in lock-step: the graph does not wait for it.
 
+    real_time_factor_seen: sim seconds / wall seconds over the collection, from the scans'
+    stamps and receptions. messages_per_sim_s: every message the probe received on every
+    topic of the graph (it subscribes to each, raw, as `ros2 topic hz` would), per second of
+    sim time; by topic in messages_by_topic.
     graph_latency_ms_*: for every /robot/front_laser/scan the probe receives, the wall time
     (perf_counter, in the probe's callback) from that reception to the reception of the first
     /robot/odometry_ekf received after it whose header stamp >= the scan's header stamp. It
@@ -775,31 +790,35 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
     scan's landmarks. graph_latency_landmarks_ms_*: the same, counted only from the EKF
     output received after the probe received the scan's /landmarks (scans with detections
     only), i.e. an output the EKF sent after it could have used them, still from the scan's
-    reception; detector_latency_ms_p50: scan to its /landmarks. rss_mb: VmRSS of each node process at the end of collection."""
+    reception; detector_latency_ms_p50: scan to its /landmarks. rss_mb: VmRSS of each node
+    process at the end of collection."""
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from robmovil_msgs.msg import LandmarkArray
     from sensor_msgs.msg import LaserScan
 
     from .launching import NodeSet, system_specs
+    from .processing.lockstep import ACK_TOPIC
     from .ros import qos
+    from .ros.node_main import make_executor
 
     domain = int(os.environ.get('ROS_DOMAIN_ID', '0'))
     sink = _Sink()
     scans, outputs, landmarks = [], [], []
+    counts: dict = {}
     clock = time.perf_counter
-    nodes = NodeSet(system_specs(real_time_factor=4.0, pose_source='ekf'), stdout=sink,
-                    stderr=sink)
+    nodes = NodeSet(system_specs(real_time_factor=real_time_factor, pose_source='ekf',
+                                 sync=sync), stdout=sink, stderr=sink)
     context = Context()
     rclpy.init(context=context, domain_id=domain)
     result: dict = {}
     try:
         node = rclpy.create_node('bench_probe', context=context,
                                  parameter_overrides=[Parameter('use_sim_time', value=True)])
-        executor = SingleThreadedExecutor(context=context)
+        executor = make_executor(context=context)
         executor.add_node(node)
         collecting = [False]
 
@@ -814,25 +833,49 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
             if collecting[0]:
                 landmarks.append((_stamp_ns(msg.header.stamp), clock(), len(msg.landmarks)))
 
+        def count(topic):
+            def on_raw(_raw):
+                if collecting[0]:
+                    counts[topic] = counts.get(topic, 0) + 1
+            return on_raw
+
         # The same QoS as the nodes that consume these topics.
         node.create_subscription(LaserScan, '/robot/front_laser/scan', on_scan, qos.SENSOR)
         node.create_subscription(Odometry, '/robot/odometry_ekf', on_ekf, qos.DEFAULT)
         node.create_subscription(LandmarkArray, '/landmarks', on_landmarks, qos.DEFAULT)
+        counted: set = set()
+
+        def subscribe_all():
+            """A raw, best-effort, deep subscription to each topic not counted yet."""
+            from .cli.bag import _message_class
+            for topic, types in node.get_topic_names_and_types():
+                if topic in counted or topic in ('/rosout', '/parameter_events'):
+                    continue
+                if not sync and topic == ACK_TOPIC:
+                    continue   # a listener would make the nodes acknowledge on wall time
+                counted.add(topic)
+                node.create_subscription(
+                    _message_class(types[0]), topic, count(topic),
+                    QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT),
+                    raw=True)
+
         with nodes:
             deadline = time.monotonic() + startup_timeout
             while not outputs and time.monotonic() < deadline and not nodes.exited():
                 executor.spin_once(timeout_sec=0.05)
+                subscribe_all()
             if not outputs:
                 tail = ' | '.join(sink.lines[-5:])
                 checks.add('graph_started', False,
                            f'no /robot/odometry_ekf within {startup_timeout:g} s '
                            f'(exited: {nodes.exited()}); last output: {tail}')
-                return {key: None for key in GRAPH_KEYS}
+                return {}
             checks.add('graph_started', True, f'domain {domain}')
             # Start-up (discovery, first TF, imports finishing) is not the steady state.
             settle = clock()
             while clock() - settle < settings.graph_settle_seconds and not nodes.exited():
                 executor.spin_once(timeout_sec=0.05)
+                subscribe_all()
             outputs.clear()
             collecting[0] = True
             start = clock()
@@ -851,7 +894,8 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
-    checks.add('graph_nodes_ran_and_stopped_cleanly', not crashed and nodes.ok,
+    mode = 'lock-step' if sync else 'wall time'
+    checks.add(f'graph_nodes_ran_and_stopped_cleanly ({mode})', not crashed and nodes.ok,
                '; '.join(nodes.failures()) or 'every node stopped on SIGINT')
 
     latencies = first_output_after(scans, outputs)
@@ -861,25 +905,39 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
                                          not_before=[used[stamp] for stamp, _ in with_landmarks])
     scan_of = dict(scans)
     detector = [received - scan_of[stamp] for stamp, received in used.items() if stamp in scan_of]
-    checks.add('graph_latency_measured', len(latencies) >= 0.9 * len(scans) > 0,
+    checks.add(f'graph_latency_measured ({mode})', len(latencies) >= 0.9 * len(scans) > 0,
                f'{len(latencies)} of {len(scans)} scans answered by an EKF output')
     sim_span = (scans[-1][0] - scans[0][0]) * 1e-9 if len(scans) > 1 else 0.0
     wall_span = scans[-1][1] - scans[0][1] if len(scans) > 1 else 0.0
-    result.update({
-        'graph_latency_ms_p50': _percentile_ms(latencies, 50),
-        'graph_latency_ms_p99': _percentile_ms(latencies, 99),
+    # The probe counted from the first scan it collected to the end: the same span, give or
+    # take a scan period.
+    per_sim_s = {t: n / sim_span for t, n in sorted(counts.items())} if sim_span else {}
+    return {
+        'sync': sync, 'real_time_factor_asked': real_time_factor or 'max',
+        'real_time_factor_seen': sim_span / wall_span if wall_span > 0 else None,
+        'messages_per_sim_s': sum(per_sim_s.values()) if per_sim_s else None,
+        'messages_by_topic': per_sim_s,
+        'latency_ms_p50': _percentile_ms(latencies, 50),
+        'latency_ms_p99': _percentile_ms(latencies, 99),
+        'latency_ms_max': _percentile_ms(latencies, 100),
+        'latency_landmarks_ms_p50': _percentile_ms(after_landmarks, 50),
+        'latency_landmarks_ms_p99': _percentile_ms(after_landmarks, 99),
+        'detector_latency_ms_p50': _percentile_ms(detector, 50),
+        'seconds': wall, 'scans': len(scans), 'answered': len(latencies),
         'rss_mb': {name: rss for name, (rss, _) in memory.items()},
-        'graph': {
-            'real_time_factor_asked': 4.0,
-            'real_time_factor_seen': sim_span / wall_span if wall_span > 0 else None,
-            'seconds': wall, 'scans': len(scans), 'answered': len(latencies),
-            'latency_ms_max': _percentile_ms(latencies, 100),
-            'latency_landmarks_ms_p50': _percentile_ms(after_landmarks, 50),
-            'latency_landmarks_ms_p99': _percentile_ms(after_landmarks, 99),
-            'detector_latency_ms_p50': _percentile_ms(detector, 50),
-            'rss_peak_mb': {name: hwm for name, (_, hwm) in memory.items()},
-            'domain_id': domain}})
-    return result
+        'rss_peak_mb': {name: hwm for name, (_, hwm) in memory.items()},
+        'domain_id': domain}
+
+
+def graph_figures(lockstep: dict, wall: dict) -> dict:
+    """The table's graph keys from the lock-step run and the wall-time one (side by side)."""
+    return {'graph_rtf_lockstep': lockstep.get('real_time_factor_seen'),
+            'graph_messages_per_sim_s': lockstep.get('messages_per_sim_s'),
+            'graph_messages_per_sim_s_wall': wall.get('messages_per_sim_s'),
+            'graph_latency_ms_p50': lockstep.get('latency_ms_p50'),
+            'graph_latency_ms_p99': lockstep.get('latency_ms_p99'),
+            'rss_mb': lockstep.get('rss_mb'),
+            'graph': lockstep, 'graph_wall': wall}
 
 
 # --- everything -----------------------------------------------------------------------------------
@@ -946,8 +1004,12 @@ def run(settings: Settings | None = None, graph: bool = True,
     results.update(bench_scaling(trace, settings, checks))
     if graph:
         domain = os.environ.get('ROS_DOMAIN_ID', '0 (ROS_DOMAIN_ID unset: shared default)')
-        say(f'DDS graph at 4x real time for {settings.graph_seconds:g} s, domain {domain}')
-        results.update(bench_graph(settings, checks))
+        say(f'DDS graph in lock-step, as fast as it goes, for {settings.graph_seconds:g} s, '
+            f'domain {domain}')
+        lockstep = bench_graph(settings, checks)
+        say(f'DDS graph on wall time at {WALL_RTF:g}x for {settings.graph_seconds:g} s')
+        wall = bench_graph(settings, checks, sync=False, real_time_factor=WALL_RTF)
+        results.update(graph_figures(lockstep, wall))
     machine['load_average_end'] = list(os.getloadavg())
     results.update({'checks': checks.results, 'checks_passed': checks.passed,
                     'machine': machine, 'settings': dataclasses.asdict(settings),

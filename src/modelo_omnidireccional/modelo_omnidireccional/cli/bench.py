@@ -1,5 +1,5 @@
 """./omni bench [--json] [--quick] [--no-graph]: the measured speed of the core and of the node
-graph (issue 8), each figure against its goal, and the checks of the outputs it timed.
+graph, each figure against its goal, and the checks of the outputs it timed.
 
 The measurements live in modelo_omnidireccional.bench (importable; see its docstring for what
 each figure is). Benchmarks report: the exit status is 1 only when a check of the outputs
@@ -25,8 +25,11 @@ _LABELS = {
     'detector_us_683': ('detector circle fit per scan, 683 beams', 'us', 0),
     'detector_us_2880': ('detector circle fit per scan, 2880 beams', 'us', 0),
     'centroid_us_683': ('detector centroid per scan, 683 beams', 'us', 0),
-    'graph_latency_ms_p50': ('DDS scan -> EKF output at 4x, median', 'ms', 1),
-    'graph_latency_ms_p99': ('DDS scan -> EKF output at 4x, 99th percentile', 'ms', 1),
+    'graph_rtf_lockstep': ('DDS graph in lock-step, as fast as it goes: sim s / wall s', '', 2),
+    'graph_messages_per_sim_s': ('DDS messages per sim second, lock-step', '', 0),
+    'graph_messages_per_sim_s_wall': ('DDS messages per sim second, wall time at 4x', '', 0),
+    'graph_latency_ms_p50': ('DDS scan -> EKF output in lock-step, median', 'ms', 1),
+    'graph_latency_ms_p99': ('DDS scan -> EKF output in lock-step, 99th percentile', 'ms', 1),
 }
 
 
@@ -90,14 +93,19 @@ def table(results: dict) -> str:
     for key, label, unit, digits in extra:
         if key in results:
             rows.append((f'{label} [{key}]', _format(results[key], unit, digits), '', ''))
-    graph = results.get('graph')
-    if graph:
-        rows.append(('DDS: EKF output after the scan\'s /landmarks, median / p99',
+    for name, graph in (('lock-step', results.get('graph')),
+                        ('wall time at 4x', results.get('graph_wall'))):
+        if not graph:
+            continue
+        rows.append((f'DDS {name}: EKF output after the scan\'s /landmarks, median / p99',
                      f'{_format(graph["latency_landmarks_ms_p50"], "ms", 1)} / '
                      f'{_format(graph["latency_landmarks_ms_p99"], "ms", 1)}', '', ''))
-        rows.append(('DDS: real-time factor seen / scans answered',
+        rows.append((f'DDS {name}: real-time factor seen / scans answered',
                      f'{_format(graph["real_time_factor_seen"], "", 2)} / '
                      f'{graph["answered"]} of {graph["scans"]}', '', ''))
+        busiest = sorted(graph['messages_by_topic'].items(), key=lambda kv: -kv[1])[:6]
+        rows.append((f'DDS {name}: busiest topics, messages per sim second',
+                     ', '.join(f'{t} {n:.0f}' for t, n in busiest), '', ''))
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     lines = ['  '.join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip()
              for row in rows]

@@ -109,10 +109,11 @@ class LaserDetectorNode(Node):
         super().__init__('laser_detector', **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters_changed)
         self.tf = TransformCache(self, dynamic=not self.params.config.static_laser_mount)
-        self.processor = DetectorProcessor(self.params.config, RclpyMessages(), self.tf)
-
         self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)
         self.markers_pub = self.create_publisher(MarkerArray, MARKERS, qos.DEFAULT)
+        self.processor = DetectorProcessor(
+            self.params.config, RclpyMessages(), self.tf,
+            markers_wanted=lambda: self.markers_pub.get_subscription_count() > 0)
         self.emit = StepPublisher(self.get_logger(), {LANDMARKS: self.landmarks_pub,
                                                         MARKERS: self.markers_pub})
         self.create_subscription(LaserScan, '/robot/front_laser/scan', self.on_scan, qos.SENSOR)

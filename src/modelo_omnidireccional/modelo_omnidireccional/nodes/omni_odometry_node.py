@@ -52,8 +52,9 @@ PARAMS = [
           (1e-3, 1e4)),
     Param('cmd_timeout', 0.5, 'Wheels are commanded to 0 when no Twist arrived for this long [s]',
           (1e-3, 3600.0)),
-    Param('command_rate', 20.0, 'Rate at which wheel commands are re-sent to the motors [Hz]',
-          (0.1, 1000.0), read_only=True),
+    Param('command_rate', 20.0,
+          'Rate of the command timer: it re-sends the wheel commands when none went out for a '
+          'period, and applies cmd_timeout [Hz]', (0.1, 1000.0), read_only=True),
     Param('odom_frame', 'odom', 'Frame of the odometry pose', read_only=True),
     Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
     Param('publish_tf', True, 'Publish odom -> base_link on /tf', read_only=True),

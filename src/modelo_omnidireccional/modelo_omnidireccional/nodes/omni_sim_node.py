@@ -12,11 +12,11 @@ Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
 This node is the clock; it runs on wall time itself. Two ways to move the clock:
 - wall time (sync false): a wall timer steps the simulator so that sim time runs
   real_time_factor times faster than wall time, whether or not the nodes keep up;
-- lock-step (sync true): the simulator publishes the /clock of an instant, waits until the
-  graph has settled (processing.lockstep: every node of sync_nodes has acknowledged it and
-  taken every message sent to it), publishes the encoder reading of that instant (with the
-  ground-truth samples since the last instant), waits again, publishes the scan, waits
-  again, and only then steps the physics to the next instant at which something happens: a
+- lock-step (sync true): the simulator publishes the /clock of an instant (with the
+  ground-truth samples since the last one), waits until the graph has settled
+  (processing.lockstep: every node of sync_nodes has acknowledged it and taken every message
+  sent to it), publishes the encoder reading of that instant, waits again, publishes the
+  scan, waits again, and only then steps the physics to the next instant at which something happens: a
   reading, a scan, or the earliest timer of a node. The run is then the same whatever the
   machine's speed or load. real_time_factor paces it at most that fast; 0 (or 'max') not at
   all. A node that does not answer within sync_timeout (wall seconds) is named in a warning
@@ -44,7 +44,7 @@ from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
 from ..core.simulator import Simulator, load_world
 from ..core.simulator.world import default_world_path
-from ..processing.lockstep import ACK_TOPIC, Ack, Coordinator, node_key
+from ..processing.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator, node_key
 from ..ros import qos
 from ..ros.conversions import pose_msg, seconds_to_stamp, transform_stamped
 from ..ros.lockstep import ACK_QOS, LockstepParticipant
@@ -174,6 +174,7 @@ class OmniSimNode(Node):
         if cfg.sync:
             self.lockstep = Coordinator(cfg.sync_nodes)
             self.create_subscription(LockstepAck, ACK_TOPIC, self.on_ack, ACK_QOS)
+            self.instant_pub = self.create_publisher(Clock, INSTANT_TOPIC, ACK_QOS)
             # Our own messages, counted from here on, the latched ones below included.
             self.counter = LockstepParticipant(self, acknowledge=False)
 
@@ -254,6 +255,7 @@ class OmniSimNode(Node):
     def _start_lockstep(self) -> None:
         self._phase = 'joining'
         self._batches: list = []          # what is still to publish at this instant
+        self._truth: list = []            # ground truth, published with the next clock
         self._clock_ns = 0
         self._phase_wall = time.monotonic()
         self._clock_sent_wall = self._phase_wall
@@ -276,10 +278,10 @@ class OmniSimNode(Node):
 
     def _readmit(self) -> None:
         self._own_counts()
-        back = self.lockstep.readmit(self._clock_ns)
+        back = self.lockstep.readmit()
         if back:
-            self.get_logger().info(f'lock-step: {", ".join(back)} caught up; waiting for '
-                                   'it again')
+            self.get_logger().info(f'lock-step: {", ".join(back)} answers again; waiting '
+                                   'for it again')
 
     def _own_counts(self) -> None:
         subscriptions, publishers = self.counter.counts()
@@ -319,7 +321,12 @@ class OmniSimNode(Node):
                 return
 
     def _publish_clock_now(self) -> None:
+        """The instant's /clock, then its ground truth (one burst: it needs no answer of its
+        own, and a node taking both acknowledges once)."""
         self._send_clock()
+        for publisher, msg in self._truth:
+            publisher.publish(msg)
+        self._truth = []
         self._phase, self._phase_wall = 'settling', self._clock_sent_wall
         self._report_rate(self._phase_wall)
 
@@ -327,6 +334,7 @@ class OmniSimNode(Node):
         sec, nanosec = divmod(self._clock_ns, 1_000_000_000)
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = sec, nanosec
+        self.instant_pub.publish(msg)   # first: every node learns it before any reaction
         self.clock_pub.publish(msg)
         self._clock_sent_wall = time.monotonic()
 
@@ -359,28 +367,30 @@ class OmniSimNode(Node):
     def _advance_to_next_instant(self) -> None:
         """Step the physics to the next instant that matters: an encoder reading, a scan, the
         earliest timer of an awaited node (or at most a second of sim time). The ground-truth
-        samples on the way go out with the instant's first batch; bag stamps therefore lag
-        their header stamps by up to the instant spacing."""
+        samples on the way go out with the instant's clock; bag stamps therefore lag their
+        header stamps by up to the instant spacing."""
         sim = self.sim
         next_timer = self.lockstep.next_timer_ns()
         limit = sim.step_count + round(1e9 / self.ns_per_step)
         if next_timer is not None:
             limit = min(limit, max(sim.step_count + 1,
                                    math.ceil(next_timer / self.ns_per_step - 1e-6)))
-        first: list = []
+        truth: list = []
         encoders = scan = None
         while True:
             _, encoders, scan = sim.advance()
             step = sim.step_count
             if step % self.truth_every == 0 or step % self.truth_tf_every == 0:
-                first += self.truth_messages(step, sim.ground_truth())
+                truth += self.truth_messages(step, sim.ground_truth())
             if encoders is not None or scan is not None or step >= limit:
                 break
         self._clock_ns = round(sim.step_count * self.ns_per_step)
+        self._truth = truth
+        self._batches = []
         if encoders is not None:
-            first.append((self.encoder_pub, self.encoder_msg(encoders)))
-        self._batches = [b for b in (first, [(self.scan_pub, self.scan_msg(scan))]
-                                     if scan is not None else []) if b]
+            self._batches.append([(self.encoder_pub, self.encoder_msg(encoders))])
+        if scan is not None:
+            self._batches.append([(self.scan_pub, self.scan_msg(scan))])
 
     def _on_watchdog(self) -> None:
         """Wall-time checks of a lock-step run: nodes that do not answer, lost clocks."""
@@ -400,7 +410,7 @@ class OmniSimNode(Node):
             absent = sorted(self.lockstep.expected - set(self.lockstep.acks))
             self.get_logger().warn(f'lock-step: starting after {cfg.sync_start_timeout:g} s '
                                    f'without what is missing: {blockers}')
-            self.lockstep.drop(absent)
+            self.lockstep.drop(absent, self._clock_ns)
             self.lockstep.forgive()
             self.lockstep.started = True
             self._publish_clock_now()
@@ -430,7 +440,7 @@ class OmniSimNode(Node):
                                + '; '.join(owed) + '; going on without '
                                + (', '.join(behind) if behind else 'the missing messages')
                                + ' until it catches up')
-        self.lockstep.drop(behind)
+        self.lockstep.drop(behind, self._clock_ns)
         self.lockstep.forgive()
         self._sync_check()
 
@@ -452,7 +462,8 @@ class OmniSimNode(Node):
         f = self.params.config.frames
         stamp = seconds_to_stamp(gt.stamp)
         due = []
-        if step % self.truth_every == 0:
+        # /robot/ground_truth is for observers (recorders, viewers): built only for them.
+        if step % self.truth_every == 0 and self.truth_pub.get_subscription_count() > 0:
             odom = Odometry()
             odom.header.stamp = stamp
             odom.header.frame_id = f['map_frame']

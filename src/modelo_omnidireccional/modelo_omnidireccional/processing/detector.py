@@ -15,12 +15,15 @@ MARKER_NAMESPACE = 'landmarks'
 
 
 class DetectorProcessor:
-    """`config` is the node's LaserDetectorNodeConfig; `tf` a TransformTree (lookup only)."""
+    """`config` is the node's LaserDetectorNodeConfig; `tf` a TransformTree (lookup only);
+    `markers_wanted()` says whether anyone takes /landmarks/markers (a view for RViz and
+    Foxglove: not built when nobody looks)."""
 
-    def __init__(self, config, messages, tf):
+    def __init__(self, config, messages, tf, markers_wanted=lambda: True):
         self.config = config
         self.messages = messages
         self.tf = tf
+        self.markers_wanted = markers_wanted
         self.detector = PostDetector(config.detector)
         self.scans_processed = 0     # scans turned into a LandmarkArray (possibly empty)
         self.scans_refused = 0       # scans whose fields contradict each other
@@ -90,6 +93,8 @@ class DetectorProcessor:
             items.append(landmark)
         landmarks.landmarks = items
         step.publish(LANDMARKS, landmarks)
+        if not self.markers_wanted():
+            return
 
         Marker = messages.cls(MARKER_T)   # for its constants
         clear = messages.new(MARKER_T)

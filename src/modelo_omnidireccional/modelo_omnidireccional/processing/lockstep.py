@@ -33,8 +33,10 @@ from typing import Iterable, Optional
 
 CLOCK = '/clock'
 ACK_TOPIC = '/lockstep/ack'
+# rosgraph_msgs/Clock: the instant the simulator moves to next, sent just before its /clock.
+INSTANT_TOPIC = '/lockstep/instant'
 # Topics a node publishes or takes that are not part of the data flow being waited for.
-NOT_COUNTED = frozenset({ACK_TOPIC, '/parameter_events', '/rosout'})
+NOT_COUNTED = frozenset({ACK_TOPIC, INSTANT_TOPIC, '/parameter_events', '/rosout'})
 
 
 def node_key(name: str) -> str:
@@ -107,18 +109,31 @@ class Coordinator:
         self._baseline: dict[tuple, int] = {}      # (node, subscription key) -> messages
         self._keys: dict[str, tuple] = {}          # node -> its subscription keys
         self._topics: dict[str, tuple] = {}        # node -> its subscriptions' topics
+        self._dropped_at: dict[str, int] = {}      # node -> the instant it was dropped at
+        self._totals: dict[str, int] = {}          # topic -> messages published on it
         self._baseline_new(self._own)
 
     # --- inputs -------------------------------------------------------------------------------
     def own(self, subscriptions, publishers, matched_publishers=(), matched_subscriptions=()):
+        self._count(self._own, -1)
         self._own = Ack(OWN, 0, -1, tuple(subscriptions), tuple(publishers),
                         tuple(matched_publishers), tuple(matched_subscriptions))
+        self._count(self._own, 1)
         self._baseline_new(self._own)
 
     def receive(self, ack: Ack) -> None:
         """Keep the node's latest acknowledgement (DDS keeps one writer's samples in order)."""
+        old = self.acks.get(ack.node)
+        if old is not None:
+            self._count(old, -1)
         self.acks[ack.node] = ack
+        self._count(ack, 1)
         self._baseline_new(ack)
+
+    def _count(self, ack: Ack, sign: int) -> None:
+        totals = self._totals
+        for topic, count in ack.publishers:
+            totals[topic] = totals.get(topic, 0) + sign * count
 
     def _baseline_new(self, ack: Ack) -> None:
         topics = tuple(topic for topic, _ in ack.subscriptions)
@@ -138,12 +153,9 @@ class Coordinator:
 
     # --- queries ------------------------------------------------------------------------------
     def published_totals(self) -> dict:
-        """topic -> messages published on it by the simulator and every node that answered."""
-        totals: dict = {}
-        for ack in (self._own, *self.acks.values()):
-            for topic, count in ack.publishers:
-                totals[topic] = totals.get(topic, 0) + count
-        return totals
+        """topic -> messages published on it by the simulator and every node that answered
+        (kept up to date as acknowledgements arrive)."""
+        return self._totals
 
     def _subscribers(self):
         yield self._own
@@ -252,9 +264,11 @@ class Coordinator:
                       if n not in self.acks or self.acks[n].stamp_ns < clock_ns
                       or self._missing(self.acks[n], totals))
 
-    def drop(self, names: Iterable[str]) -> None:
-        """Stop waiting for these nodes (they did not answer in time)."""
-        self.awaited -= {node_key(n) for n in names}
+    def drop(self, names: Iterable[str], clock_ns: int) -> None:
+        """Stop waiting for these nodes (they did not answer in time at instant clock_ns)."""
+        for name in names:
+            self.awaited.discard(node_key(name))
+            self._dropped_at[node_key(name)] = clock_ns
 
     def forgive(self) -> None:
         """Take what is owed now as lost (messages dropped by the middleware): from here on
@@ -266,17 +280,14 @@ class Coordinator:
                 if owed > 0:
                     self._baseline[(ack.node, key)] = owed
 
-    def readmit(self, clock_ns: int) -> list[str]:
-        """Dropped nodes that have caught up (clock acknowledged, nothing owed) wait again."""
+    def readmit(self) -> list[str]:
+        """Dropped nodes that answer again (an acknowledgement of a later instant than the one
+        they were dropped at) are waited for again; a node at full speed would otherwise never
+        catch up with a simulator that no longer waits for it."""
         back = []
-        totals = None
         for name in sorted(self.expected - self.awaited):
             ack = self.acks.get(name)
-            if ack is None or ack.stamp_ns < clock_ns:
-                continue
-            if totals is None:
-                totals = self.published_totals()
-            if not self._missing(ack, totals):
+            if ack is not None and ack.stamp_ns > self._dropped_at.get(name, -1):
                 self.awaited.add(name)
                 back.append(name)
         return back

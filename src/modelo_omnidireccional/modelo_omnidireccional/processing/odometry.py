@@ -55,9 +55,9 @@ class OdometryProcessor:
         return self._send_wheels(step, command.wheel_speeds)
 
     def on_command_timer(self, now_ns: int) -> Step:
-        """Re-send the wheel command, or zero once no Twist came for cmd_timeout. A command a
-        Twist sent at this very instant of the node clock is not sent twice (in lock-step the
-        follower's Twist and this timer share each instant)."""
+        """Re-send the wheel command once it is more than a command period old (a Twist
+        sends it too: with Twists at the command rate, as the follower's, this timer has
+        nothing to add), or send zero once no Twist came for cmd_timeout."""
         step = Step()
         timeout = self.config.cmd_timeout
         fresh = self.last_cmd_ns is not None and (now_ns - self.last_cmd_ns) * 1e-9 <= timeout
@@ -66,7 +66,8 @@ class OdometryProcessor:
                 step.log('warn', f'no cmd_vel for {timeout:g} s: wheels stopped')
             self.timed_out = True
             self.wheel_command = np.zeros(4)
-        elif self.last_sent_ns == now_ns:
+        elif self.last_sent_ns is not None and \
+                now_ns - self.last_sent_ns <= round(1e9 / self.config.command_rate):
             return step
         self.last_sent_ns = now_ns
         return self._send_wheels(step, self.wheel_command)

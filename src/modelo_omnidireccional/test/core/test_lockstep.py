@@ -140,27 +140,29 @@ def test_next_timer_is_the_earliest_among_awaited_nodes():
     assert c.next_timer_ns() == 100
     c.receive(ack('b', 0, next_timer_ns=70))
     assert c.next_timer_ns() == 70
-    c.drop(['b'])
+    c.drop(['b'], 0)
     assert c.next_timer_ns() == 100
 
 
 def test_after_a_timeout_the_laggard_is_dropped_lost_messages_forgiven_and_it_comes_back():
     c = Coordinator(['a', 'b'])
+    c.receive(ack('a', 0, subs=(('/scan', 0),)))
     c.started = True
     c.own((), (('/scan', 3),))
     c.receive(ack('a', 50, subs=(('/scan', 2),)))      # one scan lost by the middleware
     c.receive(ack('b', 0))
-    assert c.lagging(50) == ['/b']
-    c.drop(c.lagging(50))
+    assert c.lagging(50) == ['/b'] and c.behind(50) == ['/a', '/b']
+    c.drop(c.behind(50), 50)
     c.forgive()
     assert c.settled(50)
     c.own((), (('/scan', 4),))
-    assert not c.settled(50)                           # a new scan is owed again
-    c.receive(ack('a', 50, subs=(('/scan', 3),)))
-    assert c.settled(50)
-    assert c.readmit(50) == []                         # b is still behind
-    c.receive(ack('b', 50))
-    assert c.readmit(50) == ['/b'] and c.awaited == {'/a', '/b'}
+    c.receive(ack('b', 50))                            # in flight before the drop
+    assert c.readmit() == []
+    c.receive(ack('a', 100, subs=(('/scan', 4),)))     # answers a later instant: back
+    assert c.readmit() == ['/a'] and c.awaited == {'/a'}
+    assert not c.settled(150)                          # ... and waited for again
+    c.receive(ack('a', 150, subs=(('/scan', 4),)))
+    assert c.settled(150)
 
 
 def test_acks_parse_from_messages_and_refuse_inconsistent_ones():

@@ -14,7 +14,7 @@ from std_msgs.msg import Float64, Header
 
 from modelo_omnidireccional.core.kinematics import WHEEL_NAMES
 from modelo_omnidireccional.nodes.omni_sim_node import OmniSimNode
-from modelo_omnidireccional.processing.lockstep import ACK_TOPIC
+from modelo_omnidireccional.processing.lockstep import ACK_TOPIC, INSTANT_TOPIC
 from modelo_omnidireccional.ros.lockstep import ACK_QOS, LockstepParticipant
 from modelo_omnidireccional.ros.params import ParameterError
 
@@ -208,3 +208,43 @@ def test_a_participant_counts_takes_and_sends_and_acknowledges_only_to_a_listene
     pub.publish(Header())
     assert ros.spin_until(lambda: (spin(), list(acks[-1].subscription_topics) == ['/clock'])[1])
     other.destroy_subscription(listener)
+
+
+def test_a_message_that_comes_before_the_clock_of_its_instant_is_held_until_the_clock(ros):
+    """A timer's output at instant t can reach a node before the simulator's /clock of t: the
+    participant holds it until that clock, so the node takes it at t, as in the usual order."""
+    node = ros.add(rclpy.create_node('held', context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    sim = ros.add(rclpy.create_node('fake_sim', context=ros.context))
+    seen = []   # the node clock [ns] when each message was taken
+    node.create_subscription(Header, '/cmd', lambda m: seen.append(
+        node.get_clock().now().nanoseconds), 10)
+    participant = LockstepParticipant(node)
+    instant = sim.create_publisher(Clock, INSTANT_TOPIC, ACK_QOS)
+    clock = sim.create_publisher(Clock, '/clock', 10)
+    cmd = sim.create_publisher(Header, '/cmd', 10)
+
+    def spin():
+        ros.executor.spin_once(timeout_sec=0.01)
+        participant.settle(ros.executor)
+
+    def stamp(ns):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        return msg
+
+    assert ros.spin_until(lambda: (spin(), instant.get_subscription_count() > 0
+                                   and clock.get_subscription_count() > 0
+                                   and cmd.get_subscription_count() > 0)[1])
+    cmd.publish(Header())                           # no instant announced: taken at once
+    assert ros.spin_until(lambda: (spin(), seen == [0])[1])
+    instant.publish(stamp(50_000_000))
+    assert ros.spin_until(lambda: (spin(), participant._announced == 50_000_000)[1])
+    cmd.publish(Header())                           # ahead of the clock of its instant
+    for _ in range(30):
+        spin()
+    assert seen == [0]                              # held
+    clock.publish(stamp(50_000_000))
+    assert ros.spin_until(lambda: (spin(), len(seen) == 2)[1])
+    assert seen == [0, 50_000_000]                  # taken at its instant's clock
+    assert participant.counts()[0] == (('/clock', 1), ('/cmd', 2))

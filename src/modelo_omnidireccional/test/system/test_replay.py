@@ -475,6 +475,7 @@ def test_replay_outputs_are_the_bytes_the_nodes_publish(course_bag, tmp_path, ro
         odo.tf_pub.publish = capture('/tf')
         det.landmarks_pub.publish = capture('/landmarks', ekf.on_landmarks)
         det.markers_pub.publish = capture('/landmarks/markers')
+        det.processor.markers_wanted = lambda: True   # as with a viewer subscribed
         ekf.odom_pub.publish = capture('/robot/odometry_ekf')
         ekf.tf_pub.publish = capture('/tf')
         for m in bags.bag_messages(bag):
