@@ -93,7 +93,7 @@ def _message_class(msgtype: str):
     """'pkg/msg/Name' -> the generated Python class, or an OmniError saying why not."""
     import importlib
 
-    from ..bags import BagError
+    from ..offline.bags import BagError
     parts = msgtype.split('/')
     if len(parts) != 3:
         raise BagError(f'unexpected type name {msgtype!r}')
@@ -173,7 +173,7 @@ class Recorder:
 
     @staticmethod
     def _offered(q):
-        from ..bags import make_qos
+        from ..offline.bags import make_qos
         return make_qos(q.history.value, q.depth, q.reliability.value, q.durability.value,
                         q.deadline.nanoseconds, q.lifespan.nanoseconds, q.liveliness.value,
                         q.liveliness_lease_duration.nanoseconds,
@@ -199,7 +199,7 @@ class Recorder:
 
 
 def record_main(args: argparse.Namespace) -> int:
-    from ..bags import BagError, McapBagWriter, absolute_topic
+    from ..offline.bags import BagError, McapBagWriter, absolute_topic
     if not args.topics and not args.all:
         raise BagError('name the topics to record, or --all')
     topics = None if args.all else sorted({absolute_topic(t) for t in args.topics})
@@ -244,7 +244,7 @@ def record_main(args: argparse.Namespace) -> int:
 
 # --- play ---------------------------------------------------------------------------------------
 def play_main(args: argparse.Namespace) -> int:
-    from ..bags import BagError, open_bag, select_connections, summarize_qos
+    from ..offline.bags import BagError, open_bag, select_connections, summarize_qos
     if not (math.isfinite(args.rate) and args.rate > 0):
         raise BagError(f'--rate must be positive, got {args.rate!r}')
     if args.clock is not None and not (math.isfinite(args.clock) and args.clock > 0):

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..replay import replay_bag
+    from ..offline.replay import replay_bag
     result = replay_bag(args.bag, args.output, args.nodes, args.params)
     for line in result.summary_lines():
         print(f'omni replay: {line}')

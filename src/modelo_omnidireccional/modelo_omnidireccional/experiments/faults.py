@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..launching import NODES, SIMULATOR
-from ..processing.messages import stamp_to_seconds
+from ..nodelogic.messages import stamp_to_seconds
 from . import plots
 from .report import position_errors, rms, write_report
 from .runner import (BASE_TOPICS, CMD_TIMEOUT, LiveRun, RunSpec, default_world, read_bag,

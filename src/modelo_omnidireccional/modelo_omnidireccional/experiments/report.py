@@ -138,7 +138,7 @@ def write_report(out_dir: Path, title: str, metrics: dict, plots: list[str],
 def timeline_from_bag(bag) -> Timeline:
     """The Timeline of a bag's REPORT_TOPICS that it holds (a course-scene bag: /tf only).
     Messages that cannot be deserialized are skipped; the count is in `skipped`."""
-    from .. import bags
+    from ..offline import bags
     store = bags.typestore()
     reader = bags.open_bag(bag)
     timeline = Timeline()

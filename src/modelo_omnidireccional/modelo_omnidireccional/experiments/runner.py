@@ -87,7 +87,7 @@ class RunRecord:
 
 
 def default_world() -> dict:
-    from ..core.simulator.world import default_world_path
+    from ..sim.world import default_world_path
     with open(default_world_path(), encoding='utf-8') as f:
         return yaml.safe_load(f)
 
@@ -152,7 +152,7 @@ class LiveRun:
         from geometry_msgs.msg import Twist
 
         from ..ros.node_main import make_executor
-        from ..bags import McapBagWriter
+        from ..offline.bags import McapBagWriter
         from ..cli.bag import Recorder
         from ..launching import NodeSet, system_specs
 
@@ -377,7 +377,7 @@ class BagData:
 
 
 def read_bag(path, topics: Optional[Sequence[str]] = None) -> BagData:
-    from ..bags import bag_messages, deserialize, typestore
+    from ..offline.bags import bag_messages, deserialize, typestore
     store = typestore()
     by_topic: dict = {}
     for m in bag_messages(path, topics):

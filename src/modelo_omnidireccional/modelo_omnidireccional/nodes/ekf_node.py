@@ -60,9 +60,9 @@ from tf2_msgs.msg import TFMessage
 
 from ..core.ekf import ASSOCIATIONS, MOTION_MODELS, PROCESS_NOISE_MODELS, SCAN_TIMINGS, EkfConfig
 from ..core.errors import ConfigError
-from ..core.simulator.config import DEFAULT_INITIAL_POSE
-from ..processing.ekf import COUNTER_KEYS, ODOMETRY_EKF, TF, EkfProcessor, load_map_file
-from ..processing.messages import RclpyMessages, all_finite
+from ..sim.config import DEFAULT_INITIAL_POSE
+from ..nodelogic.ekf import COUNTER_KEYS, ODOMETRY_EKF, TF, EkfProcessor, load_map_file
+from ..nodelogic.messages import RclpyMessages, all_finite
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param, ParameterError

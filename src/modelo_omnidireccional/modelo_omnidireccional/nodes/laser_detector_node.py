@@ -24,8 +24,8 @@ from visualization_msgs.msg import MarkerArray
 
 from ..core.detector import DEFAULT_LASER_POSE, METHODS, DetectorConfig
 from ..core.errors import ConfigError
-from ..processing.detector import LANDMARKS, MARKERS, DetectorProcessor
-from ..processing.messages import RclpyMessages, all_finite
+from ..nodelogic.detector import LANDMARKS, MARKERS, DetectorProcessor
+from ..nodelogic.messages import RclpyMessages, all_finite
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param

@@ -21,8 +21,8 @@ from tf2_msgs.msg import TFMessage
 from ..core.errors import ConfigError
 from ..core.kinematics import MecanumGeometry
 from ..core.odometry import OdometryConfig
-from ..processing.messages import RclpyMessages
-from ..processing.odometry import ODOMETRY, TF, WHEEL_TOPICS, OdometryProcessor
+from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.odometry import ODOMETRY, TF, WHEEL_TOPICS, OdometryProcessor
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, Param

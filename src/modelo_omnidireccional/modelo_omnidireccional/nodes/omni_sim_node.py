@@ -42,9 +42,9 @@ from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
-from ..core.simulator import Simulator, load_world
-from ..core.simulator.world import default_world_path
-from ..processing.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator, node_key
+from ..sim import Simulator, load_world
+from ..sim.world import default_world_path
+from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator, node_key
 from ..ros import qos
 from ..ros.conversions import pose_msg, seconds_to_stamp, transform_stamped
 from ..ros.lockstep import ACK_QOS, LockstepParticipant

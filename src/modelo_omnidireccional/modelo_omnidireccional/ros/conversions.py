@@ -6,7 +6,7 @@ from geometry_msgs.msg import Pose, Quaternion, Transform, TransformStamped
 
 from ..core.geometry import yaw_to_quaternion
 # The field-level conversions need no rclpy: they live with the processors, re-exported here.
-from ..processing.messages import (all_finite, covariance_3x3, covariance_6x6,  # noqa: F401
+from ..nodelogic.messages import (all_finite, covariance_3x3, covariance_6x6,  # noqa: F401
                                    pose2d_of, pose2d_of_transform, split_seconds,
                                    stamp_to_seconds, yaw_of)
 

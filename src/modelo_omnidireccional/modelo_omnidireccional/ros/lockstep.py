@@ -37,7 +37,7 @@ from rclpy.subscription import Subscription
 from robmovil_msgs.msg import LockstepAck
 from rosgraph_msgs.msg import Clock
 
-from ..processing.lockstep import ACK_TOPIC, CLOCK, INSTANT_TOPIC, NOT_COUNTED
+from ..nodelogic.lockstep import ACK_TOPIC, CLOCK, INSTANT_TOPIC, NOT_COUNTED
 
 # Acknowledgements are cumulative, so a lost one is replaced by the next: a short queue will do.
 ACK_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,

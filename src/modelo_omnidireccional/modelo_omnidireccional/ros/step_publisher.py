@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from ..processing.messages import Step
+from ..nodelogic.messages import Step
 
 
 class StepPublisher:

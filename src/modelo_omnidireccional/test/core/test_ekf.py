@@ -14,7 +14,7 @@ from modelo_omnidireccional.core.ekf import (
 from modelo_omnidireccional.core import ekf as ekf_module
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
-from modelo_omnidireccional.core.localizer import EkfLocalizer
+from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 
 START = (-2.0, 2.0, math.pi / 2)   # the scene's start pose (map -> odom)
 THREE_STATES = dict(estimate_odometry_scale=False)   # the filter on (x, y, theta) only

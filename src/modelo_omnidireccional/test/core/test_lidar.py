@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from modelo_omnidireccional.core.errors import ConfigError
-from modelo_omnidireccional.core.simulator import LidarConfig, cast_rays, measured_ranges
+from modelo_omnidireccional.sim import LidarConfig, cast_rays, measured_ranges
 
 TOL = 1e-9   # [m]: the brief's accuracy for noise-free ranges
 

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from modelo_omnidireccional.processing.lockstep import CLOCK, Ack, Coordinator, node_key
+from modelo_omnidireccional.nodelogic.lockstep import CLOCK, Ack, Coordinator, node_key
 
 
 def ack(node, stamp_ns=0, subs=(), pubs=(), next_timer_ns=-1, matched_pubs=(),

@@ -12,11 +12,11 @@ from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import between, compose
 from modelo_omnidireccional.core.kinematics import MecanumGeometry, feasible_wheel_speeds
-from modelo_omnidireccional.core.localizer import EkfLocalizer
+from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.core.odometry import WheelOdometry
-from modelo_omnidireccional.core.pipeline import (EstimatorSpec, Pipeline, PipelineConfig,
+from modelo_omnidireccional.offline.pipeline import (EstimatorSpec, Pipeline, PipelineConfig,
                                                   replay_estimator, run_pipeline)
-from modelo_omnidireccional.core.simulator import (FaultConfig, MotorConfig, SimConfig,
+from modelo_omnidireccional.sim import (FaultConfig, MotorConfig, SimConfig,
                                                    Simulator, SlipConfig)
 from modelo_omnidireccional.core.trajectory import SquareConfig
 

@@ -8,8 +8,8 @@ loop) on runs with delayed, dropped and glitched sensor data, so readings and de
 fall on steps other than the usual ones."""
 import numpy as np
 
-from modelo_omnidireccional.core.pipeline import Pipeline, PipelineConfig
-from modelo_omnidireccional.core.simulator import (EncoderGlitch, FaultConfig, SimConfig,
+from modelo_omnidireccional.offline.pipeline import Pipeline, PipelineConfig
+from modelo_omnidireccional.sim import (EncoderGlitch, FaultConfig, SimConfig,
                                                    Simulator)
 
 FAULTS = FaultConfig(lidar_latency=0.03, scan_dropouts=((1.0, 1.3),),

@@ -14,12 +14,12 @@ import pytest
 from modelo_omnidireccional.core import detector as detector_module
 from modelo_omnidireccional.core.detector import DetectorConfig, PostDetector
 from modelo_omnidireccional.core.kinematics import MecanumGeometry, forward_kinematics
-from modelo_omnidireccional.core.simulator import (LidarConfig, MotorConfig, Simulator,
+from modelo_omnidireccional.sim import (LidarConfig, MotorConfig, Simulator,
                                                    SlipConfig, WheelMotors, cast_rays,
                                                    measured_ranges)
-from modelo_omnidireccional.core.simulator import lidar as lidar_module
-from modelo_omnidireccional.core.simulator.simulator import _forward_values
-from modelo_omnidireccional.core.simulator.slip import SlipModel
+from modelo_omnidireccional.sim import lidar as lidar_module
+from modelo_omnidireccional.sim.simulator import _forward_values
+from modelo_omnidireccional.sim.slip import SlipModel
 
 
 def dense_cast(monkeypatch, *args, **kwargs):

@@ -9,7 +9,7 @@ from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import between
 from modelo_omnidireccional.core.kinematics import (MecanumGeometry, forward_kinematics,
                                                     inverse_kinematics)
-from modelo_omnidireccional.core.simulator import (EncoderGlitch, FaultConfig, Kick, LidarConfig,
+from modelo_omnidireccional.sim import (EncoderGlitch, FaultConfig, Kick, LidarConfig,
                                                    MotorConfig, SimConfig, Simulator, SlipConfig,
                                                    World, angles_to_ticks, slipped_increments,
                                                    wrap_int32)

@@ -14,7 +14,7 @@ import pytest
 
 from modelo_omnidireccional.core.detector import DetectorConfig, PostDetector
 from modelo_omnidireccional.core.geometry import compose
-from modelo_omnidireccional.core.simulator import (cast_rays, default_world_path, load_world,
+from modelo_omnidireccional.sim import (cast_rays, default_world_path, load_world,
                                                    measured_ranges, worlds_directory)
 
 MATCH_RADIUS = 0.1     # [m] a detection further than this from every post is a false positive

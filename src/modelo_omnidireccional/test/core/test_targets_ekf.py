@@ -22,11 +22,11 @@ import pytest
 from modelo_omnidireccional.core import metrics
 from modelo_omnidireccional.core.ekf import EkfConfig, measurement_model
 from modelo_omnidireccional.core.geometry import wrap_angle
-from modelo_omnidireccional.core.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
+from modelo_omnidireccional.offline.pipeline import (EstimatorSpec, PipelineConfig, replay_estimator,
                                                   run_pipeline)
-from modelo_omnidireccional.core.simulator import FaultConfig, SimConfig, SlipConfig
-from modelo_omnidireccional.core.simulator.config import Kick
-from modelo_omnidireccional.core.simulator.world import config_from_dict
+from modelo_omnidireccional.sim import FaultConfig, SimConfig, SlipConfig
+from modelo_omnidireccional.sim.config import Kick
+from modelo_omnidireccional.sim.world import config_from_dict
 from modelo_omnidireccional.experiments.ekf import world_with_few_posts
 
 RUNS = 20

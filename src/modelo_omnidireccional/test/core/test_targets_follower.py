@@ -10,7 +10,7 @@ published odometry row, 20 Hz, start to last waypoint).
 import pytest
 
 from modelo_omnidireccional.core import metrics
-from modelo_omnidireccional.core.pipeline import PipelineConfig, run_pipeline
+from modelo_omnidireccional.offline.pipeline import PipelineConfig, run_pipeline
 
 SEED = 0
 MAX_DURATION = 200.0   # [s]; a lap takes ~90 s

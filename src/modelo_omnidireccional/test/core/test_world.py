@@ -6,7 +6,7 @@ import pytest
 
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose
-from modelo_omnidireccional.core.simulator import (EncoderGlitch, Kick, LidarConfig, SimConfig,
+from modelo_omnidireccional.sim import (EncoderGlitch, Kick, LidarConfig, SimConfig,
                                                    World, cast_rays, config_from_dict,
                                                    default_world_path, load_world)
 

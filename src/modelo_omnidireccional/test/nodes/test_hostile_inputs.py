@@ -42,8 +42,8 @@ from modelo_omnidireccional.core.control import FollowerConfig, WaypointFollower
 from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.geometry import compose, wrap_angle
 from modelo_omnidireccional.core.kinematics import WHEEL_NAMES, inverse_kinematics
-from modelo_omnidireccional.core.localizer import EkfLocalizer
-from modelo_omnidireccional.core.simulator.world import default_world_path
+from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.sim.world import default_world_path
 from modelo_omnidireccional.core.odometry import WheelOdometry
 from modelo_omnidireccional.core.trajectory import square_waypoints
 from modelo_omnidireccional.nodes.ekf_node import EkfNode, load_map_file

@@ -14,7 +14,7 @@ from std_msgs.msg import Float64, Header
 
 from modelo_omnidireccional.core.kinematics import WHEEL_NAMES
 from modelo_omnidireccional.nodes.omni_sim_node import OmniSimNode
-from modelo_omnidireccional.processing.lockstep import ACK_TOPIC, INSTANT_TOPIC
+from modelo_omnidireccional.nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC
 from modelo_omnidireccional.ros.lockstep import ACK_QOS, LockstepParticipant
 from modelo_omnidireccional.ros.params import ParameterError
 

@@ -6,7 +6,7 @@ import subprocess
 import sys
 import textwrap
 
-from modelo_omnidireccional.processing.messages import Step
+from modelo_omnidireccional.nodelogic.messages import Step
 from modelo_omnidireccional.ros.step_publisher import StepPublisher
 
 
@@ -17,7 +17,7 @@ def test_processors_run_on_rosbags_messages_with_rclpy_unimportable():
         sys.modules['rclpy'] = None          # any `import rclpy` now raises ImportError
         import numpy as np
         from types import SimpleNamespace as NS
-        from modelo_omnidireccional import bags
+        from modelo_omnidireccional.offline import bags
         from modelo_omnidireccional.core.kinematics import MecanumGeometry
         from modelo_omnidireccional.core.odometry import OdometryConfig
         from modelo_omnidireccional.processing import detector, ekf, odometry

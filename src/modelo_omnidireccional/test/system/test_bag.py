@@ -19,7 +19,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from std_msgs.msg import Float64, String
 from tf2_msgs.msg import TFMessage
 
-from modelo_omnidireccional import bags
+from modelo_omnidireccional.offline import bags
 from modelo_omnidireccional.ros import qos
 from modelo_omnidireccional.ros.conversions import transform_stamped
 

@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from modelo_omnidireccional import bags
+from modelo_omnidireccional.offline import bags
 from modelo_omnidireccional.core.geometry import compose, inverse, yaw_to_quaternion
-from modelo_omnidireccional.core.simulator import (LidarConfig, Simulator, default_world_path,
+from modelo_omnidireccional.sim import (LidarConfig, Simulator, default_world_path,
                                                    load_world)
-from modelo_omnidireccional.replay import ReplayError, replay_bag
+from modelo_omnidireccional.offline.replay import ReplayError, replay_bag
 
 pytestmark = [pytest.mark.system]
 

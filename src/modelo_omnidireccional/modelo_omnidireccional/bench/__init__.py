@@ -48,13 +48,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .core.detector import DetectorConfig, PostDetector
-from .core.ekf import (ACCEPTED, AMBIGUOUS, REJECTED, EkfConfig, LandmarkEkf,
+from ..core.detector import DetectorConfig, PostDetector
+from ..core.ekf import (ACCEPTED, AMBIGUOUS, REJECTED, EkfConfig, LandmarkEkf,
                        measurement_jacobian, measurement_model, motion_jacobian, motion_model)
-from .core.geometry import compose, wrap_angle
-from .core.pipeline import PipelineConfig, Trace, run_pipeline
-from .core.simulator import SimConfig, Simulator, cast_rays, measured_ranges
-from .core.simulator.world import default_world_path, load_world
+from ..core.geometry import compose, wrap_angle
+from ..offline.pipeline import PipelineConfig, Trace, run_pipeline
+from ..sim import SimConfig, Simulator, cast_rays, measured_ranges
+from ..sim.world import default_world_path, load_world
 
 # The keys issue 8 names (and the default filter's update), in the order of the table.
 KEYS = ('pipeline_rtf', 'ekf_predict_us', 'ekf_update_us', 'ekf_update_default_us',
@@ -800,10 +800,10 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
     from robmovil_msgs.msg import LandmarkArray
     from sensor_msgs.msg import LaserScan
 
-    from .launching import NodeSet, system_specs
-    from .processing.lockstep import ACK_TOPIC
-    from .ros import qos
-    from .ros.node_main import make_executor
+    from ..launching import NodeSet, system_specs
+    from ..nodelogic.lockstep import ACK_TOPIC
+    from ..ros import qos
+    from ..ros.node_main import make_executor
 
     domain = int(os.environ.get('ROS_DOMAIN_ID', '0'))
     sink = _Sink()
@@ -847,7 +847,7 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
 
         def subscribe_all():
             """A raw, best-effort, deep subscription to each topic not counted yet."""
-            from .cli.bag import _message_class
+            from ..cli.bag import _message_class
             for topic, types in node.get_topic_names_and_types():
                 if topic in counted or topic in ('/rosout', '/parameter_events'):
                     continue

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
-from .core.errors import OmniError
+from ..core.errors import OmniError
 
 # Packages whose messages are not (or not all) in rosbags' Jazzy store and are looked up in the
 # ament index. Any other unknown `pkg/msg/Name` is looked up the same way when it is first seen.

@@ -14,7 +14,7 @@ import yaml
 from ..core.ekf import INVALID, validate_posts
 from ..core.errors import ConfigError
 from ..core.geometry import compose
-from ..core.localizer import EkfLocalizer
+from ..core.ekf.timeline import EkfLocalizer
 from .messages import (Step, all_finite, odometry_msg, pose2d_of, stamp_msg, stamp_to_seconds,
                        tf_msg)
 

@@ -45,16 +45,16 @@ from typing import Mapping, Optional
 
 import numpy as np
 
-from .control import FollowerConfig, WaypointFollower
-from .detector import DetectorConfig, PostDetector
-from .ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
-from .errors import ConfigError
-from .geometry import compose
-from .kinematics import feasible_wheel_speeds
-from .localizer import EkfLocalizer
-from .odometry import MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
-from .simulator import SimConfig, Simulator, StepOutput
-from .trajectory import SquareConfig
+from ..core.control import FollowerConfig, WaypointFollower
+from ..core.detector import DetectorConfig, PostDetector
+from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
+from ..core.errors import ConfigError
+from ..core.geometry import compose
+from ..core.kinematics import feasible_wheel_speeds
+from ..core.ekf.timeline import EkfLocalizer
+from ..core.odometry import MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
+from ..sim import SimConfig, Simulator, StepOutput
+from ..core.trajectory import SquareConfig
 
 __all__ = ['CONTROLS', 'POSE_SOURCES', 'PRIMARY', 'EstimatorSpec', 'EstimatorTrace',
            'Pipeline', 'PipelineConfig', 'Trace', 'replay_estimator', 'run_pipeline']

@@ -45,7 +45,7 @@ from typing import Mapping, NamedTuple, Optional
 
 import numpy as np
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 TWO_PI = 2.0 * math.pi
 

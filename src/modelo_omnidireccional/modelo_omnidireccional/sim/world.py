@@ -33,9 +33,9 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import ConfigError
-from ..kinematics import MecanumGeometry
-from . import _checks as chk
+from ..core.errors import ConfigError
+from ..core.kinematics import MecanumGeometry
+from ..core import validation as chk
 from .config import (DEFAULT_POST_DIAMETER, EncoderConfig, EncoderGlitch, FaultConfig, Kick,
                      SimConfig, World)
 from .lidar import LidarConfig

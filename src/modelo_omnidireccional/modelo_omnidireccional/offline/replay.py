@@ -40,17 +40,17 @@ from typing import Callable, Iterable, Optional
 import yaml
 
 from . import bags
-from .core.ekf import validate_posts
-from .core.errors import ConfigError, OmniError
-from .launching import config_path
-from .nodes import ekf_node, laser_detector_node, omni_odometry_node
-from .processing.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
-from .processing.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
-from .processing.messages import ODOMETRY_T, TF_T, RosbagsMessages
-from .processing.odometry import ODOMETRY, TF, OdometryProcessor
-from .ros import qos
-from .ros.params import _check_choice
-from .ros.tf_cache import TransformTree
+from ..core.ekf import validate_posts
+from ..core.errors import ConfigError, OmniError
+from ..launching import config_path
+from ..nodes import ekf_node, laser_detector_node, omni_odometry_node
+from ..nodelogic.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
+from ..nodelogic.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
+from ..nodelogic.messages import ODOMETRY_T, TF_T, RosbagsMessages
+from ..nodelogic.odometry import ODOMETRY, TF, OdometryProcessor
+from ..ros import qos
+from ..ros.params import _check_choice
+from ..ros.tf_cache import TransformTree
 
 NODE_CHOICES = ('odometry', 'detector', 'ekf')
 
@@ -412,7 +412,7 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
                               f'{error}') from None
         map_source = config.map_file
     elif not bag_has_posts:
-        from .core.simulator import default_world_path, load_world
+        from ..sim import default_world_path, load_world
         path = default_world_path()
         posts = validate_posts(load_world(path).world.posts)
         map_source = f'the default world {path.name}'

@@ -27,9 +27,9 @@ from typing import Iterator
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..geometry import compose
-from . import _checks as chk
+from ..core.errors import ConfigError
+from ..core.geometry import compose
+from ..core import validation as chk
 from .config import FaultConfig, Kick, EncoderGlitch, SimConfig, check_faults_against_lidar
 from .lidar import Scan, cast_rays, measured_ranges
 from .motors import WheelMotors

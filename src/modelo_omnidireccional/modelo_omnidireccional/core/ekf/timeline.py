@@ -28,9 +28,9 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf
-from .errors import ConfigError
-from .geometry import between, compose, inverse
+from . import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf
+from ..errors import ConfigError
+from ..geometry import between, compose, inverse
 
 _ODOMETRY, _SCAN = 0, 1   # order of events with equal stamps: odometry first
 

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import wrap_angle
-from ..kinematics import MecanumGeometry
-from . import _checks as chk
+from ..core.geometry import wrap_angle
+from ..core.kinematics import MecanumGeometry
+from ..core import validation as chk
 from .lidar import LidarConfig
 from .motors import MotorConfig
 from .slip import SlipConfig

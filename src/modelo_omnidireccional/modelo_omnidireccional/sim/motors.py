@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _checks as chk
+from ..core import validation as chk
 
 
 @dataclass(frozen=True)
