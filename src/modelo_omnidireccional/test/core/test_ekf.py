@@ -16,6 +16,8 @@ from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 
+from ..oracles import positive_definite_cholesky
+
 START = (-2.0, 2.0, math.pi / 2)   # the scene's start pose (map -> odom)
 THREE_STATES = dict(estimate_odometry_scale=False)   # the filter on (x, y, theta) only
 # The seed's R: wide enough for the hand-made detections of the logic tests below to gate.
@@ -360,9 +362,9 @@ def test_positive_definite_check_agrees_with_numpy_cholesky(size):
         if trial % 7 == 0:
             i, j = rng.integers(size, size=2)
             P[i, j] = P[j, i] = rng.choice([np.nan, np.inf, -np.inf])
-        expected = ekf_module._positive_definite_cholesky(P)   # np.linalg.cholesky
+        expected = positive_definite_cholesky(P)   # np.linalg.cholesky
         kinds['non-finite' if not np.isfinite(P).all() else 'pd' if expected else 'not pd'] += 1
-        assert ekf_module._positive_definite(P) == expected, (trial, P)
+        assert ekf_module.positive_definite(P) == expected, (trial, P)
     assert min(kinds.values()) > 300   # every kind was exercised
 
 

@@ -28,7 +28,9 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf
+from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
+from .config import EkfConfig
+from .filter import LandmarkEkf
 from ..errors import ConfigError
 from ..geometry import between, compose, inverse
 

@@ -1,0 +1,242 @@
+"""EkfConfig: the filter's parameters (motion and process noise, odometry scales, measurement,
+association, initial uncertainty, time handling, re-acquisition), validated on creation."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Mapping
+
+import numpy as np
+
+from ..errors import ConfigError
+from .association import chi2_threshold_2dof
+from .models import body_to_map_noise
+
+MOTION_MODELS = ('pose_increment', 'velocity')
+PROCESS_NOISE_MODELS = ('per_second', 'per_step')
+ASSOCIATIONS = ('mahalanobis', 'l1')
+MEASUREMENT_NOISE_SOURCES = ('config', 'detector')
+SCAN_TIMINGS = ('stamp', 'arrival')
+
+
+def _check_vector(name: str, value, length: int, positive: bool = False) -> tuple:
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be a sequence of {length} numbers, got {value!r}') from None
+    if len(values) != length:
+        raise ConfigError(f'{name} must have {length} entries, got {len(values)}: {value!r}')
+    for v in values:
+        if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
+            kind = 'positive' if positive else 'non-negative'
+            raise ConfigError(f'{name} entries must be finite and {kind}, got {value!r}')
+    return values
+
+
+def _check_scalar(name: str, value, low: float, high: float = math.inf,
+                  low_open: bool = True, high_open: bool = True) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name} must be a number, got {value!r}') from None
+    too_low = v <= low if low_open else v < low
+    too_high = v >= high if high_open else v > high
+    if not math.isfinite(v) or too_low or too_high:
+        lo, hi = ('(' if low_open else '['), (')' if high_open else ']')
+        raise ConfigError(f'{name} must be in {lo}{low}, {high}{hi}, got {value!r}')
+    return v
+
+
+def _check_choice(name: str, value, choices: tuple) -> None:
+    if value not in choices:
+        raise ConfigError(f'{name} must be one of {", ".join(map(repr, choices))}, got {value!r}')
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """Parameters of the filter and of its time handling (the Localizer reads the last group).
+
+    Units: [m], [rad], [s]. The defaults are the improved filter; ``EkfConfig.seed()`` is
+    the seed's baseline, kept exactly.
+    """
+
+    # --- motion and process noise ---------------------------------------------------------
+    # 'pose_increment': delta = odometry pose increment between two messages (default: it is
+    # what the odometry integrated, whatever the twist or the message rate); 'velocity': the
+    # seed's delta = twist * dt.
+    motion_model: str = 'pose_increment'
+    # 'per_second' (default): body-frame Q = diag(q^2 dt + k^2 |delta|) rotated to map, so the
+    # filter does not depend on the odometry rate; 'per_step': the seed's fixed Q per message.
+    process_noise: str = 'per_second'
+    # Seed's per-step standard deviations (x [m], y [m], theta [rad]), map frame.
+    step_noise_std: tuple = (0.05, 0.05, math.radians(2.0))
+    # Random slip density, body frame: sigma^2 grows by q^2 per second [m/sqrt(s), m/sqrt(s),
+    # rad/sqrt(s)]. Measured on the scene 0.009, 0.005, 0.017; ~1.15x margin.
+    noise_density: tuple = (0.010, 0.006, 0.020)
+    # Per-distance term, body frame: sigma^2 grows by k^2 |delta_i| per axis [sqrt(m), sqrt(m),
+    # sqrt(rad)]. The systematic scale errors (ground truth / odometry 0.98 x, 0.90 y, 1.10
+    # yaw on the scene) are estimated as states (estimate_odometry_scale), so this only
+    # covers what the scale model misses; 0.15x the values that covered unestimated scales
+    # (0.03, 0.10, 0.10). Measured on 20 runs: NEES 2.49 with it, 2.71 without.
+    noise_per_distance: tuple = (0.0045, 0.015, 0.015)
+
+    # --- odometry scale estimation ------------------------------------------------------------
+    # Augment the state with the odometry's scale factors (s_x, s_y, s_theta): see the module doc.
+    estimate_odometry_scale: bool = True
+    # Prior std of each scale factor around 1 [-]: the scene's 0.98 / 0.90 / 1.10 are 0.2-1 sigma.
+    initial_scale_std: tuple = (0.1, 0.1, 0.1)
+    # Random walk of the scales, sigma^2 grows by q^2 per second [1/sqrt(s)]: the simulator's
+    # are constant, a real floor's are not quite; small so the estimate still averages slip.
+    scale_noise_density: tuple = (0.001, 0.001, 0.001)
+
+    # --- measurement ------------------------------------------------------------------------
+    measurement_noise: str = 'config'         # 'config': R below; 'detector': one R per detection
+    # The circle-fit detector's error on the simulator, measured against the truth (~5 mm,
+    # ~2 mrad; the seed's 0.1 m / 5 deg are ~20x that and made the NIS ~0.015).
+    range_std: float = 0.005                  # [m]
+    bearing_std: float = 0.002                # [rad]
+
+    # --- data association ---------------------------------------------------------------------
+    association: str = 'mahalanobis'          # 'mahalanobis' (chi^2-gated NN) or 'l1' (seed)
+    gate_probability: float = 0.99            # gate = chi2.ppf(p, 2) = -2 ln(1 - p)
+    # A detection is ambiguous unless every other post's squared Mahalanobis distance exceeds
+    # the nearest one's by this margin. 2 ln 100 = 9.21: the runner-up is >= 100 times less
+    # likely (equal S); any margin >= the gate also makes "two posts in the gate" ambiguous.
+    ambiguity_margin: float = 2.0 * math.log(100.0)
+
+    # --- initial uncertainty ------------------------------------------------------------------
+    initial_covariance_diagonal: tuple = (0.01, 0.01, 0.01)   # Sigma0 [m^2, m^2, rad^2] seed
+
+    # --- time handling (Localizer) ------------------------------------------------------------
+    # 'stamp': landmarks applied at their scan stamp (rewinding over newer odometry);
+    # 'arrival': the seed's behaviour, applied on arrival to the latest state.
+    scan_timing: str = 'stamp'
+    buffer_duration: float = 1.0              # [s] of odometry/scans kept for late scans
+
+    # --- re-acquisition (Localizer) -----------------------------------------------------------
+    # A filter whose pose jumped away from the truth (a kidnapping, a slip nothing predicted)
+    # gates out every post from then on and never recovers. After this many consecutive scans
+    # with >= 2 detections outside the gate and more rejected than accepted, each such scan adds
+    # reacquire_std^2 to the pose covariance, so the gate widens until the posts are matched
+    # again. 0 disables it (the seed).
+    reacquire_after_scans: int = 3
+    reacquire_std: tuple = (0.1, 0.1, 0.05)   # [m, m, rad] added per lost scan
+
+    def __post_init__(self):
+        _check_choice('motion_model', self.motion_model, MOTION_MODELS)
+        _check_choice('process_noise', self.process_noise, PROCESS_NOISE_MODELS)
+        _check_choice('measurement_noise', self.measurement_noise, MEASUREMENT_NOISE_SOURCES)
+        _check_choice('association', self.association, ASSOCIATIONS)
+        _check_choice('scan_timing', self.scan_timing, SCAN_TIMINGS)
+        # Normalise sequences to tuples of floats so the frozen config stays hashable.
+        if not isinstance(self.estimate_odometry_scale, (bool, np.bool_)):
+            raise ConfigError('estimate_odometry_scale must be true or false, got '
+                              f'{self.estimate_odometry_scale!r}')
+        object.__setattr__(self, 'estimate_odometry_scale', bool(self.estimate_odometry_scale))
+        object.__setattr__(self, 'initial_scale_std',
+                           _check_vector('initial_scale_std', self.initial_scale_std, 3,
+                                         positive=True))
+        for name in ('step_noise_std', 'noise_density', 'noise_per_distance',
+                     'scale_noise_density'):
+            object.__setattr__(self, name, _check_vector(name, getattr(self, name), 3))
+        object.__setattr__(self, 'initial_covariance_diagonal',
+                           _check_vector('initial_covariance_diagonal',
+                                         self.initial_covariance_diagonal, 3, positive=True))
+        object.__setattr__(self, 'range_std', _check_scalar('range_std', self.range_std, 0.0))
+        object.__setattr__(self, 'bearing_std',
+                           _check_scalar('bearing_std', self.bearing_std, 0.0, math.pi,
+                                                          high_open=False))
+        object.__setattr__(self, 'gate_probability',
+                           _check_scalar('gate_probability', self.gate_probability, 0.0, 1.0))
+        object.__setattr__(self, 'ambiguity_margin',
+                           _check_scalar('ambiguity_margin', self.ambiguity_margin, 0.0,
+                                         low_open=False))
+        object.__setattr__(self, 'buffer_duration',
+                           _check_scalar('buffer_duration', self.buffer_duration, 0.0))
+        if (isinstance(self.reacquire_after_scans, (bool, np.bool_))
+                or not isinstance(self.reacquire_after_scans, (int, np.integer))
+                or self.reacquire_after_scans < 0):
+            raise ConfigError('reacquire_after_scans must be a whole number >= 0, got '
+                              f'{self.reacquire_after_scans!r}')
+        object.__setattr__(self, 'reacquire_after_scans', int(self.reacquire_after_scans))
+        object.__setattr__(self, 'reacquire_std',
+                           _check_vector('reacquire_std', self.reacquire_std, 3))
+
+    @classmethod
+    def seed(cls, **overrides) -> 'EkfConfig':
+        """The seed's filter, exactly: velocity x dt, per-step Q, L1 association, update on
+        arrival, R = diag(0.1^2, (5 deg)^2), Sigma0 = 0.01 I, three states. Every field is
+        set here, so changing a default never changes the seed. (noise_density,
+        noise_per_distance, gate and scale parameters are unused by it; set to the values
+        the seed's baseline was first run with.)"""
+        values = dict(motion_model='velocity', process_noise='per_step',
+                      step_noise_std=(0.05, 0.05, math.radians(2.0)),
+                      noise_density=(0.010, 0.006, 0.020),
+                      noise_per_distance=(0.03, 0.10, 0.10),
+                      estimate_odometry_scale=False,
+                      initial_scale_std=(0.1, 0.1, 0.1),
+                      scale_noise_density=(0.001, 0.001, 0.001),
+                      measurement_noise='config', range_std=0.1, bearing_std=math.radians(5.0),
+                      association='l1', gate_probability=0.99,
+                      ambiguity_margin=2.0 * math.log(100.0),
+                      initial_covariance_diagonal=(0.01, 0.01, 0.01),
+                      scan_timing='arrival', buffer_duration=1.0,
+                      reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05))
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping) -> 'EkfConfig':
+        """Build from a dict (YAML / ROS parameters); unknown keys are a ConfigError."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f'unknown EKF parameter(s) {", ".join(unknown)}; '
+                              f'known: {", ".join(sorted(known))}')
+        return cls(**dict(values))
+
+    @property
+    def state_dimension(self) -> int:
+        """3 (x, y, theta), or 6 with the odometry scales."""
+        return 6 if self.estimate_odometry_scale else 3
+
+    @property
+    def initial_covariance(self) -> np.ndarray:
+        """Sigma0 (state_dimension square): the pose diagonal, then the scales' prior."""
+        diagonal = list(self.initial_covariance_diagonal)
+        if self.estimate_odometry_scale:
+            diagonal += [v * v for v in self.initial_scale_std]
+        return np.diag(diagonal)
+
+    @property
+    def gate_threshold(self) -> float:
+        """Squared-Mahalanobis gate (2 DoF) for gate_probability."""
+        return chi2_threshold_2dof(self.gate_probability)
+
+    @property
+    def measurement_covariance(self) -> np.ndarray:
+        """The configured R (2x2) [m^2, rad^2]."""
+        return np.diag([self.range_std ** 2, self.bearing_std ** 2])
+
+    @property
+    def step_covariance(self) -> np.ndarray:
+        """The seed's per-step Q (3x3)."""
+        return np.diag(np.square(self.step_noise_std))
+
+    def process_covariance(self, theta: float, delta, dt: float,
+                           count_as_step: bool = True) -> np.ndarray:
+        """Q (map frame) for one prediction with body increment delta over dt [s] from heading
+        theta [rad]. 'per_step' adds the seed's Q once per odometry step (count_as_step)."""
+        if self.process_noise == 'per_step':
+            return self.step_covariance if count_as_step else np.zeros((3, 3))
+        qx, qy, qt = self.noise_density
+        kx, ky, kt = self.noise_per_distance
+        body = (qx * qx * dt + kx * kx * abs(delta[0]),
+                qy * qy * dt + ky * ky * abs(delta[1]),
+                qt * qt * dt + kt * kt * abs(delta[2]))
+        return body_to_map_noise(theta, body)
+
+    def scale_process_variances(self, dt: float) -> tuple:
+        """Variance added to each scale factor over dt [s] (its random walk)."""
+        return tuple(q * q * dt for q in self.scale_noise_density)
+

@@ -1,0 +1,471 @@
+"""LandmarkEkf: the filter itself (predict with the odometry increment, update with
+range/bearing detections of known posts, Joseph form), on the models of models.py and the
+association of association.py. See the package doc for the equations."""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..geometry import wrap_angle
+from .association import ACCEPTED, AMBIGUOUS, INVALID, Association, associate
+from .config import EkfConfig
+from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms, motion_terms,
+                     range_bearing, velocity_increment)
+
+
+class PredictResult(NamedTuple):
+    accepted: bool
+    reason: str = ''
+
+
+class UpdateResult(NamedTuple):
+    """Outcome of one landmark update; nis = y^T S^-1 y of the applied update (None when
+    no update was applied)."""
+    status: str
+    reason: str = ''
+    post: int = -1
+    nis: Optional[float] = None
+    innovation: Optional[np.ndarray] = None   # y = z - h(x), bearing wrapped [m, rad]
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == ACCEPTED
+
+
+def validate_posts(posts) -> np.ndarray:
+    """The map as a float (N, 2) array of post centres in map [m]; ConfigError otherwise."""
+    try:
+        array = np.array(posts, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f'posts must be an (N, 2) array of numbers, got {posts!r}') from None
+    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] == 0:
+        raise ConfigError(f'posts must be a non-empty (N, 2) array, got shape {array.shape}')
+    if not np.isfinite(array).all():
+        raise ConfigError('posts must be finite, got NaN or inf')
+    return array
+
+
+def _covariance_problem(R) -> str:
+    """'' if R is a finite symmetric positive-definite 2x2, else why not."""
+    if R.shape != (2, 2) or not np.isfinite(R).all():
+        return 'measurement covariance must be a finite 2x2 matrix'
+    if abs(R[0, 1] - R[1, 0]) > 1e-9 * (abs(R[0, 0]) + abs(R[1, 1])):
+        return 'measurement covariance must be symmetric'
+    if R[0, 0] <= 0.0 or R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0] <= 0.0:
+        return 'measurement covariance must be positive definite'
+    return ''
+
+
+def positive_definite(P) -> bool:
+    """P (symmetric, 3x3 or 6x6: the filter's two state sizes) is positive definite, and
+    finite: Sylvester's criterion on a 3x3, the pivots of an elimination on a 6x6 (the tests
+    check both against numpy's Cholesky)."""
+    if P.shape[0] == 3:
+        (a, b, c), (_, d, e), (_, _, f) = P.tolist()
+        minor2 = a * d - b * b
+        det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+        return a > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det)
+    if P.shape[0] == 6:
+        return positive_definite_6(P.tolist())
+    raise ValueError(f'positive_definite takes a 3x3 or 6x6 matrix, got {P.shape}')
+
+
+def positive_definite_6(rows) -> bool:
+    """Symmetric Gaussian elimination (the D of L D L^T) of a 6x6 given as nested lists,
+    written out: it is positive definite iff every pivot is > 0. The six-state filter checks
+    every posterior; this takes about 2 us where the loop form or np.linalg.cholesky take
+    7-8 (test_ekf compares it with np.linalg.cholesky on seeded near-singular matrices).
+    Reads the lower triangle; a NaN or inf anywhere makes the sum non-finite."""
+    if not math.isfinite(sum(map(sum, rows))):
+        return False
+    (m00, _, _, _, _, _), (m10, m11, _, _, _, _), (m20, m21, m22, _, _, _), \
+        (m30, m31, m32, m33, _, _), (m40, m41, m42, m43, m44, _), \
+        (m50, m51, m52, m53, m54, m55) = rows
+    if not m00 > 0.0:
+        return False
+    f = m10 / m00
+    m11 -= f * m10
+    f = m20 / m00
+    m21 -= f * m10; m22 -= f * m20                                      # noqa: E702
+    f = m30 / m00
+    m31 -= f * m10; m32 -= f * m20; m33 -= f * m30                      # noqa: E702
+    f = m40 / m00
+    m41 -= f * m10; m42 -= f * m20; m43 -= f * m30; m44 -= f * m40      # noqa: E702
+    f = m50 / m00
+    m51 -= f * m10; m52 -= f * m20; m53 -= f * m30; m54 -= f * m40; m55 -= f * m50  # noqa: E702
+    if not m11 > 0.0:
+        return False
+    f = m21 / m11
+    m22 -= f * m21
+    f = m31 / m11
+    m32 -= f * m21; m33 -= f * m31                                      # noqa: E702
+    f = m41 / m11
+    m42 -= f * m21; m43 -= f * m31; m44 -= f * m41                      # noqa: E702
+    f = m51 / m11
+    m52 -= f * m21; m53 -= f * m31; m54 -= f * m41; m55 -= f * m51      # noqa: E702
+    if not m22 > 0.0:
+        return False
+    f = m32 / m22
+    m33 -= f * m32
+    f = m42 / m22
+    m43 -= f * m32; m44 -= f * m42                                      # noqa: E702
+    f = m52 / m22
+    m53 -= f * m32; m54 -= f * m42; m55 -= f * m52                      # noqa: E702
+    if not m33 > 0.0:
+        return False
+    f = m43 / m33
+    m44 -= f * m43
+    f = m53 / m33
+    m54 -= f * m43; m55 -= f * m53                                      # noqa: E702
+    if not m44 > 0.0:
+        return False
+    f = m54 / m44
+    m55 -= f * m54
+    return m55 > 0.0 and math.isfinite(m55)
+
+
+class LandmarkEkf:
+    """EKF on (x, y, theta) in map, optionally with the odometry scales (s_x, s_y, s_theta),
+    with range/bearing updates on known posts.
+
+    Attributes follow filterpy: ``x`` (n,), ``P`` (n, n), n = config.state_dimension (3, or
+    6 with estimate_odometry_scale); ``pose``/``pose_covariance`` are the (x, y, theta)
+    block and ``scales``/``scale_covariance`` the scale block; after ``predict``: ``F``, ``Q``,
+    ``x_prior``, ``P_prior``; after an update: ``H``, ``R``, ``S``, ``K``, ``y``, ``nis``,
+    ``x_post``, ``P_post``. As in filterpy the prior is the last prediction, so for the
+    sequential updates of one scan it is the scan's prior; x/P are always the latest.
+
+    Node-facing methods never raise on bad run-time input: they return a result whose
+    status/reason say why it was refused, and the state is left untouched.
+    """
+
+    def __init__(self, config: EkfConfig, initial_pose, initial_covariance=None, posts=None):
+        if not isinstance(config, EkfConfig):
+            raise ConfigError(f'config must be an EkfConfig, got {type(config).__name__}')
+        self.config = config
+        self._gate = config.gate_threshold
+        self._R_config = config.measurement_covariance
+        self.dim = config.state_dimension
+        self._I = np.eye(self.dim)
+        self._scale_noise_density2 = tuple(q * q for q in config.scale_noise_density)
+        self._step_covariance = config.step_covariance
+        self._R_list = self._R_config.tolist()
+        self._margin = config.ambiguity_margin
+        self._l1 = config.association == 'l1'
+        # The map as two contiguous columns, for the association (rebuilt when posts change).
+        self._columns_of = None
+        self._post_x = self._post_y = None
+        self.posts: Optional[np.ndarray] = None
+        if posts is not None:
+            self.set_posts(posts)
+        self.reset(initial_pose, initial_covariance)
+
+    # --- state ------------------------------------------------------------------------------
+
+    def reset(self, pose, covariance=None) -> None:
+        """Start again from pose (x, y, theta) in map, covariance 3x3 (default Sigma0). With
+        scale estimation the scales start at 1 with initial_scale_std, uncorrelated with the
+        pose; pose and covariance may also be the whole state (6, 6x6) to carry scales over.
+        There is no default pose on purpose: starting at the origin was the seed's bug.
+        Raises ConfigError on a non-finite pose or a non-PD covariance."""
+        n = self.dim
+        x = np.array(pose, dtype=float).reshape(-1)
+        if x.shape not in ((3,), (n,)) or not np.isfinite(x).all():
+            raise ConfigError(f'initial pose must be 3 finite numbers (x, y, theta), got {pose!r}')
+        if x.shape != (n,):
+            x = np.concatenate((x, np.ones(n - 3)))   # scales: no slip until measured
+        sigma0 = self.config.initial_covariance
+        if covariance is None:
+            P = sigma0
+        else:
+            P = np.array(covariance, dtype=float)
+            if P.shape not in ((3, 3), (n, n)) or not np.isfinite(P).all() \
+                    or not np.allclose(P, P.T):
+                raise ConfigError(f'initial covariance must be a finite symmetric 3x3 (or {n}x{n}) '
+                                  'matrix')
+            if np.linalg.eigvalsh(P).min() <= 0.0:
+                raise ConfigError('initial covariance must be positive definite')
+            if P.shape != (n, n):
+                full = sigma0.copy()
+                full[:3, :3] = P
+                P = full
+        x[2] = wrap_angle(x[2])
+        self.set_state(x, P)
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.F = np.eye(n)
+        self.Q = np.zeros((n, n))
+        self.H = np.zeros((2, n))
+        self.R = self._R_config.copy()
+        self.S = np.zeros((2, 2))
+        self.K = np.zeros((n, 2))
+        self.y = np.zeros(2)
+        self.nis: Optional[float] = None
+
+    def set_state(self, x, P) -> None:
+        """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
+        self.x = np.array(x, dtype=float)
+        self.P = np.array(P, dtype=float)
+
+    def inflate_pose(self, variances) -> None:
+        """Add diag(variances) (x [m^2], y [m^2], theta [rad^2]) to the pose covariance."""
+        self.P[:3, :3] += np.diag(np.asarray(variances, dtype=float))
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(x [m], y [m], theta [rad]) of base_link in map (a view of x)."""
+        return self.x[:3]
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        """The 3x3 (x, y, theta) block of P (a view)."""
+        return self.P[:3, :3]
+
+    @property
+    def scales(self) -> np.ndarray:
+        """Estimated odometry scales (s_x, s_y, s_theta) [-] (ground truth / odometry); ones
+        when they are not estimated."""
+        return self.x[3:6].copy() if self.dim == 6 else np.ones(3)
+
+    @property
+    def scale_covariance(self) -> np.ndarray:
+        """3x3 covariance of the scales; zeros when they are not estimated."""
+        return self.P[3:6, 3:6].copy() if self.dim == 6 else np.zeros((3, 3))
+
+    def set_posts(self, posts) -> None:
+        """Replace the map: (N, 2) post centres in map [m]. Raises ConfigError if invalid."""
+        self.posts = validate_posts(posts)
+
+    # --- predict ------------------------------------------------------------------------------
+
+    def predict(self, delta, dt: float, count_as_step: bool = True) -> PredictResult:
+        """x <- f(x, delta), P <- F P F^T + Q, for a body-frame increment delta = (dx [m],
+        dy [m], dtheta [rad]) over dt [s]. count_as_step=False for a partial step (to a scan
+        stamp between odometry messages): the seed's per-step Q is then added only once per
+        odometry step."""
+        try:
+            if len(delta) != 3:
+                return PredictResult(False, 'increment must have 3 entries (dx, dy, dtheta)')
+            d0, d1, d2 = float(delta[0]), float(delta[1]), float(delta[2])
+            dt = float(dt)
+        except (TypeError, ValueError):
+            return PredictResult(False, 'increment must be 3 numbers and dt a number')
+        if not (math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2)):
+            return PredictResult(False, 'increment is not finite')
+        if not (math.isfinite(dt) and dt >= 0.0):
+            return PredictResult(False, f'dt must be finite and >= 0, got {dt!r}')
+        # Scalar arithmetic and one np.array per matrix: on 3- and 6-vectors each numpy call
+        # costs more than the arithmetic (predict runs at the odometry rate and per scan).
+        x0, x1, th = self.x[:3].tolist()
+        config = self.config
+        if self.dim == 3:
+            x_0, x_1, x_2, f02, f12, c, s = motion_terms(x0, x1, th, d0, d1, d2)
+        else:
+            sx, sy, st = self.x[3:6].tolist()
+            ex, ey, et = sx * d0, sy * d1, st * d2     # the scaled body increment
+            x_0, x_1, x_2, f02, f12, c, s = motion_terms(x0, x1, th, ex, ey, et)
+        if config.process_noise == 'per_step':
+            Q_pose = self._step_covariance if count_as_step else np.zeros((3, 3))
+        else:
+            (qx, qy, qt), (kx, ky, kt) = config.noise_density, config.noise_per_distance
+            Q_pose = body_to_map_noise_terms(c, s, qx * qx * dt + kx * kx * abs(d0),
+                                             qy * qy * dt + ky * ky * abs(d1),
+                                             qt * qt * dt + kt * kt * abs(d2))
+        if self.dim == 3:
+            F = np.array(((1.0, 0.0, f02), (0.0, 1.0, f12), (0.0, 0.0, 1.0)))
+            Q = np.array(Q_pose, dtype=float)
+            x_new = np.array((x_0, x_1, x_2))
+        else:
+            # Identity plus seven entries, set one by one (cheaper than a 36-entry np.array).
+            F = self._I.copy()
+            F[0, 2], F[1, 2] = f02, f12
+            F[0, 3], F[0, 4] = c * d0, -s * d1
+            F[1, 3], F[1, 4] = s * d0, c * d1
+            F[2, 5] = d2
+            Q = np.zeros((6, 6))
+            Q[:3, :3] = Q_pose
+            sqx, sqy, sqt = self._scale_noise_density2
+            Q[3, 3], Q[4, 4], Q[5, 5] = sqx * dt, sqy * dt, sqt * dt
+            x_new = np.array((x_0, x_1, x_2, sx, sy, st))
+        # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
+        P = F.dot(self.P).dot(F.T) + Q
+        P = 0.5 * (P + P.T)
+        if not positive_definite(P):
+            return PredictResult(False, 'covariance would overflow')
+        self.F, self.Q = F, Q
+        self.x = x_new
+        self.P = P
+        self.x_prior, self.P_prior = x_new.copy(), P.copy()
+        return PredictResult(True)
+
+    def predict_velocity(self, twist, dt: float, count_as_step: bool = True) -> PredictResult:
+        """The seed's prediction: delta = (vx, vy, w) * dt with the twist in base_link."""
+        try:
+            delta = velocity_increment(twist, float(dt))
+        except (TypeError, ValueError):
+            return PredictResult(False, 'twist must be 3 numbers (vx, vy, wz) and dt a number')
+        if delta.shape != (3,):
+            return PredictResult(False, 'twist must have 3 entries (vx, vy, wz)')
+        return self.predict(delta, dt, count_as_step)
+
+    # --- measurement ------------------------------------------------------------------------------
+
+    def _measurement_noise(self, R):
+        """(R, reason) for one detection: the configured R, or the detector's (validated)."""
+        if R is None:
+            if self.config.measurement_noise == 'detector':
+                return None, 'measurement_noise is "detector" but no covariance was given'
+            return self._R_config, ''
+        R = np.asarray(R, dtype=float)
+        problem = _covariance_problem(R)
+        return (None, problem) if problem else (0.5 * (R + R.T), '')
+
+    @staticmethod
+    def _valid_measurement(z) -> str:
+        try:
+            if len(z) != 2:
+                return 'measurement must be (range, bearing)'
+            rng, brg = float(z[0]), float(z[1])
+        except (TypeError, ValueError):
+            return 'measurement must be two numbers (range, bearing)'
+        if not (math.isfinite(rng) and math.isfinite(brg)):
+            return 'measurement is not finite'
+        if rng <= 0.0:
+            return f'range must be positive, got {rng!r}'
+        return ''
+
+    def associate(self, z, R=None) -> Association:
+        """Match a detection z = (range [m], bearing [rad]) in base_link to a post of the map.
+
+        'mahalanobis': the post with the least squared Mahalanobis distance d2 = y^T S^-1 y
+        of its innovation; REJECTED if d2 > gate (chi^2, 2 DoF, gate_probability);
+        AMBIGUOUS if another post has d2 < d2_best + ambiguity_margin (with the default
+        margin, two posts inside the gate are always ambiguous).
+        'l1' (seed): argmin over posts of |d range| + |d bearing| (bearing difference
+        wrapped to (-pi, pi]), never gated."""
+        return self._associate(z, R)[0]
+
+    def _associate(self, z, R=None):
+        """(Association, _innovation_terms' terms for the matched post + (R,), or None)."""
+        problem = self._valid_measurement(z)
+        if problem:
+            return Association(INVALID, reason=problem), None
+        if self.posts is None:
+            return Association(INVALID, reason='no map of posts yet'), None
+        R, problem = self._measurement_noise(R)
+        if problem:
+            return Association(INVALID, reason=problem), None
+        R_list = self._R_list if R is self._R_config else R.tolist()
+        return associate(self, float(z[0]), float(z[1]), R, R_list)
+
+    # --- update -----------------------------------------------------------------------------------
+
+    def _apply(self, terms, post: int) -> UpdateResult:
+        """The Kalman update for one detection; terms are _innovation_terms' (innovation,
+        H = [[a, b, 0], [c, e, -1]] on the pose (zero on the scales), S = H P H^T + R) and R.
+        The 2x2 algebra is scalar; the n x n products stay numpy matmuls (as few calls as
+        possible: on these sizes each call's overhead is the cost)."""
+        y_range, y_bearing, a, b, c, e, s00, s01, s11, R = terms
+        det = s00 * s11 - s01 * s01
+        if not (det > 0.0 and math.isfinite(det)):
+            return UpdateResult(INVALID, 'innovation covariance is singular', post)
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det                  # closed-form S^-1
+        y = np.array((y_range, wrap_angle(y_bearing)))
+        P = self.P
+        # K = P H^T S^-1 = P[:, :3] (H_pose^T S^-1): only the pose columns of P meet H (zero
+        # on the scales), and H_pose^T S^-1 (3x2) is cheaper in scalars than as two products.
+        # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
+        K = P[:, :3].dot(np.array(((a * i00 + c * i01, a * i01 + c * i11),
+                                   (b * i00 + e * i01, b * i01 + e * i11),
+                                   (-i01, -i11))))
+        x = self.x + K.dot(y)
+        if not math.isfinite(x.sum()):
+            return UpdateResult(INVALID, 'update would make the state non-finite', post)
+        x[2] = wrap_angle(x[2])
+        # Joseph form (I-KH) P (I-KH)^T + K R K^T: a sum of PSD terms, so P stays symmetric
+        # positive definite under round-off, and it is right for any gain K, where the short
+        # form (I-KH) P holds only for the exact optimal gain and drifts over many updates.
+        if self.dim == 3:
+            H = np.array(((a, b, 0.0), (c, e, -1.0)))
+        else:
+            H = np.array(((a, b, 0.0, 0.0, 0.0, 0.0), (c, e, -1.0, 0.0, 0.0, 0.0)))
+        I_KH = self._I - K.dot(H)
+        P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
+        P = 0.5 * (P + P.T)
+        if not positive_definite(P):
+            # Only reachable with absurd conditioning (e.g. P ~ 1e8, R ~ 1e-14); refusing
+            # keeps the last valid state rather than a covariance that is no longer one.
+            return UpdateResult(INVALID, 'update would make the covariance non-PD', post)
+        self.x, self.P = x, P
+        self.H, self.R, self.K, self.y = H, R, K, y
+        self.S = np.array(((s00, s01), (s01, s11)))
+        y0, y1 = y.tolist()
+        self.nis = y0 * (i00 * y0 + i01 * y1) + y1 * (i01 * y0 + i11 * y1)   # y^T S^-1 y
+        self.x_post, self.P_post = x.copy(), P.copy()
+        return UpdateResult(ACCEPTED, '', post, self.nis, y)
+
+    def update(self, z, post, R=None) -> UpdateResult:
+        """Update with a detection z = (range [m], bearing [rad]) in base_link known to be
+        the post with index post (int) of the map, or a post position (2,) in map."""
+        problem = self._valid_measurement(z)
+        if problem:
+            return UpdateResult(INVALID, problem)
+        R, problem = self._measurement_noise(R)
+        if problem:
+            return UpdateResult(INVALID, problem)
+        if isinstance(post, (int, np.integer)):
+            if self.posts is None or not 0 <= post < len(self.posts):
+                return UpdateResult(INVALID, f'no post with index {post}')
+            index, position = int(post), self.posts[post]
+        else:
+            index, position = -1, np.asarray(post, dtype=float)
+            if position.shape != (2,) or not np.isfinite(position).all():
+                return UpdateResult(INVALID, 'post position must be 2 finite numbers')
+        if math.hypot(position[0] - self.x[0], position[1] - self.x[1]) <= MIN_POST_DISTANCE:
+            return UpdateResult(INVALID, 'post is at the estimated position', index)
+        x0, x1, th = self.x[:3].tolist()
+        dx, dy = float(position[0]) - x0, float(position[1]) - x1
+        # The innovation in scalars; the bearing innovation is wrapped in _apply.
+        expected_range, expected_bearing = range_bearing(dx, dy, th)
+        y_range = float(z[0]) - expected_range
+        y_bearing = float(z[1]) - expected_bearing
+        terms = innovation_terms(self.P[:3, :3].tolist(), R.tolist(), dx, dy, y_range,
+                                  y_bearing)[1]
+        return self._apply(terms + (R,), index)
+
+    def update_landmark(self, z, R=None) -> UpdateResult:
+        """Associate a detection to the map, then update with it (if accepted)."""
+        association, terms = self._associate(z, R)
+        if terms is None:
+            return UpdateResult(association.status, association.reason, association.post)
+        return self._apply(terms, association.post)
+
+    def update_scan(self, detections, covariances=None) -> list:
+        """Sequential updates for the detections of one scan, each on the state left by the
+        previous one (the seed's order). detections: (M, 2) of (range [m], bearing [rad]);
+        covariances: optional (M, 2, 2) per-detection R. A post matched twice in one scan is
+        AMBIGUOUS the second time with 'mahalanobis' (a split cluster must not count twice);
+        'l1' keeps the seed's behaviour (each detection on its own). Returns M results."""
+        results = []
+        used = set()
+        unique_posts = self.config.association == 'mahalanobis'
+        if isinstance(detections, np.ndarray) and detections.dtype.kind == 'f':
+            detections = detections.tolist()   # Python floats: cheaper per element
+        for i, z in enumerate(detections):
+            R = None if covariances is None else covariances[i]
+            association, terms = self._associate(z, R)
+            if terms is None:
+                results.append(UpdateResult(association.status, association.reason,
+                                            association.post))
+            elif unique_posts and association.post in used:
+                results.append(UpdateResult(AMBIGUOUS, f'post {association.post} already matched '
+                                            'in this scan', association.post))
+            else:
+                result = self._apply(terms, association.post)
+                if result.accepted:
+                    used.add(association.post)
+                results.append(result)
+        return results
