@@ -1,55 +1,109 @@
-# ekf_node: the defaults (core.ekf.EkfConfig's, the improved filter). `ros2 param describe`
-# gives each one's meaning and range. Filter parameters may change at run time (the filter
-# restarts from its current estimate); frames, initial pose, map_file, diagnostics_rate are
-# read-only.
-#
-# The seed's filter exactly (EkfConfig.seed()): preset: seed with the rest as below; or, by
-# hand, motion_model: velocity, process_noise: per_step, association: l1, scan_timing: arrival,
-# estimate_odometry_scale: false, range_std: 0.1, bearing_std: 0.0872664626 (5 deg),
-# reacquire_after_scans: 0 (the other numbers below are already the seed's Q per step and Sigma0).
+# ekf_node: the landmark EKF (core.ekf.EkfConfig's defaults, the improved filter; preset: seed
+# gives the seed's filter).
+# Generated from the node's parameter table (nodelogic): edit the table, then run
+#   ./omni exec python -m modelo_omnidireccional.nodelogic
+# `ros2 param describe` gives each parameter's range.
 ekf_localizer:
   ros__parameters:
-    preset: default               # default | seed (sets the four choices above to the seed's)
-    motion_model: pose_increment  # pose_increment (odometry pose increment) | velocity (twist * dt)
-    process_noise: per_second     # per_second (density + per distance) | per_step (the seed's)
-    step_noise_std_x: 0.05        # [m] per odometry step, map frame (per_step)
-    step_noise_std_y: 0.05        # [m]
-    step_noise_std_yaw: 0.03490658503988659   # [rad] (2 deg)
-    noise_density_x: 0.01         # [m/sqrt(s)] body frame (per_second)
-    noise_density_y: 0.006        # [m/sqrt(s)]
-    noise_density_yaw: 0.02       # [rad/sqrt(s)]
-    noise_per_distance_x: 0.0045  # [sqrt(m)] body frame (per_second)
-    noise_per_distance_y: 0.015   # [sqrt(m)]
-    noise_per_distance_yaw: 0.015  # [sqrt(rad)]
-    estimate_odometry_scale: true  # estimate the odometry's scale factors x, y, yaw as states
-    initial_scale_std_x: 0.1      # [-] prior std of each scale factor around 1
-    initial_scale_std_y: 0.1      # [-]
-    initial_scale_std_yaw: 0.1    # [-]
-    scale_noise_density_x: 0.001  # [1/sqrt(s)] random walk of the scale factors
-    scale_noise_density_y: 0.001  # [1/sqrt(s)]
-    scale_noise_density_yaw: 0.001  # [1/sqrt(s)]
-    range_std: 0.005              # [m] landmark range noise (the circle fit's, measured)
-    bearing_std: 0.002            # [rad] landmark bearing noise
-    association: mahalanobis      # mahalanobis (chi^2-gated nearest neighbour) | l1 (the seed's)
-    gate_probability: 0.99        # chi^2 (2 DoF) gate probability, in (0, 1)
-    ambiguity_margin: 9.210340371976184   # [-] 2 ln 100: the runner-up is 100x less likely
-    initial_variance_x: 0.01      # [m^2] Sigma0
-    initial_variance_y: 0.01      # [m^2]
-    initial_variance_yaw: 0.01    # [rad^2]
-    scan_timing: stamp            # stamp (applied at the scan stamp) | arrival (the seed's)
-    buffer_duration: 1.0          # [s] of odometry and scans kept for late scans
-    reacquire_after_scans: 3      # lost after 3 scans with >= 2 posts gated out, most of them
-    reacquire_std_x: 0.1          # [m] pose std added per further lost scan (0 scans: never)
-    reacquire_std_y: 0.1          # [m]
-    reacquire_std_yaw: 0.05       # [rad]
-    initial_pose_source: tf       # tf: (map -> odom) o first odometry, waits for map -> odom
-    #                               | parameter: initial_pose
-    initial_pose: [-2.0, 2.0, 1.5707963267948966]   # [m, m, rad] the course scene's start
-    map_file: ''                  # YAML list of [x, y] or a world file; used until /posts arrives
-    publish_map_to_odom: false    # REP 105: publish map -> odom instead of map -> base_link_ekf
+    # 'seed': the seed's filter (EkfConfig.seed(): velocity model, per-step Q, L1 association,
+    #   update on arrival, R 0.1 m / 5 deg, three states), overriding the parameters it differs
+    #   in; 'default': the parameters as given (one of: default, seed)
+    preset: default
+    # Prediction increment: the odometry pose increment, or the seed's twist * dt (one of:
+    #   pose_increment, velocity)
+    motion_model: pose_increment
+    # Process noise Q: per_second (noise_density and noise_per_distance, independent of the
+    #   odometry rate) or per_step (the seed's step_noise_std per odometry message) (one of:
+    #   per_second, per_step)
+    process_noise: per_second
+    # Per-step Q standard deviation (process_noise per_step), map frame, x [m]
+    step_noise_std_x: 0.05
+    # Per-step Q standard deviation (process_noise per_step), map frame, y [m]
+    step_noise_std_y: 0.05
+    # Per-step Q standard deviation (process_noise per_step), map frame, yaw [rad]
+    step_noise_std_yaw: 0.03490658503988659
+    # Random slip density (process_noise per_second), body frame, x [m/sqrt(s)]
+    noise_density_x: 0.01
+    # Random slip density (process_noise per_second), body frame, y [m/sqrt(s)]
+    noise_density_y: 0.006
+    # Random slip density (process_noise per_second), body frame, yaw [rad/sqrt(s)]
+    noise_density_yaw: 0.02
+    # Noise per distance travelled (process_noise per_second), body frame, x [sqrt(m)]
+    noise_per_distance_x: 0.0045
+    # Noise per distance travelled (process_noise per_second), body frame, y [sqrt(m)]
+    noise_per_distance_y: 0.015
+    # Noise per distance travelled (process_noise per_second), body frame, yaw [sqrt(rad)]
+    noise_per_distance_yaw: 0.015
+    # Estimate the odometry's systematic scale factors (ground truth / odometry, body x, y, yaw)
+    #   as three extra states
+    estimate_odometry_scale: true
+    # Prior std of the odometry scale factor around 1 (estimate_odometry_scale), x [-]
+    initial_scale_std_x: 0.1
+    # Prior std of the odometry scale factor around 1 (estimate_odometry_scale), y [-]
+    initial_scale_std_y: 0.1
+    # Prior std of the odometry scale factor around 1 (estimate_odometry_scale), yaw [-]
+    initial_scale_std_yaw: 0.1
+    # Random walk density of the odometry scale factor (estimate_odometry_scale), x [1/sqrt(s)]
+    scale_noise_density_x: 0.001
+    # Random walk density of the odometry scale factor (estimate_odometry_scale), y [1/sqrt(s)]
+    scale_noise_density_y: 0.001
+    # Random walk density of the odometry scale factor (estimate_odometry_scale), yaw
+    #   [1/sqrt(s)]
+    scale_noise_density_yaw: 0.001
+    # Landmark range noise, 1 sigma [m]
+    range_std: 0.005
+    # Landmark bearing noise, 1 sigma [rad]
+    bearing_std: 0.002
+    # Data association: chi^2-gated nearest neighbour (mahalanobis) or the seed's ungated min |d
+    #   range| + |d bearing| (l1) (one of: mahalanobis, l1)
+    association: mahalanobis
+    # Mahalanobis gate: a detection is accepted inside the chi^2 (2 DoF) quantile of this
+    #   probability, in (0, 1)
+    gate_probability: 0.99
+    # A detection is ambiguous unless the runner-up post's squared Mahalanobis distance exceeds
+    #   the best one's by this much [-]
+    ambiguity_margin: 9.210340371976184
+    # Initial covariance diagonal (Sigma0), x [m^2]
+    initial_variance_x: 0.01
+    # Initial covariance diagonal (Sigma0), y [m^2]
+    initial_variance_y: 0.01
+    # Initial covariance diagonal (Sigma0), yaw [rad^2]
+    initial_variance_yaw: 0.01
+    # Scans applied at their stamp (rewinding over newer odometry) or, as the seed, to the
+    #   latest state on arrival (one of: stamp, arrival)
+    scan_timing: stamp
+    # Odometry and scans kept for late scans [s]
+    buffer_duration: 1.0
+    # Lost after this many consecutive scans with >= 2 posts outside the gate and more rejected
+    #   than accepted: each one widens the pose covariance by reacquire_std^2; 0: never
+    reacquire_after_scans: 3
+    # Pose standard deviation added per lost scan, x [m]
+    reacquire_std_x: 0.1
+    # Pose standard deviation added per lost scan, y [m]
+    reacquire_std_y: 0.1
+    # Pose standard deviation added per lost scan, yaw [rad]
+    reacquire_std_yaw: 0.05
+    # Initial pose: tf = (map -> odom from TF) o (first odometry pose), waiting for map -> odom;
+    #   parameter = initial_pose (one of: tf, parameter)
+    initial_pose_source: tf
+    # Initial pose [x m, y m, yaw rad] of base_link in map, used with initial_pose_source
+    #   parameter (default: the course scene's start)
+    initial_pose: [-2.0, 2.0, 1.5707963267948966]
+    # YAML map used until /posts arrives: a list of [x, y], or a world file (its
+    #   posts.positions); empty: wait for /posts
+    map_file: ''
+    # REP 105: publish map -> odom (the correction) instead of map -> ekf_frame; off because the
+    #   course scene publishes map -> odom
+    publish_map_to_odom: false
+    # Fixed frame of the posts and of the estimate
     map_frame: map
+    # Frame of the odometry pose
     odom_frame: odom
-    base_frame: base_link         # frame of the odometry's body and of the landmarks
-    ekf_frame: base_link_ekf      # child frame of the estimate
-    diagnostics_rate: 1.0         # [Hz] /ekf/diagnostics, node clock
-    landmark_timeout: 5.0         # [s] diagnostics WARN when no landmark was accepted for this long
+    # Robot body frame of the odometry and the landmarks
+    base_frame: base_link
+    # Child frame of the published estimate
+    ekf_frame: base_link_ekf
+    # Rate of /ekf/diagnostics, on the node clock [Hz]
+    diagnostics_rate: 1.0
+    # Diagnostics turn WARN when no landmark was accepted for this long (node clock) [s]
+    landmark_timeout: 5.0

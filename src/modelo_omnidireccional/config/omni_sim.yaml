@@ -1,21 +1,47 @@
-# omni_sim_node: the built-in stand-in for the course's CoppeliaSim scene.
-# The world (posts, walls, motors, slip, LiDAR, faults) is in the world file: worlds/*.yaml.
+# omni_sim_node: the built-in stand-in for the course's CoppeliaSim scene; the world (posts,
+# walls, motors, slip, LiDAR, faults) is in the world file, worlds/*.yaml.
+# Generated from the node's parameter table (nodelogic): edit the table, then run
+#   ./omni exec python -m modelo_omnidireccional.nodelogic
+# `ros2 param describe` gives each parameter's range.
 omni_sim:
   ros__parameters:
-    world: ''                     # empty: worlds/default.yaml (16 posts, start (-2, 2, 90 deg))
-    seed: -1                      # -1: the world file's seed
-    real_time_factor: 1.0         # simulated seconds per wall second (sync: at most; 0 or max: unpaced)
-    sync: false                   # lock-step: wait for the nodes at every instant (./omni up turns it on)
+    # World file (YAML); empty: the default course-scene stand-in
+    world: ''
+    # Random seed; -1: the world file's
+    seed: -1
+    # Simulated seconds per wall second; with sync, the most it paces to, and 0 (or max) as fast
+    #   as the nodes answer (or 'max' for 0.0)
+    real_time_factor: 1.0
+    # Lock-step: advance the clock only once the nodes of sync_nodes have processed everything
+    #   published up to it (see README, "Lock-step simulation")
+    sync: false
+    # Nodes a lock-step run waits for (names, as ros2 node list shows them)
     sync_nodes: [omni_odometry, laser_detector, ekf_localizer, trajectory_follower]
-    sync_timeout: 10.0            # [s] of wall time before naming a node that does not answer
-    sync_start_timeout: 60.0      # [s] of wall time for every node to answer before the start
-    sync_timeout_action: continue # continue (without it until it catches up) | stop
-    step_period: 0.01             # [s] wall period of stepping and of /clock (without sync)
-    ground_truth_rate: 50.0       # [Hz] /robot/ground_truth
-    ground_truth_tf_rate: 20.0    # [Hz] odom -> base_link_gt on /tf
-    publish_map_to_odom: true     # map -> odom on /tf_static, as the course scene
+    # Lock-step: wall time to wait for the graph to settle before naming the nodes that did not
+    #   answer [s]
+    sync_timeout: 10.0
+    # Lock-step: wall time to wait for every node of sync_nodes to answer before the first
+    #   instant (node start-up and DDS discovery) [s]
+    sync_start_timeout: 60.0
+    # Lock-step, after sync_timeout: continue without the nodes that did not answer (until they
+    #   catch up), or stop the simulation (exit status 1) (one of: continue, stop)
+    sync_timeout_action: continue
+    # Wall period of the stepping timer, and of /clock, without sync [s]
+    step_period: 0.01
+    # Rate of /robot/ground_truth (true pose in map) [Hz]
+    ground_truth_rate: 50.0
+    # Rate of the TF odom -> base_link_gt [Hz]
+    ground_truth_tf_rate: 20.0
+    # Publish map -> odom (the start pose) on /tf_static, as the course scene does; turn off
+    #   when the EKF publishes it (REP 105 mode)
+    publish_map_to_odom: true
+    # World frame
     map_frame: map
+    # Odometry frame (its origin is the start pose)
     odom_frame: odom
+    # Robot body frame
     base_frame: base_link
+    # Frame of the true body pose
     ground_truth_frame: base_link_gt
+    # Frame of the LiDAR scans
     laser_frame: front_laser

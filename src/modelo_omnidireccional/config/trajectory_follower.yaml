@@ -1,24 +1,42 @@
-# trajectory_follower_node: the seed's values. `ros2 param describe` gives each one's meaning and range.
-# Gains, tolerances, speed limits, loops, pose_timeout and pose_source may change at run time
-# (`ros2 param set`) keeping the progress; half_side, waypoints_per_side and direction restart
-# the lap; frames and control_rate are read-only.
+# trajectory_follower_node: the square of waypoints, per-axis P control.
+# Generated from the node's parameter table (nodelogic): edit the table, then run
+#   ./omni exec python -m modelo_omnidireccional.nodelogic
+# `ros2 param describe` gives each parameter's range.
 trajectory_follower:
   ros__parameters:
-    control_rate: 20.0            # [Hz] on the node clock (follows /clock with use_sim_time)
-    pose_source: odom             # odom: map -> odom -> base_link | ekf: map -> base_link_ekf
+    # Control loop rate, on the node clock (follows use_sim_time) [Hz]
+    control_rate: 20.0
+    # Pose followed: odom = map -> odom -> base_frame (odometry), ekf = map -> ekf_frame (the
+    #   EKF); switchable at run time, keeps the progress (one of: odom, ekf)
+    pose_source: odom
+    # Fixed frame of the waypoints and of the pose
     map_frame: map
-    base_frame: base_link         # robot frame of the odometry (pose_source odom)
-    ekf_frame: base_link_ekf      # robot frame of the EKF (pose_source ekf)
-    pose_timeout: 0.5             # [s] an older (or missing) pose stops the robot
-    half_side: 2.0                # [m] HALF side: corners (+-2, +-2) as in the seed; the course
-    #                               statement's "2 m side" is half_side 1.0
-    waypoints_per_side: 20        # 80 waypoints, 0.2 m apart
-    direction: ccw                # ccw | cw
-    loops: 1                      # laps before holding still
-    kp_x: 1.0                     # [1/s]
-    kp_y: 1.0                     # [1/s]
-    kp_theta: 1.0                 # [1/s]
-    position_tolerance: 0.1       # [m]
-    angle_tolerance: 0.15         # [rad]
-    max_linear_speed: 0.5         # [m/s] bound on hypot(vx, vy)
-    max_angular_speed: 1.0        # [rad/s] bound on |wz|
+    # Robot frame of the odometry (pose_source odom)
+    base_frame: base_link
+    # Robot frame of the EKF (pose_source ekf)
+    ekf_frame: base_link_ekf
+    # A pose older than this (node clock now - TF stamp) stops the robot [s]
+    pose_timeout: 0.5
+    # HALF side of the square, corners (+-h, +-h) in map; 2.0 = the seed, 1.0 = the course
+    #   statement's 2 m side; a change restarts the lap [m]
+    half_side: 2.0
+    # Waypoints per side (end corner included); a change restarts the lap
+    waypoints_per_side: 20
+    # Direction of travel seen from +z; a change restarts the lap (one of: ccw, cw)
+    direction: ccw
+    # Laps of the square before holding still
+    loops: 1
+    # vx per metre of base_link x error [1/s]
+    kp_x: 1.0
+    # vy per metre of base_link y error [1/s]
+    kp_y: 1.0
+    # wz per radian of heading error [1/s]
+    kp_theta: 1.0
+    # A waypoint is reached within this distance ... [m]
+    position_tolerance: 0.1
+    # ... and within this heading error [rad]
+    angle_tolerance: 0.15
+    # Bound on hypot(vx, vy); the whole twist is scaled to keep its direction [m/s]
+    max_linear_speed: 0.5
+    # Bound on |wz|; the whole twist is scaled to keep its direction [rad/s]
+    max_angular_speed: 1.0

@@ -31,31 +31,22 @@ from dataclasses import dataclass, field
 from typing import IO, Iterable, Mapping, Sequence
 
 from .core.errors import OmniError
+from .nodelogic import detector, ekf, follower, odometry, sim
 
 PACKAGE = 'modelo_omnidireccional'
 
-SIMULATOR = 'omni_sim_node'
-# Start order after the simulator. Each executable's parameters file is named after its node.
-NODES = ('omni_odometry_node', 'laser_detector_node', 'ekf_node', 'trajectory_follower_node')
-CONFIG_FILES = {
-    'omni_sim_node': 'omni_sim.yaml',
-    'omni_odometry_node': 'omni_odometry.yaml',
-    'laser_detector_node': 'laser_detector.yaml',
-    'ekf_node': 'ekf.yaml',
-    'trajectory_follower_node': 'trajectory_follower.yaml',
-}
+# The system's executables, each with its node logic (nodelogic/): node name, parameters.
+SIMULATOR = sim.EXECUTABLE
+# Start order after the simulator.
+NODES = (odometry.EXECUTABLE, detector.EXECUTABLE, ekf.EXECUTABLE, follower.EXECUTABLE)
+LOGIC = {module.EXECUTABLE: module for module in (sim, odometry, detector, ekf, follower)}
 # The node name each executable gives itself (what `ros2 node list` shows, and the key of its
-# parameters file); used to tell when a set is up.
-NODE_NAMES = {
-    'omni_sim_node': 'omni_sim',
-    'omni_odometry_node': 'omni_odometry',
-    'laser_detector_node': 'laser_detector',
-    'ekf_node': 'ekf_localizer',
-    'trajectory_follower_node': 'trajectory_follower',
-}
-POSE_SOURCES = ('odom', 'ekf')
+# parameters file config/<node name>.yaml); used to tell when a set is up.
+NODE_NAMES = {exe: module.NODE_NAME for exe, module in LOGIC.items()}
+CONFIG_FILES = {exe: module.CONFIG_FILE for exe, module in LOGIC.items()}
+POSE_SOURCES = follower.POSE_SOURCES
 # Nodes that take pose_source; the simulator is the clock and never runs on sim time.
-POSE_SOURCE_NODES = ('trajectory_follower_node',)
+POSE_SOURCE_NODES = (follower.EXECUTABLE,)
 
 _PR_SET_PDEATHSIG = 1
 
@@ -376,6 +367,22 @@ class NodeSet:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def supervise(nodes: NodeSet, stop, say) -> None:
+    """Start the set, run until `stop` is true or a child exits, then stop them all."""
+    try:
+        nodes.start()
+        say(f'started {", ".join(s.name for s in nodes.specs)}; Ctrl-C stops them')
+        gone: list[str] = []
+        while not stop and not gone:
+            gone = nodes.wait(timeout=0.2)
+        if gone:
+            say(f'{", ".join(gone)} exited; stopping the others')
+        else:
+            say(f'{stop.name}: stopping')
+    finally:
+        nodes.stop()
 
 
 def _status(code: int) -> str:

@@ -847,7 +847,7 @@ def bench_graph(settings: Settings, checks: Checks, startup_timeout: float = 90.
 
         def subscribe_all():
             """A raw, best-effort, deep subscription to each topic not counted yet."""
-            from ..cli.bag import _message_class
+            from ..offline.recorder import message_class as _message_class
             for topic, types in node.get_topic_names_and_types():
                 if topic in counted or topic in ('/rosout', '/parameter_events'):
                     continue

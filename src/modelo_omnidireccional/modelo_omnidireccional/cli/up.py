@@ -12,7 +12,6 @@ otherwise (a node crashed, died early or had to be killed).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 POSE_SOURCES = ('odom', 'ekf')   # as launching.POSE_SOURCES; kept here so --help stays light
@@ -39,35 +38,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..launching import NodeSet, system_specs
+    from ..launching import NodeSet, supervise, system_specs
+    from ..ros.node_main import StopSignals
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
                          real_time_factor=args.rtf, params_file=args.params, sync=args.sync)
     nodes = NodeSet(specs)
-    requested: list[str] = []
-
-    def on_signal(signum, _frame):
-        if requested:
-            nodes.hurry()
-        requested.append(signal.Signals(signum).name)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        nodes.start()
-        print(f'omni up: started {", ".join(s.name for s in specs)}; Ctrl-C stops them',
-              file=sys.stderr, flush=True)
-        gone: list[str] = []
-        while not requested and not gone:
-            gone = nodes.wait(timeout=0.2)
-        if gone:
-            print(f'omni up: {", ".join(gone)} exited; stopping the others', file=sys.stderr,
-                  flush=True)
-        else:
-            print(f'omni up: {requested[0]}: stopping', file=sys.stderr, flush=True)
-    finally:
-        nodes.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop:
+        supervise(nodes, stop, lambda text: print(f'omni up: {text}', file=sys.stderr,
+                                                  flush=True))
     failures = nodes.failures()
     for line in failures:
         print(f'omni up: {line}', file=sys.stderr)

@@ -226,7 +226,7 @@ class OdometryConfig:
     integration: str = 'exact'
     # [rad/s] an increment implying a faster wheel is a glitch, not motion: 3x the
     # 10.4 rad/s where the motors saturate, so real motion never trips it.
-    max_plausible_wheel_speed: float = 3.0 * MOTOR_SPEED_LIMIT
+    max_plausible_wheel_speed: float = 31.2
     # [s] readings closer than this to the reference are skipped (not lost: the counters
     # are absolute, the next reading integrates from the same reference). Stops one tick
     # over a near-zero dt from becoming an absurd twist.

@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -151,9 +150,9 @@ class LiveRun:
 
         from geometry_msgs.msg import Twist
 
-        from ..ros.node_main import make_executor
+        from ..ros.node_main import StopSignals, make_executor
         from ..offline.bags import McapBagWriter
-        from ..cli.bag import Recorder
+        from ..offline.recorder import Recorder
         from ..launching import NodeSet, system_specs
 
         spec = self.spec
@@ -171,12 +170,7 @@ class LiveRun:
                              real_time_factor=spec.real_time_factor if spec.sync else CRAWL_RTF,
                              params_file=params_file, executables=spec.executables,
                              sync=spec.sync, sync_extra=[node_name])
-        stop_requested: list[str] = []
-
-        def on_signal(signum, _frame):
-            stop_requested.append(signal.Signals(signum).name)
-
-        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        stop_requested = StopSignals().__enter__()
         context = rclpy.Context()
         rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         node = writer = None
@@ -315,8 +309,7 @@ class LiveRun:
                     node.destroy_node()
                 rclpy.try_shutdown(context=context)
                 node_log.close()
-                for s, handler in previous.items():
-                    signal.signal(s, handler)
+                stop_requested.__exit__(None, None, None)
         failures = [n for n in nodes.failures() if n]
         if failures:
             raise ExperimentError(f'{spec.label}: node(s) failed: {", ".join(failures)} '

@@ -1,13 +1,86 @@
-"""omni_odometry_node's logic: Twist -> wheel commands (with the command timeout), encoder
-ticks -> /robot/odometry and odom -> base_link. Times are node-clock nanoseconds, passed in."""
+"""omni_odometry_node's logic: its parameters and configuration, and its processor: Twist ->
+wheel commands (with the command timeout), encoder ticks -> /robot/odometry and
+odom -> base_link. Times are node-clock nanoseconds, passed in."""
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.kinematics import WHEEL_NAMES, feasible_wheel_speeds
-from ..core.odometry import WheelOdometry
+from ..core.errors import ConfigError
+from ..core.kinematics import WHEEL_NAMES, MecanumGeometry, feasible_wheel_speeds
+from ..core.odometry import INTEGRATIONS, MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
 from .messages import (Step, all_finite, covariance_array, odometry_msg, stamp_to_seconds,
                        tf_msg)
+from .params import Param
+
+NODE_NAME = 'omni_odometry'
+EXECUTABLE = 'omni_odometry_node'
+CONFIG_FILE = 'omni_odometry.yaml'   # config/: its defaults, generated from PARAMS
+_G = MecanumGeometry()
+_O = OdometryConfig()
+
+PARAMS = [
+    Param('wheel_radius', _G.wheel_radius, 'Wheel radius r [m]', (1e-4, 10.0), read_only=True),
+    Param('half_length', _G.half_length, 'Half wheelbase lx, centre to axle along x [m]', (1e-4, 10.0),
+          read_only=True),
+    Param('half_width', _G.half_width, 'Half track ly, centre to wheel along y [m]', (1e-4, 10.0),
+          read_only=True),
+    Param('ticks_per_revolution', _G.ticks_per_revolution, 'Encoder ticks per wheel revolution', (1, 10_000_000),
+          read_only=True),
+    Param('integration', _O.integration, 'Odometry step: exact SE(2) arc, or the seed\'s Euler step',
+          read_only=True, choices=INTEGRATIONS),
+    Param('slip_std_x', _O.slip_std_per_sqrt_m[0], 'Slip noise along x per sqrt(metre rolled) [m/sqrt(m)]',
+          (0.0, 10.0), read_only=True),
+    Param('slip_std_y', _O.slip_std_per_sqrt_m[1], 'Slip noise along y per sqrt(metre rolled) [m/sqrt(m)]',
+          (0.0, 10.0), read_only=True),
+    Param('slip_std_yaw', _O.slip_std_per_sqrt_m[2], 'Slip noise in yaw per sqrt(metre rolled) [rad/sqrt(m)]',
+          (0.0, 10.0), read_only=True),
+    Param('max_plausible_wheel_speed', _O.max_plausible_wheel_speed,
+          'An encoder increment implying a faster wheel is a glitch and is not integrated [rad/s]',
+          (1e-3, 1e6), read_only=True),
+    Param('max_wheel_speed', MOTOR_SPEED_LIMIT,
+          'Motor limit; infeasible commands are scaled as a whole to keep direction [rad/s]',
+          (1e-3, 1e4)),
+    Param('cmd_timeout', 0.5, 'Wheels are commanded to 0 when no Twist arrived for this long [s]',
+          (1e-3, 3600.0)),
+    Param('command_rate', 20.0,
+          'Rate of the command timer: it re-sends the wheel commands when none went out for a '
+          'period, and applies cmd_timeout [Hz]', (0.1, 1000.0), read_only=True),
+    Param('odom_frame', 'odom', 'Frame of the odometry pose', read_only=True),
+    Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
+    Param('publish_tf', True, 'Publish odom -> base_link on /tf', read_only=True),
+]
+
+
+@dataclass(frozen=True)
+class OdometryNodeConfig:
+    odometry: OdometryConfig
+    max_wheel_speed: float
+    cmd_timeout: float
+    command_rate: float
+    odom_frame: str
+    base_frame: str
+    publish_tf: bool
+
+
+def build_config(v: dict) -> OdometryNodeConfig:
+    geometry = MecanumGeometry(v['wheel_radius'], v['half_length'], v['half_width'],
+                               v['ticks_per_revolution'])
+    odometry = OdometryConfig(geometry=geometry, integration=v['integration'],
+                              max_plausible_wheel_speed=v['max_plausible_wheel_speed'],
+                              slip_std_per_sqrt_m=(v['slip_std_x'], v['slip_std_y'],
+                                                   v['slip_std_yaw']))
+    for name in ('max_wheel_speed', 'cmd_timeout', 'command_rate'):
+        if not (math.isfinite(v[name]) and v[name] > 0):
+            raise ConfigError(f'{name} must be positive, got {v[name]!r}')
+    for name in ('odom_frame', 'base_frame'):
+        if not v[name]:
+            raise ConfigError(f'{name} must not be empty')
+    return OdometryNodeConfig(odometry, v['max_wheel_speed'], v['cmd_timeout'],
+                              v['command_rate'], v['odom_frame'], v['base_frame'],
+                              v['publish_tf'])
 
 ODOMETRY, TF = '/robot/odometry', '/tf'
 WHEEL_TOPICS = tuple(f'/robot/{name}_wheel/cmd_vel' for name in WHEEL_NAMES)

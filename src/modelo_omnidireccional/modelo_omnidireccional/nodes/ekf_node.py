@@ -47,9 +47,6 @@ source, map_file and diagnostics_rate are read-only.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
-
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
@@ -58,182 +55,15 @@ from rclpy.node import Node
 from robmovil_msgs.msg import LandmarkArray
 from tf2_msgs.msg import TFMessage
 
-from ..core.ekf import ASSOCIATIONS, MOTION_MODELS, PROCESS_NOISE_MODELS, SCAN_TIMINGS, EkfConfig
 from ..core.errors import ConfigError
-from ..sim.config import DEFAULT_INITIAL_POSE
-from ..nodelogic.ekf import COUNTER_KEYS, ODOMETRY_EKF, TF, EkfProcessor, load_map_file
-from ..nodelogic.messages import RclpyMessages, all_finite
+from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, NODE_NAME, ODOMETRY_EKF, PARAMS,
+                             TF, EkfNodeConfig, EkfProcessor, build_config, load_map_file)
+from ..nodelogic.messages import RclpyMessages
 from ..ros import qos
 from ..ros.node_main import run
-from ..ros.params import DeclaredParameters, Param, ParameterError
+from ..ros.params import DeclaredParameters, ParameterError
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
-
-NODE_NAME = 'ekf_localizer'
-PRESETS = ('default', 'seed')
-INITIAL_POSE_SOURCES = ('tf', 'parameter')
-AXES = ('x', 'y', 'yaw')
-
-_D = EkfConfig()
-_SEED = EkfConfig.seed()
-# The fields EkfConfig.seed() changes, with the seed's values (read from the core).
-SEED_OVERRIDES = {f.name: getattr(_SEED, f.name) for f in fields(EkfConfig)
-                  if getattr(_SEED, f.name) != getattr(_D, f.name)}
-
-# EkfConfig triples -> parameter prefix (one parameter per axis: prefix_x, prefix_y, prefix_yaw).
-TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_density',
-                 'noise_per_distance': 'noise_per_distance',
-                 'initial_covariance_diagonal': 'initial_variance',
-                 'initial_scale_std': 'initial_scale_std',
-                 'scale_noise_density': 'scale_noise_density',
-                 'reacquire_std': 'reacquire_std'}
-SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
-                 'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
-                 'scan_timing', 'buffer_duration', 'reacquire_after_scans')
-
-
-def _triple(prefix: str, values, description: str, units: tuple, value_range) -> list[Param]:
-    return [Param(f'{prefix}_{axis}', float(value), f'{description}, {axis} [{unit}]', value_range)
-            for axis, value, unit in zip(AXES, values, units)]
-
-
-PARAMS = [
-    Param('preset', 'default',
-          "'seed': the seed's filter (EkfConfig.seed(): velocity model, per-step Q, L1 "
-          "association, update on arrival, R 0.1 m / 5 deg, three states), overriding the "
-          "parameters it differs in; 'default': the parameters as given", choices=PRESETS),
-    Param('motion_model', _D.motion_model,
-          'Prediction increment: the odometry pose increment, or the seed\'s twist * dt',
-          choices=MOTION_MODELS),
-    Param('process_noise', _D.process_noise,
-          'Process noise Q: per_second (noise_density and noise_per_distance, independent of '
-          'the odometry rate) or per_step (the seed\'s step_noise_std per odometry message)',
-          choices=PROCESS_NOISE_MODELS),
-    *_triple('step_noise_std', _D.step_noise_std,
-             'Per-step Q standard deviation (process_noise per_step), map frame',
-             ('m', 'm', 'rad'), (0.0, 100.0)),
-    *_triple('noise_density', _D.noise_density,
-             'Random slip density (process_noise per_second), body frame',
-             ('m/sqrt(s)', 'm/sqrt(s)', 'rad/sqrt(s)'), (0.0, 100.0)),
-    *_triple('noise_per_distance', _D.noise_per_distance,
-             'Noise per distance travelled (process_noise per_second), body frame',
-             ('sqrt(m)', 'sqrt(m)', 'sqrt(rad)'), (0.0, 100.0)),
-    Param('estimate_odometry_scale', _D.estimate_odometry_scale,
-          'Estimate the odometry\'s systematic scale factors (ground truth / odometry, body x, '
-          'y, yaw) as three extra states'),
-    *_triple('initial_scale_std', _D.initial_scale_std,
-             'Prior std of the odometry scale factor around 1 (estimate_odometry_scale)',
-             ('-', '-', '-'), (1e-9, 10.0)),
-    *_triple('scale_noise_density', _D.scale_noise_density,
-             'Random walk density of the odometry scale factor (estimate_odometry_scale)',
-             ('1/sqrt(s)', '1/sqrt(s)', '1/sqrt(s)'), (0.0, 10.0)),
-    Param('range_std', float(_D.range_std), 'Landmark range noise, 1 sigma [m]', (0.0, 100.0)),
-    Param('bearing_std', float(_D.bearing_std), 'Landmark bearing noise, 1 sigma [rad]',
-          (0.0, math.pi)),
-    Param('association', _D.association,
-          'Data association: chi^2-gated nearest neighbour (mahalanobis) or the seed\'s '
-          'ungated min |d range| + |d bearing| (l1)', choices=ASSOCIATIONS),
-    Param('gate_probability', float(_D.gate_probability),
-          'Mahalanobis gate: a detection is accepted inside the chi^2 (2 DoF) quantile of this '
-          'probability, in (0, 1)', (0.0, 1.0)),
-    Param('ambiguity_margin', float(_D.ambiguity_margin),
-          'A detection is ambiguous unless the runner-up post\'s squared Mahalanobis distance '
-          'exceeds the best one\'s by this much [-]', (0.0, 1e6)),
-    *_triple('initial_variance', _D.initial_covariance_diagonal,
-             'Initial covariance diagonal (Sigma0)', ('m^2', 'm^2', 'rad^2'), (0.0, 1e6)),
-    Param('scan_timing', _D.scan_timing,
-          'Scans applied at their stamp (rewinding over newer odometry) or, as the seed, to the '
-          'latest state on arrival', choices=SCAN_TIMINGS),
-    Param('buffer_duration', float(_D.buffer_duration),
-          'Odometry and scans kept for late scans [s]', (0.0, 60.0)),
-    Param('reacquire_after_scans', _D.reacquire_after_scans,
-          'Lost after this many consecutive scans with >= 2 posts outside the gate and more '
-          'rejected than accepted: each one widens the pose covariance by reacquire_std^2; '
-          '0: never',
-          (0, 1000)),
-    *_triple('reacquire_std', _D.reacquire_std,
-             'Pose standard deviation added per lost scan', ('m', 'm', 'rad'), (0.0, 100.0)),
-
-    Param('initial_pose_source', 'tf',
-          'Initial pose: tf = (map -> odom from TF) o (first odometry pose), waiting for '
-          'map -> odom; parameter = initial_pose', read_only=True, choices=INITIAL_POSE_SOURCES),
-    Param('initial_pose', [float(v) for v in DEFAULT_INITIAL_POSE],
-          'Initial pose [x m, y m, yaw rad] of base_link in map, used with initial_pose_source '
-          'parameter (default: the course scene\'s start)', read_only=True),
-    Param('map_file', '',
-          'YAML map used until /posts arrives: a list of [x, y], or a world file (its '
-          'posts.positions); empty: wait for /posts', read_only=True),
-    Param('publish_map_to_odom', False,
-          'REP 105: publish map -> odom (the correction) instead of map -> ekf_frame; off '
-          'because the course scene publishes map -> odom'),
-    Param('map_frame', 'map', 'Fixed frame of the posts and of the estimate', read_only=True),
-    Param('odom_frame', 'odom', 'Frame of the odometry pose', read_only=True),
-    Param('base_frame', 'base_link', 'Robot body frame of the odometry and the landmarks',
-          read_only=True),
-    Param('ekf_frame', 'base_link_ekf', 'Child frame of the published estimate', read_only=True),
-    Param('diagnostics_rate', 1.0, 'Rate of /ekf/diagnostics, on the node clock [Hz]',
-          (0.01, 100.0), read_only=True),
-    Param('landmark_timeout', 5.0,
-          'Diagnostics turn WARN when no landmark was accepted for this long (node clock) [s]',
-          (0.0, 1e6)),
-]
-
-FILTER_PARAMS = {'preset', *SCALAR_FIELDS,
-                 *(f'{prefix}_{axis}' for prefix in TRIPLE_FIELDS.values() for axis in AXES)}
-
-
-@dataclass(frozen=True)
-class EkfNodeConfig:
-    ekf: EkfConfig
-    preset: str
-    initial_pose_source: str
-    initial_pose: tuple
-    map_file: str
-    publish_map_to_odom: bool
-    map_frame: str
-    odom_frame: str
-    base_frame: str
-    ekf_frame: str
-    diagnostics_rate: float
-    landmark_timeout: float
-
-
-def ekf_config(v: dict) -> EkfConfig:
-    """The EkfConfig of the parameter values v (preset applied)."""
-    values = {name: v[name] for name in SCALAR_FIELDS}
-    for field, prefix in TRIPLE_FIELDS.items():
-        values[field] = tuple(v[f'{prefix}_{axis}'] for axis in AXES)
-    # LandmarkArray carries no per-detection covariance: R is always the configured one.
-    values['measurement_noise'] = 'config'
-    if v['preset'] == 'seed':
-        values.update(SEED_OVERRIDES)
-    return EkfConfig(**values)
-
-
-def build_config(v: dict) -> EkfNodeConfig:
-    ekf = ekf_config(v)
-    try:
-        initial_pose = tuple(float(x) for x in v['initial_pose'])
-    except (TypeError, ValueError):
-        raise ConfigError(f"initial_pose must be [x, y, yaw], got {v['initial_pose']!r}") from None
-    if len(initial_pose) != 3 or not all_finite(initial_pose):
-        raise ConfigError(f'initial_pose must be 3 finite numbers [x, y, yaw], got {initial_pose}')
-    frames = {name: v[name] for name in ('map_frame', 'odom_frame', 'base_frame', 'ekf_frame')}
-    for name, frame in frames.items():
-        if not frame:
-            raise ConfigError(f'{name} must not be empty')
-    names = list(frames)
-    for i, name in enumerate(names):
-        for other in names[:i]:
-            if frames[name] == frames[other]:
-                raise ConfigError(f'{name} must differ from {other} (both {frames[name]!r})')
-    if not v['landmark_timeout'] > 0.0:
-        raise ConfigError(f"landmark_timeout must be positive, got {v['landmark_timeout']!r}")
-    if not (math.isfinite(v['diagnostics_rate']) and v['diagnostics_rate'] > 0.0):
-        raise ConfigError(f"diagnostics_rate must be positive, got {v['diagnostics_rate']!r}")
-    return EkfNodeConfig(ekf, v['preset'], v['initial_pose_source'], initial_pose, v['map_file'],
-                         v['publish_map_to_odom'], diagnostics_rate=v['diagnostics_rate'],
-                         landmark_timeout=v['landmark_timeout'], **frames)
 
 
 class EkfNode(Node):

@@ -28,7 +28,6 @@ from __future__ import annotations
 import array
 import math
 import time
-from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
@@ -42,108 +41,28 @@ from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
-from ..sim import Simulator, load_world
-from ..sim.world import default_world_path
-from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator, node_key
+from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator
+from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, NODE_NAME, PARAMS, POSTS, SCAN, TF,
+                             TF_STATIC, SimMessages, SimNodeConfig, build_config)
 from ..ros import qos
-from ..ros.conversions import pose_msg, seconds_to_stamp, transform_stamped
 from ..ros.lockstep import ACK_QOS, LockstepParticipant
 from ..ros.node_main import run
-from ..ros.params import DeclaredParameters, Param, ParameterError
-
-# The course system's nodes (launching.NODE_NAMES): the ones a lock-step run waits for.
-SYSTEM_NODES = ['omni_odometry', 'laser_detector', 'ekf_localizer', 'trajectory_follower']
-TIMEOUT_ACTIONS = ('continue', 'stop')
-
-PARAMS = [
-    Param('world', '', 'World file (YAML); empty: the default course-scene stand-in',
-          read_only=True),
-    Param('seed', -1, 'Random seed; -1: the world file\'s', (-1, 2**31 - 1), read_only=True),
-    Param('real_time_factor', 1.0,
-          'Simulated seconds per wall second; with sync, the most it paces to, and 0 (or '
-          'max) as fast as the nodes answer', (0.0, 1000.0), aliases={'max': 0.0}),
-    Param('sync', False,
-          'Lock-step: advance the clock only once the nodes of sync_nodes have processed '
-          'everything published up to it (see README, "Lock-step simulation")',
-          read_only=True),
-    Param('sync_nodes', list(SYSTEM_NODES),
-          'Nodes a lock-step run waits for (names, as ros2 node list shows them)',
-          read_only=True),
-    Param('sync_timeout', 10.0,
-          'Lock-step: wall time to wait for the graph to settle before naming the nodes that '
-          'did not answer [s]', (0.1, 3600.0)),
-    Param('sync_start_timeout', 60.0,
-          'Lock-step: wall time to wait for every node of sync_nodes to answer before the '
-          'first instant (node start-up and DDS discovery) [s]', (0.1, 3600.0)),
-    Param('sync_timeout_action', 'continue',
-          'Lock-step, after sync_timeout: continue without the nodes that did not answer '
-          '(until they catch up), or stop the simulation (exit status 1)',
-          choices=TIMEOUT_ACTIONS),
-    # Each tick publishes /clock to every node: 100 Hz of wall time keeps that load low while
-    # the clock still advances in 4 x 10 ms = 40 ms steps at a real-time factor of 4.
-    Param('step_period', 0.01,
-          'Wall period of the stepping timer, and of /clock, without sync [s]',
-          (1e-4, 0.1), read_only=True),
-    Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth (true pose in map) [Hz]',
-          (1.0, 1000.0), read_only=True),
-    # Every /tf subscriber receives this one too, so it is kept at the encoder rate.
-    Param('ground_truth_tf_rate', 20.0, 'Rate of the TF odom -> base_link_gt [Hz]',
-          (1.0, 1000.0), read_only=True),
-    Param('publish_map_to_odom', True,
-          'Publish map -> odom (the start pose) on /tf_static, as the course scene does; '
-          'turn off when the EKF publishes it (REP 105 mode)', read_only=True),
-    Param('map_frame', 'map', 'World frame', read_only=True),
-    Param('odom_frame', 'odom', 'Odometry frame (its origin is the start pose)', read_only=True),
-    Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
-    Param('ground_truth_frame', 'base_link_gt', 'Frame of the true body pose', read_only=True),
-    Param('laser_frame', 'front_laser', 'Frame of the LiDAR scans', read_only=True),
-]
+from ..ros.params import DeclaredParameters, ParameterError
+from ..sim import Simulator, load_world
 
 
-@dataclass(frozen=True)
-class SimNodeConfig:
-    world: str
-    seed: int
-    real_time_factor: float      # 0: unpaced (sync only)
-    sync: bool
-    sync_nodes: tuple
-    sync_timeout: float
-    sync_start_timeout: float
-    sync_timeout_action: str
-    step_period: float
-    ground_truth_rate: float
-    ground_truth_tf_rate: float
-    publish_map_to_odom: bool
-    frames: dict
-
-
-def build_config(v: dict) -> SimNodeConfig:
-    frames = {k: v[k] for k in ('map_frame', 'odom_frame', 'base_frame', 'ground_truth_frame',
-                                'laser_frame')}
-    for name, frame in frames.items():
-        if not frame:
-            raise ConfigError(f'{name} must not be empty')
-    rtf = v['real_time_factor']
-    if not (math.isfinite(rtf) and rtf >= 0):
-        raise ConfigError(f'real_time_factor must be positive (or 0 / max with sync), got {rtf!r}')
-    if rtf == 0 and not v['sync']:
-        raise ConfigError('real_time_factor 0 (max: as fast as the nodes answer) needs sync: '
-                          'true; without it the clock follows the wall')
-    nodes = tuple(node_key(n) for n in v['sync_nodes'] if n.strip())
-    if v['sync'] and not nodes:
-        raise ConfigError('sync needs at least one node in sync_nodes')
-    if len(set(nodes)) != len(nodes):
-        raise ConfigError(f'sync_nodes names a node twice: {list(nodes)}')
-    return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'], rtf, v['sync'],
-                         nodes, v['sync_timeout'], v['sync_start_timeout'],
-                         v['sync_timeout_action'], v['step_period'],
-                         v['ground_truth_rate'], v['ground_truth_tf_rate'],
-                         v['publish_map_to_odom'], frames)
+def _float32_array(values) -> array.array:
+    """A float32 numpy array as rclpy takes it for a float32[] field, without a copy per
+    element."""
+    out = array.array('f')
+    out.frombytes(values.tobytes())
+    return out
 
 
 class OmniSimNode(Node):
     def __init__(self, **kwargs):
-        super().__init__('omni_sim', **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_change)
         cfg = self.params.config
         if self.get_parameter('use_sim_time').value:
@@ -156,16 +75,14 @@ class OmniSimNode(Node):
             raise ParameterError(f'world: {exc}') from None
         self.sim = Simulator(sim_config, seed=None if cfg.seed < 0 else cfg.seed)
         self.ns_per_step = 1e9 / sim_config.physics_rate
-        f = cfg.frames
-
-        self.clock_pub = self.create_publisher(Clock, '/clock', qos.DEFAULT)
-        self.encoder_pub = self.create_publisher(MultiEncoderTicks, '/robot/encoders',
-                                                 qos.DEFAULT)
-        self.scan_pub = self.create_publisher(LaserScan, '/robot/front_laser/scan', qos.DEFAULT)
-        self.truth_pub = self.create_publisher(Odometry, '/robot/ground_truth', qos.DEFAULT)
-        self.posts_pub = self.create_publisher(PoseArray, '/posts', qos.LATCHED)
-        self.tf_pub = self.create_publisher(TFMessage, '/tf', qos.TF)
-        self.tf_static_pub = self.create_publisher(TFMessage, '/tf_static', qos.TF_STATIC)
+        self.build = SimMessages(cfg, RclpyMessages(), _float32_array)
+        self.clock_pub = self.create_publisher(Clock, CLOCK, qos.DEFAULT)
+        self.encoder_pub = self.create_publisher(MultiEncoderTicks, ENCODERS, qos.DEFAULT)
+        self.scan_pub = self.create_publisher(LaserScan, SCAN, qos.DEFAULT)
+        self.truth_pub = self.create_publisher(Odometry, GROUND_TRUTH, qos.DEFAULT)
+        self.posts_pub = self.create_publisher(PoseArray, POSTS, qos.LATCHED)
+        self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
+        self.tf_static_pub = self.create_publisher(TFMessage, TF_STATIC, qos.TF_STATIC)
         for index, name in enumerate(WHEEL_NAMES):
             self.create_subscription(Float64, f'/robot/{name}_wheel/cmd_vel',
                                      lambda msg, i=index: self.on_wheel_command(i, msg),
@@ -178,17 +95,9 @@ class OmniSimNode(Node):
             # Our own messages, counted from here on, the latched ones below included.
             self.counter = LockstepParticipant(self, acknowledge=False)
 
-        zero = seconds_to_stamp(0.0)
-        static = [transform_stamped(f['base_frame'], f['laser_frame'], self.sim.laser_pose, zero)]
-        if cfg.publish_map_to_odom:
-            static.append(transform_stamped(f['map_frame'], f['odom_frame'],
-                                            self.sim.map_to_odom, zero))
-        self.tf_static_pub.publish(TFMessage(transforms=static))
-        posts = PoseArray()
-        posts.header.frame_id = f['map_frame']
-        posts.header.stamp = zero
-        posts.poses = [pose_msg((x, y, 0.0)) for x, y in self.sim.posts]
-        self.posts_pub.publish(posts)
+        self.tf_static_pub.publish(self.build.static_transforms(self.sim.laser_pose,
+                                                                self.sim.map_to_odom))
+        self.posts_pub.publish(self.build.posts(self.sim.posts))
 
         self.truth_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_rate))
         self.truth_tf_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_tf_rate))
@@ -331,9 +240,7 @@ class OmniSimNode(Node):
         self._report_rate(self._phase_wall)
 
     def _send_clock(self) -> None:
-        sec, nanosec = divmod(self._clock_ns, 1_000_000_000)
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = sec, nanosec
+        msg = self.build.clock(self._clock_ns)
         self.instant_pub.publish(msg)   # first: every node learns it before any reaction
         self.clock_pub.publish(msg)
         self._clock_sent_wall = time.monotonic()
@@ -446,7 +353,7 @@ class OmniSimNode(Node):
 
     # --- messages -----------------------------------------------------------------------------
     def publish_clock(self) -> None:
-        self.clock_pub.publish(Clock(clock=seconds_to_stamp(self.sim.time)))
+        self.clock_pub.publish(self.build.clock(round(self.sim.step_count * self.ns_per_step)))
 
     def publish_step(self, out) -> None:
         if out.encoders is not None:
@@ -458,46 +365,21 @@ class OmniSimNode(Node):
             publisher.publish(msg)
 
     def truth_messages(self, step: int, gt) -> list:
-        """The ground-truth messages due at physics step `step`: (publisher, message)."""
-        f = self.params.config.frames
-        stamp = seconds_to_stamp(gt.stamp)
-        due = []
-        # /robot/ground_truth is for observers (recorders, viewers): built only for them.
-        if step % self.truth_every == 0 and self.truth_pub.get_subscription_count() > 0:
-            odom = Odometry()
-            odom.header.stamp = stamp
-            odom.header.frame_id = f['map_frame']
-            odom.child_frame_id = f['ground_truth_frame']
-            odom.pose.pose = pose_msg(gt.pose_map)
-            odom.twist.twist.linear.x = float(gt.twist_body[0])
-            odom.twist.twist.linear.y = float(gt.twist_body[1])
-            odom.twist.twist.angular.z = float(gt.twist_body[2])
-            due.append((self.truth_pub, odom))
-        if step % self.truth_tf_every == 0:
-            due.append((self.tf_pub, TFMessage(transforms=[
-                transform_stamped(f['odom_frame'], f['ground_truth_frame'], gt.pose_odom,
-                                  stamp)])))
-        return due
+        """The ground-truth messages due at physics step `step`: (publisher, message).
+        /robot/ground_truth is for observers (recorders, viewers): built only for them."""
+        odometry = step % self.truth_every == 0 and self.truth_pub.get_subscription_count() > 0
+        transform = step % self.truth_tf_every == 0
+        if not (odometry or transform):
+            return []
+        publisher = {GROUND_TRUTH: self.truth_pub, TF: self.tf_pub}
+        return [(publisher[topic], msg) for topic, msg in self.build.truth(gt, odometry,
+                                                                          transform)]
 
     def encoder_msg(self, encoders) -> MultiEncoderTicks:
-        msg = MultiEncoderTicks()
-        msg.header.stamp = seconds_to_stamp(encoders.stamp)
-        msg.header.frame_id = self.params.config.frames['base_frame']
-        msg.ticks = encoders.ticks.astype(int).tolist()
-        return msg
+        return self.build.encoders(encoders)
 
     def scan_msg(self, scan) -> LaserScan:
-        msg = LaserScan()
-        msg.header.stamp = seconds_to_stamp(scan.stamp)
-        msg.header.frame_id = self.params.config.frames['laser_frame']
-        msg.angle_min, msg.angle_max = float(scan.angle_min), float(scan.angle_max)
-        msg.angle_increment = float(scan.angle_increment)
-        msg.time_increment, msg.scan_time = float(scan.time_increment), float(scan.scan_time)
-        msg.range_min, msg.range_max = float(scan.range_min), float(scan.range_max)
-        ranges = array.array('f')
-        ranges.frombytes(scan.ranges.astype('<f4').tobytes())   # no per-element copy
-        msg.ranges = ranges
-        return msg
+        return self.build.scan(scan)
 
 
 def main(args=None) -> int:

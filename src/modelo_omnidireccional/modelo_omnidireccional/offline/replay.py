@@ -43,14 +43,14 @@ from . import bags
 from ..core.ekf import validate_posts
 from ..core.errors import ConfigError, OmniError
 from ..launching import config_path
-from ..nodes import ekf_node, laser_detector_node, omni_odometry_node
+from ..nodelogic import detector, ekf, odometry
 from ..nodelogic.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
 from ..nodelogic.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
 from ..nodelogic.messages import ODOMETRY_T, TF_T, RosbagsMessages
 from ..nodelogic.odometry import ODOMETRY, TF, OdometryProcessor
 from ..ros import qos
-from ..ros.params import _check_choice
-from ..ros.tf_cache import TransformTree
+from ..nodelogic.params import checked_value, defaults
+from ..nodelogic.tf import TransformTree
 
 NODE_CHOICES = ('odometry', 'detector', 'ekf')
 
@@ -67,18 +67,7 @@ class ReplayError(OmniError):
     """The replay cannot start: bad arguments, parameters or bag."""
 
 
-@dataclass(frozen=True)
-class _Kind:
-    module: object        # the node module: PARAMS, build_config
-    executable: str       # its config/*.yaml is found by executable name
-    node_name: str        # its key in a parameters file
-
-
-KINDS = {
-    'odometry': _Kind(omni_odometry_node, 'omni_odometry_node', 'omni_odometry'),
-    'detector': _Kind(laser_detector_node, 'laser_detector_node', 'laser_detector'),
-    'ekf': _Kind(ekf_node, 'ekf_node', ekf_node.NODE_NAME),
-}
+KINDS = {'odometry': odometry, 'detector': detector, 'ekf': ekf}   # their node logic
 
 
 # --- parameters ---------------------------------------------------------------------------------
@@ -93,48 +82,10 @@ def parse_nodes(text: str | Iterable[str]) -> tuple[str, ...]:
     return tuple(n for n in NODE_CHOICES if n in names)
 
 
-def _type_name(default) -> str:
-    for kind, name in ((bool, 'bool'), (int, 'integer'), (float, 'float'), (str, 'string'),
-                       (list, 'list of floats')):
-        if isinstance(default, kind):
-            return name
-    return type(default).__name__
-
-
-def _checked_value(spec, value, where: str):
-    """The value as the node would hold it, or ReplayError: type (float accepts an integer, as
-    DeclaredParameters does), range (inclusive, as the descriptor makes rclpy enforce), choices."""
-    default = spec.default
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if isinstance(default, bool):
-        ok = isinstance(value, bool)
-    elif isinstance(default, int):
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif isinstance(default, float):
-        ok = number
-        value = float(value) if ok else value
-    elif isinstance(default, str):
-        ok = isinstance(value, str)
-    elif isinstance(default, list):
-        ok = isinstance(value, list) and all(isinstance(v, (int, float))
-                                             and not isinstance(v, bool) for v in value)
-        value = [float(v) for v in value] if ok else value
-    else:
-        ok = type(value) is type(default)
-    if not ok:
-        raise ReplayError(f'{where} must be a {_type_name(default)}, got {value!r}')
-    if spec.range is not None and number and not isinstance(default, bool):
-        lo, hi = spec.range
-        if not lo <= value <= hi:
-            raise ReplayError(f'{where} = {value!r} is outside its range [{lo:g}, {hi:g}]')
-    try:
-        _check_choice(spec, value)
-    except ConfigError as error:
-        raise ReplayError(f'{where}: {error}') from None
-    return value
-
-
-def _apply_params_file(path: str, kind: _Kind, values: dict) -> None:
+def _file_values(path: str, node_name: str) -> tuple[dict, dict]:
+    """(the `/**` section's values, the node's section's values) of a ROS 2 parameters file,
+    read by rclpy's own parser; ReplayError with one line when the file is unusable."""
+    from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
     try:
         with open(path, encoding='utf-8') as f:
             document = yaml.safe_load(f)
@@ -144,38 +95,56 @@ def _apply_params_file(path: str, kind: _Kind, values: dict) -> None:
         raise ReplayError(f'parameters file {path} is not valid YAML: '
                           f'{" ".join(str(error).split())}') from None
     if document is None:
-        return
+        return {}, {}
     if not isinstance(document, dict):
         raise ReplayError(f'parameters file {path}: expected `node_name: ros__parameters: '
                           '{...}` entries')
-    specs = {p.name: p for p in kind.module.PARAMS}
-    for key, section in document.items():
-        wildcard = key == '/**'
-        if not wildcard and str(key).lstrip('/') != kind.node_name:
-            continue
-        params = section.get('ros__parameters') if isinstance(section, dict) else None
-        if not isinstance(params, dict):
-            if isinstance(section, dict) and params is None and 'ros__parameters' in section:
+    sections = []
+    if '/**' in document:
+        sections.append('/**')
+    own = [key for key in document if str(key).lstrip('/') == node_name]
+    values = []
+    for keys in (sections, own):
+        found = {}
+        for key in keys:
+            section = document[key]
+            if isinstance(section, dict) and 'ros__parameters' in section \
+                    and section['ros__parameters'] is None:
                 continue   # `ros__parameters:` with nothing under it
-            raise ReplayError(f'parameters file {path}: {key}: expected a ros__parameters '
-                              'mapping')
-        for name, value in params.items():
-            spec = specs.get(name)
-            if spec is None:
-                if wildcard or name in _ROS_OWNED:
-                    continue   # /** is for every node: the others' parameters are not ours
-                raise ReplayError(f'parameters file {path}: {kind.node_name} has no '
+            try:
+                parsed = parameter_dict_from_yaml_file(path, use_wildcard=False,
+                                                       target_nodes=[key])
+            except (RuntimeError, TypeError, ValueError) as error:
+                raise ReplayError(f'parameters file {path}: {key}: '
+                                  f'{" ".join(str(error).split())}') from None
+            found.update({name: parameter_value_to_python(msg.value)
+                          for name, msg in parsed.items()})
+        values.append(found)
+    return values[0], values[1]
+
+
+def _apply_params_file(path: str, kind, values: dict) -> None:
+    specs = {p.name: p for p in kind.PARAMS}
+    wildcard, own = _file_values(path, kind.NODE_NAME)
+    for name, value in list(wildcard.items()) + list(own.items()):
+        spec = specs.get(name)
+        if spec is None:
+            if name in own and name not in _ROS_OWNED:
+                raise ReplayError(f'parameters file {path}: {kind.NODE_NAME} has no '
                                   f'parameter {name!r}')
-            values[name] = _checked_value(spec, value,
-                                          f'{path}: {kind.node_name} parameter {name}')
+            continue   # /** is for every node: the others' parameters are not ours
+        try:
+            values[name] = checked_value(spec, value)
+        except ConfigError as error:
+            raise ReplayError(f'{path}: {kind.NODE_NAME} parameter {error}') from None
 
 
 def node_parameters(node: str, params_file: str | None = None) -> dict:
     """The parameter values node ('odometry', 'detector', 'ekf') runs with under ./omni up:
     declared defaults, then config/<node>.yaml, then params_file."""
     kind = KINDS[node]
-    values = {spec.name: spec.default for spec in kind.module.PARAMS}
-    default_file = config_path(kind.executable)
+    values = defaults(kind.PARAMS)
+    default_file = config_path(kind.EXECUTABLE)
     for path in ([default_file] if default_file else []) + ([params_file] if params_file else []):
         _apply_params_file(str(path), kind, values)
     return values
@@ -185,9 +154,9 @@ def node_config(node: str, params_file: str | None = None):
     """The node's build_config of node_parameters (its validated configuration dataclass)."""
     kind = KINDS[node]
     try:
-        return kind.module.build_config(dict(node_parameters(node, params_file)))
+        return kind.build_config(dict(node_parameters(node, params_file)))
     except ConfigError as error:
-        raise ReplayError(f'{kind.node_name}: invalid parameter: {error}') from None
+        raise ReplayError(f'{kind.NODE_NAME}: invalid parameter: {error}') from None
 
 
 # --- output topics ------------------------------------------------------------------------------
@@ -408,7 +377,7 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
         try:
             posts = load_map_file(config.map_file)
         except ConfigError as error:
-            raise ReplayError(f'{ekf_node.NODE_NAME}: invalid parameter: map_file: '
+            raise ReplayError(f'{ekf.NODE_NAME}: invalid parameter: map_file: '
                               f'{error}') from None
         map_source = config.map_file
     elif not bag_has_posts:

@@ -45,7 +45,7 @@ STOP_GRACE = 5.0    # [s] from the stop signal to a forced exit (below superviso
 _UNTAKEABLE = 'to Python object'
 
 
-def _spin(executor, node, stop: list, participant: LockstepParticipant | None) -> None:
+def _spin(executor, node, stop: StopSignals, participant: LockstepParticipant | None) -> None:
     dropped = 0
     while not stop and getattr(node, 'exit_status', None) is None:
         try:
@@ -61,6 +61,38 @@ def _spin(executor, node, stop: list, participant: LockstepParticipant | None) -
             dropped += 1
             node.get_logger().warning(f'a received message could not be read and was dropped '
                                       f'({dropped} so far): {exc}', throttle_duration_sec=5.0)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set a flag instead of rclpy's handlers (which shut the context down
+    from inside whatever callback the signal interrupts): the work then ends in order. True
+    once a signal came; `name` is the first one's; on_signal(name, count) is called at each
+    (a second Ctrl-C may hurry a stop). The previous handlers come back on leaving."""
+
+    def __init__(self, on_signal: Callable[[str, int], None] | None = None):
+        self.name: str | None = None
+        self.count = 0
+        self._on_signal = on_signal
+        self._previous: dict = {}
+
+    def __enter__(self) -> 'StopSignals':
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        self.count += 1
+        name = signal.Signals(signum).name
+        self.name = self.name or name
+        if self._on_signal is not None:
+            self._on_signal(name, self.count)
+
+    def __bool__(self) -> bool:
+        return self.count > 0
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 def make_executor(context=None):
@@ -94,10 +126,8 @@ def _stuck(name: str) -> None:
 
 
 def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
-    stop: list = []
-
-    def on_signal(signum, _frame):
-        if not stop:
+    def on_signal(_name, count):
+        if count == 1:
             watchdog = threading.Timer(STOP_GRACE, _stuck, args=(name,))
             watchdog.daemon = True
             watchdog.start()
@@ -105,9 +135,12 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             # the watchdog nor any Python handler runs again: from now on SIGTERM (a
             # supervisor's next step) ends the process by its default action.
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        stop.append(signum)
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    with StopSignals(on_signal) as stop:
+        return _run(node_factory, name, args, stop)
+
+
+def _run(node_factory, name: str, args, stop: StopSignals) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
@@ -132,6 +165,4 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0

@@ -1,14 +1,14 @@
-"""Declared, described and validated ROS parameters, shared by every node.
+"""A node's parameter table (nodelogic: `Param` specs and `build_config`) declared on its
+rclpy node, described and validated.
 
-A node lists its parameters once as `Param` specs and gives a function that builds its core
-configuration (a validated dataclass) from their values. The same function then guards every
-change: `ros2 param set` of a value the core would refuse is rejected with the core's reason,
+Each spec becomes a declared parameter with its description and range; every value, at
+start-up or from `ros2 param set`, is judged by nodelogic.params.checked_value and then by the
+node's `build_config`, so a value the core would refuse is rejected with the core's reason,
 and a bad value at start-up stops the node with that reason (see `ParameterError`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -16,61 +16,27 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..core.errors import ConfigError, OmniError
+from ..nodelogic.params import Param, checked_value
 
 
 class ParameterError(OmniError):
     """A parameter given at start-up is invalid; the node cannot run."""
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: Any
-    description: str
-    range: tuple[float, float] | None = None   # inclusive bounds, enforced by rclpy too
-    read_only: bool = False                     # geometry: fixed for the node's lifetime
-    choices: Sequence[str] = ()                 # for string parameters
-    # Words that stand for a value ('max' for a real-time factor of 0): the parameter then
-    # also takes a string (dynamic typing), and the word is read as its value.
-    aliases: Mapping[str, Any] | None = None
-
-    def descriptor(self) -> ParameterDescriptor:
-        text = self.description
-        if self.choices:
-            text += f" (one of: {', '.join(self.choices)})"
-        if self.aliases:
-            text += ' (or ' + ', '.join(f"'{word}' for {value!r}"
-                                         for word, value in self.aliases.items()) + ')'
-        d = ParameterDescriptor(description=text, read_only=self.read_only,
-                                dynamic_typing=bool(self.aliases))
-        if self.range is not None:
-            lo, hi = self.range
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
-                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
-            elif isinstance(self.default, float):
-                d.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                             to_value=float(hi), step=0.0)]
-        return d
-
-
-def _value_of(spec: Param, value: Any) -> Any:
-    """The value a given parameter value stands for: aliases resolved, ints widened to float
-    where the default is a float."""
-    if spec.aliases and isinstance(value, str):
-        if value not in spec.aliases:
-            raise ConfigError(f"{spec.name} must be a {type(spec.default).__name__} or one of "
-                              f"{', '.join(spec.aliases)}, got {value!r}")
-        return spec.aliases[value]
-    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
-def _check_choice(spec: Param, value: Any) -> None:
-    if spec.choices and value not in spec.choices:
-        raise ConfigError(f"{spec.name} must be one of {', '.join(spec.choices)}, got {value!r}")
+def descriptor(spec: Param) -> ParameterDescriptor:
+    """The rclpy descriptor of a spec: its text, read-only flag and numeric range."""
+    d = ParameterDescriptor(description=spec.text, read_only=spec.read_only,
+                            dynamic_typing=bool(spec.aliases))
+    if spec.range is not None:
+        lo, hi = spec.range
+        if isinstance(spec.default, bool):
+            pass
+        elif isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        elif isinstance(spec.default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                         to_value=float(hi), step=0.0)]
+    return d
 
 
 class DeclaredParameters:
@@ -89,20 +55,14 @@ class DeclaredParameters:
         self.values: dict[str, Any] = {}
         for spec in specs:
             try:
-                param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+                param = node.declare_parameter(spec.name, spec.default, descriptor(spec))
             except Exception as exc:  # rclpy raises several types for out-of-range / wrong type
                 raise ParameterError(f'parameter {spec.name}: {_one_line(exc)}') from None
             try:
-                value = _value_of(spec, param.value)
+                self.values[spec.name] = checked_value(spec, param.value)
             except ConfigError as exc:
                 raise ParameterError(str(exc)) from None
-            if spec.aliases and type(value) is not type(spec.default):   # dynamic typing
-                raise ParameterError(f'{spec.name} must be a {type(spec.default).__name__}, '
-                                     f'got {type(value).__name__}')
-            self.values[spec.name] = value
         try:
-            for spec in specs:
-                _check_choice(spec, self.values[spec.name])
             self.config = build(dict(self.values))
         except ConfigError as exc:
             raise ParameterError(str(exc)) from None
@@ -115,21 +75,10 @@ class DeclaredParameters:
         for p in params:
             if p.name not in self._specs:
                 continue  # use_sim_time and other rclpy-owned parameters
-            spec = self._specs[p.name]
             try:
-                value = _value_of(spec, p.value)
+                proposed[p.name] = checked_value(self._specs[p.name], p.value)
             except ConfigError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
-            if type(value) is not type(spec.default):
-                return SetParametersResult(
-                    successful=False,
-                    reason=f'{p.name} must be a {type(spec.default).__name__}, '
-                           f'got {type(value).__name__}')
-            try:
-                _check_choice(spec, value)
-            except ConfigError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            proposed[p.name] = value
         try:
             config = self._build(dict(proposed))
         except ConfigError as exc:

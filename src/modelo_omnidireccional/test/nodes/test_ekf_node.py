@@ -23,7 +23,8 @@ from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.geometry import compose, inverse, wrap_angle
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.sim.world import default_world_path
-from modelo_omnidireccional.nodes.ekf_node import PARAMS, EkfNode, load_map_file
+from modelo_omnidireccional.nodelogic.ekf import PARAMS, load_map_file
+from modelo_omnidireccional.nodes.ekf_node import EkfNode
 from modelo_omnidireccional.ros import qos
 from modelo_omnidireccional.ros.conversions import (covariance_3x3, pose2d_of, pose2d_of_transform,
                                                     pose_msg, seconds_to_stamp, stamp_to_seconds,

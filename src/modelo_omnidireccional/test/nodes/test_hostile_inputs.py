@@ -46,7 +46,8 @@ from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.sim.world import default_world_path
 from modelo_omnidireccional.core.odometry import WheelOdometry
 from modelo_omnidireccional.core.trajectory import square_waypoints
-from modelo_omnidireccional.nodes.ekf_node import EkfNode, load_map_file
+from modelo_omnidireccional.nodelogic.ekf import load_map_file
+from modelo_omnidireccional.nodes.ekf_node import EkfNode
 from modelo_omnidireccional.nodes.laser_detector_node import LaserDetectorNode
 from modelo_omnidireccional.nodes.omni_odometry_node import OmniOdometryNode
 from modelo_omnidireccional.nodes.trajectory_follower_node import TrajectoryFollowerNode
@@ -265,7 +266,11 @@ class OdometryProbe:
 
 
 def start_odometry(ros):
-    node = ros.add(OmniOdometryNode(context=ros.context))
+    # On wall time: a long cmd_timeout, so a slow machine's pauses between the test's
+    # messages never add the timeout's own warning to the one each bad input must give
+    # (the timeout has its tests in test_omni_odometry_node.py).
+    node = ros.add(OmniOdometryNode(context=ros.context, parameter_overrides=[
+        Parameter('cmd_timeout', value=3600.0)]))
     return node, OdometryProbe(ros, node)
 
 

@@ -20,8 +20,9 @@ def test_processors_run_on_rosbags_messages_with_rclpy_unimportable():
         from modelo_omnidireccional.offline import bags
         from modelo_omnidireccional.core.kinematics import MecanumGeometry
         from modelo_omnidireccional.core.odometry import OdometryConfig
-        from modelo_omnidireccional.processing import detector, ekf, odometry
-        from modelo_omnidireccional.processing.messages import RosbagsMessages
+        from modelo_omnidireccional.nodelogic import (detector, ekf, follower, lockstep,
+                                                      odometry, params, sim, tf)
+        from modelo_omnidireccional.nodelogic.messages import RosbagsMessages
         config = NS(odometry=OdometryConfig(geometry=MecanumGeometry(0.05, 0.175, 0.175, 500)),
                     odom_frame='odom', base_frame='base_link', publish_tf=True,
                     max_wheel_speed=10.4, cmd_timeout=0.5)

@@ -20,7 +20,8 @@ from tf2_msgs.msg import TFMessage
 from modelo_omnidireccional.core.control import FollowerConfig, WaypointFollower
 from modelo_omnidireccional.core.geometry import compose, wrap_angle
 from modelo_omnidireccional.core.trajectory import distance_to_square, square_waypoints
-from modelo_omnidireccional.nodes.trajectory_follower_node import PARAMS, TrajectoryFollowerNode
+from modelo_omnidireccional.nodelogic.follower import PARAMS
+from modelo_omnidireccional.nodes.trajectory_follower_node import TrajectoryFollowerNode
 from modelo_omnidireccional.ros import qos
 from modelo_omnidireccional.ros.conversions import pose2d_of, seconds_to_stamp, transform_stamped
 

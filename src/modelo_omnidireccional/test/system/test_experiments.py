@@ -41,7 +41,7 @@ def test_twist_gaps_count_only_while_the_schedule_speaks():
 
 
 def test_the_runner_knows_the_odometry_nodes_default_cmd_timeout():
-    from modelo_omnidireccional.nodes.omni_odometry_node import PARAMS
+    from modelo_omnidireccional.nodelogic.odometry import PARAMS
     assert runner.CMD_TIMEOUT == next(p.default for p in PARAMS if p.name == 'cmd_timeout')
 
 

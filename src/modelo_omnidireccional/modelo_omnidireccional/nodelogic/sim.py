@@ -1,0 +1,190 @@
+"""omni_sim_node's logic: its parameters and configuration, and the messages of the course
+scene's interface built from the simulator's outputs (encoders, scans, ground truth, the static
+transforms, the map of posts, /clock). The node owns the stepping (wall-time timer or the
+lock-step phases, see the node's doc) and the publishers."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.errors import ConfigError
+from ..sim.world import default_world_path
+from . import detector, ekf, follower, odometry
+from .lockstep import node_key
+from .messages import ODOMETRY_T, set_pose, stamp_msg, tf_msg
+from .params import Param
+
+NODE_NAME = 'omni_sim'
+EXECUTABLE = 'omni_sim_node'
+CONFIG_FILE = 'omni_sim.yaml'   # config/: its defaults, generated from PARAMS
+ENCODERS, SCAN, POSTS = '/robot/encoders', '/robot/front_laser/scan', '/posts'
+GROUND_TRUTH, TF, TF_STATIC, CLOCK = '/robot/ground_truth', '/tf', '/tf_static', '/clock'
+ENCODERS_T, SCAN_T = 'robmovil_msgs/msg/MultiEncoderTicks', 'sensor_msgs/msg/LaserScan'
+POSE_ARRAY_T, POSE_T = 'geometry_msgs/msg/PoseArray', 'geometry_msgs/msg/Pose'
+TF_T, CLOCK_T = 'tf2_msgs/msg/TFMessage', 'rosgraph_msgs/msg/Clock'
+
+# The course system's nodes: the ones a lock-step run waits for.
+SYSTEM_NODES = [odometry.NODE_NAME, detector.NODE_NAME, ekf.NODE_NAME, follower.NODE_NAME]
+TIMEOUT_ACTIONS = ('continue', 'stop')
+
+PARAMS = [
+    Param('world', '', 'World file (YAML); empty: the default course-scene stand-in',
+          read_only=True),
+    Param('seed', -1, 'Random seed; -1: the world file\'s', (-1, 2**31 - 1), read_only=True),
+    Param('real_time_factor', 1.0,
+          'Simulated seconds per wall second; with sync, the most it paces to, and 0 (or '
+          'max) as fast as the nodes answer', (0.0, 1000.0), aliases={'max': 0.0}),
+    Param('sync', False,
+          'Lock-step: advance the clock only once the nodes of sync_nodes have processed '
+          'everything published up to it (see README, "Lock-step simulation")',
+          read_only=True),
+    Param('sync_nodes', list(SYSTEM_NODES),
+          'Nodes a lock-step run waits for (names, as ros2 node list shows them)',
+          read_only=True),
+    Param('sync_timeout', 10.0,
+          'Lock-step: wall time to wait for the graph to settle before naming the nodes that '
+          'did not answer [s]', (0.1, 3600.0)),
+    Param('sync_start_timeout', 60.0,
+          'Lock-step: wall time to wait for every node of sync_nodes to answer before the '
+          'first instant (node start-up and DDS discovery) [s]', (0.1, 3600.0)),
+    Param('sync_timeout_action', 'continue',
+          'Lock-step, after sync_timeout: continue without the nodes that did not answer '
+          '(until they catch up), or stop the simulation (exit status 1)',
+          choices=TIMEOUT_ACTIONS),
+    # Each tick publishes /clock to every node: 100 Hz of wall time keeps that load low while
+    # the clock still advances in 4 x 10 ms = 40 ms steps at a real-time factor of 4.
+    Param('step_period', 0.01,
+          'Wall period of the stepping timer, and of /clock, without sync [s]',
+          (1e-4, 0.1), read_only=True),
+    Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth (true pose in map) [Hz]',
+          (1.0, 1000.0), read_only=True),
+    # Every /tf subscriber receives this one too, so it is kept at the encoder rate.
+    Param('ground_truth_tf_rate', 20.0, 'Rate of the TF odom -> base_link_gt [Hz]',
+          (1.0, 1000.0), read_only=True),
+    Param('publish_map_to_odom', True,
+          'Publish map -> odom (the start pose) on /tf_static, as the course scene does; '
+          'turn off when the EKF publishes it (REP 105 mode)', read_only=True),
+    Param('map_frame', 'map', 'World frame', read_only=True),
+    Param('odom_frame', 'odom', 'Odometry frame (its origin is the start pose)', read_only=True),
+    Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
+    Param('ground_truth_frame', 'base_link_gt', 'Frame of the true body pose', read_only=True),
+    Param('laser_frame', 'front_laser', 'Frame of the LiDAR scans', read_only=True),
+]
+
+
+@dataclass(frozen=True)
+class SimNodeConfig:
+    world: str
+    seed: int
+    real_time_factor: float      # 0: unpaced (sync only)
+    sync: bool
+    sync_nodes: tuple
+    sync_timeout: float
+    sync_start_timeout: float
+    sync_timeout_action: str
+    step_period: float
+    ground_truth_rate: float
+    ground_truth_tf_rate: float
+    publish_map_to_odom: bool
+    frames: dict
+
+
+def build_config(v: dict) -> SimNodeConfig:
+    frames = {k: v[k] for k in ('map_frame', 'odom_frame', 'base_frame', 'ground_truth_frame',
+                                'laser_frame')}
+    for name, frame in frames.items():
+        if not frame:
+            raise ConfigError(f'{name} must not be empty')
+    rtf = v['real_time_factor']
+    if not (math.isfinite(rtf) and rtf >= 0):
+        raise ConfigError(f'real_time_factor must be positive (or 0 / max with sync), got {rtf!r}')
+    if rtf == 0 and not v['sync']:
+        raise ConfigError('real_time_factor 0 (max: as fast as the nodes answer) needs sync: '
+                          'true; without it the clock follows the wall')
+    nodes = tuple(node_key(n) for n in v['sync_nodes'] if n.strip())
+    if v['sync'] and not nodes:
+        raise ConfigError('sync needs at least one node in sync_nodes')
+    if len(set(nodes)) != len(nodes):
+        raise ConfigError(f'sync_nodes names a node twice: {list(nodes)}')
+    return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'], rtf, v['sync'],
+                         nodes, v['sync_timeout'], v['sync_start_timeout'],
+                         v['sync_timeout_action'], v['step_period'],
+                         v['ground_truth_rate'], v['ground_truth_tf_rate'],
+                         v['publish_map_to_odom'], frames)
+
+
+class SimMessages:
+    """The simulator's outputs as messages (through a message factory: rclpy's in the node)."""
+
+    def __init__(self, config: SimNodeConfig, messages, float32_array=lambda a: a):
+        self.config = config
+        self.messages = messages
+        self.float32_array = float32_array   # a float32 numpy array as the factory wants it
+
+    def encoders(self, reading):
+        msg = self.messages.new(ENCODERS_T)
+        msg.header.stamp = stamp_msg(self.messages, reading.stamp)
+        msg.header.frame_id = self.config.frames['base_frame']
+        msg.ticks = reading.ticks.astype(int).tolist()
+        return msg
+
+    def scan(self, scan):
+        msg = self.messages.new(SCAN_T)
+        msg.header.stamp = stamp_msg(self.messages, scan.stamp)
+        msg.header.frame_id = self.config.frames['laser_frame']
+        msg.angle_min, msg.angle_max = float(scan.angle_min), float(scan.angle_max)
+        msg.angle_increment = float(scan.angle_increment)
+        msg.time_increment, msg.scan_time = float(scan.time_increment), float(scan.scan_time)
+        msg.range_min, msg.range_max = float(scan.range_min), float(scan.range_max)
+        msg.ranges = self.float32_array(scan.ranges.astype('<f4'))
+        return msg
+
+    def truth(self, gt, odometry: bool, transform: bool) -> list:
+        """(topic, message) of the ground truth at its stamp: /robot/ground_truth (Odometry in
+        map, child base_link_gt) and/or the TF odom -> base_link_gt."""
+        f = self.config.frames
+        out = []
+        if odometry:
+            msg = self.messages.new(ODOMETRY_T)   # no covariance: the truth is certain
+            msg.header.stamp = stamp_msg(self.messages, gt.stamp)
+            msg.header.frame_id = f['map_frame']
+            msg.child_frame_id = f['ground_truth_frame']
+            set_pose(msg.pose.pose, gt.pose_map)
+            msg.twist.twist.linear.x = float(gt.twist_body[0])
+            msg.twist.twist.linear.y = float(gt.twist_body[1])
+            msg.twist.twist.angular.z = float(gt.twist_body[2])
+            out.append((GROUND_TRUTH, msg))
+        if transform:
+            out.append((TF, tf_msg(self.messages, f['odom_frame'], f['ground_truth_frame'],
+                                   gt.pose_odom, stamp_msg(self.messages, gt.stamp))))
+        return out
+
+    def static_transforms(self, laser_pose, map_to_odom):
+        """/tf_static: base_link -> laser, and map -> odom (the start pose) when published."""
+        f = self.config.frames
+        zero = stamp_msg(self.messages, 0.0)
+        msg = tf_msg(self.messages, f['base_frame'], f['laser_frame'], laser_pose, zero)
+        if self.config.publish_map_to_odom:
+            msg.transforms = list(msg.transforms) + list(
+                tf_msg(self.messages, f['map_frame'], f['odom_frame'], map_to_odom,
+                       zero).transforms)
+        return msg
+
+    def posts(self, posts):
+        msg = self.messages.new(POSE_ARRAY_T)
+        msg.header.frame_id = self.config.frames['map_frame']
+        msg.header.stamp = stamp_msg(self.messages, 0.0)
+        items = []
+        for x, y in np.asarray(posts, dtype=float):
+            pose = self.messages.new(POSE_T)
+            set_pose(pose, (x, y, 0.0))
+            items.append(pose)
+        msg.poses = items
+        return msg
+
+    def clock(self, clock_ns: int):
+        msg = self.messages.new(CLOCK_T)
+        msg.clock.sec, msg.clock.nanosec = divmod(int(clock_ns), 1_000_000_000)
+        return msg
