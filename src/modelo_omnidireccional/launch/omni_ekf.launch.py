@@ -20,7 +20,7 @@
 
 If any node exits, the launch shuts down (as `./omni up` stops the others). `./omni up` starts
 the same set in environments without `launch` (modelo_omnidireccional/launching.py); keep the
-two tables below in step with it (test/system/test_up.py checks them).
+two in step by taking its tables from the package (modelo_omnidireccional.launching).
 """
 import os
 
@@ -30,24 +30,11 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-PACKAGE = 'modelo_omnidireccional'
-# (executable, parameters file under share/<pkg>/config; used when it exists)
-SIMULATOR = ('omni_sim_node', 'omni_sim.yaml')
-NODES = (
-    ('omni_odometry_node', 'omni_odometry.yaml'),
-    ('laser_detector_node', 'laser_detector.yaml'),
-    ('ekf_node', 'ekf.yaml'),
-    ('trajectory_follower_node', 'trajectory_follower.yaml'),
-)
-# The node name each executable gives itself: the nodes a lock-step simulator waits for.
-NODE_NAMES = {
-    'omni_odometry_node': 'omni_odometry',
-    'laser_detector_node': 'laser_detector',
-    'ekf_node': 'ekf_localizer',
-    'trajectory_follower_node': 'trajectory_follower',
-}
-POSE_SOURCES = ('odom', 'ekf')
-POSE_SOURCE_NODES = ('trajectory_follower_node',)
+# The system's tables, one home for them: the package's (launching.py, from nodelogic/).
+from modelo_omnidireccional.launching import (CONFIG_FILES, NODE_NAMES, NODES,  # noqa: E402
+                                              PACKAGE, POSE_SOURCE_NODES, POSE_SOURCES,
+                                              SIMULATOR)
+
 RVIZ_CONFIG = 'omni_ekf.rviz'
 
 
@@ -83,21 +70,21 @@ def _nodes(context, *args, **kwargs):
         raise ValueError(f'real_time_factor must be positive (or max with sync), got {rtf}')
 
     actions = []
-    for executable, config in ([SIMULATOR] if use_sim else []) + list(NODES):
+    for executable in ([SIMULATOR] if use_sim else []) + list(NODES):
         parameters = []
-        defaults = os.path.join(share, 'config', config)
+        defaults = os.path.join(share, 'config', CONFIG_FILES[executable])
         if os.path.isfile(defaults):
             parameters.append(defaults)
         if params_file:
             parameters.append(os.path.abspath(params_file))
         overrides = {}
-        if executable == SIMULATOR[0]:
+        if executable == SIMULATOR:
             # The simulator is the clock: it always runs on wall time.
             if real_time_factor is not None:
                 overrides['real_time_factor'] = real_time_factor
             overrides['sync'] = sync
             if sync:
-                overrides['sync_nodes'] = [NODE_NAMES[exe] for exe, _ in NODES]
+                overrides['sync_nodes'] = [NODE_NAMES[exe] for exe in NODES]
         elif use_sim:
             overrides['use_sim_time'] = True
         if pose_source and executable in POSE_SOURCE_NODES:

@@ -1,4 +1,6 @@
-"""Planar (SE(2)) helpers shared by the core. Poses are (x [m], y [m], theta [rad])."""
+"""The planar (SE(2)) geometry, once for the whole package: angle wrapping, composition,
+inverse, relative pose, the exact step along a constant-twist arc, quaternions of a yaw.
+Poses are (x [m], y [m], theta [rad])."""
 from __future__ import annotations
 
 import math
@@ -10,16 +12,40 @@ TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(angle):
-    """Normalise an angle (scalar or array) to (-pi, pi]."""
+    """Normalise an angle (scalar or array) to (-pi, pi]. An angle already there is returned
+    as it is: going through atan2(sin, cos) every time would add a rounding each call (the
+    simulator wraps its true yaw every physics step)."""
     if isinstance(angle, (float, int)) and not isinstance(angle, bool):
         # Scalars (the common case, several per control and sensor step) through math:
         # ~10x cheaper than numpy's ufuncs on 0-d arrays.
+        if -math.pi < angle <= math.pi:
+            return angle
         wrapped = math.atan2(math.sin(angle), math.cos(angle))
         return wrapped + TWO_PI if wrapped <= -math.pi else wrapped
+    angle = np.asarray(angle, dtype=float)
     wrapped = np.arctan2(np.sin(angle), np.cos(angle))
     # arctan2 returns -pi for sin = -0.0; the half-open interval keeps +pi.
     wrapped = np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
+    wrapped = np.where((angle > -math.pi) & (angle <= math.pi), angle, wrapped)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def arc_terms(dtheta: float) -> tuple[float, float]:
+    """(sin a / a, (1 - cos a) / a) for a = dtheta: the translation of a step of constant
+    body twist is V(a) (dx, dy) with V = [[p, -q], [q, p]] (V(0) = I). 1 - cos a is written
+    2 sin^2(a/2), which has no cancellation for small a."""
+    if dtheta == 0.0:
+        return 1.0, 0.0
+    return math.sin(dtheta) / dtheta, 2.0 * math.sin(0.5 * dtheta) ** 2 / dtheta
+
+
+def exact_step(x: float, y: float, theta: float, dx: float, dy: float, dtheta: float):
+    """The pose after a body-frame displacement (dx, dy, dtheta) taken at constant twist
+    (the arc), as three floats: pose (+) exp(displacement)."""
+    p, q = arc_terms(dtheta)
+    lx, ly = p * dx - q * dy, q * dx + p * dy
+    c, s = math.cos(theta), math.sin(theta)
+    return x + c * lx - s * ly, y + s * lx + c * ly, wrap_angle(theta + dtheta)
 
 
 def rotation(theta: float) -> np.ndarray:

@@ -2,15 +2,15 @@
 
 Chain per reading (wheel order FL, FR, RL, RR, as in MultiEncoderTicks.ticks):
 
-    absolute ticks --tick_delta (int32 wrap-safe)--> tick increments
+    absolute ticks --increments modulo 2^32 (int32 wrap-safe)--> tick increments
         --x 2 pi / ticks_per_revolution--> wheel angle increments dphi [rad]
         --T+ (forward kinematics)--> body displacement (dx [m], dy [m], dtheta [rad]) in base_link
-        --integrate_exact or integrate_euler--> pose (x [m], y [m], theta [rad]) in odom
+        --the exact step (or the seed's Euler step)--> pose (x [m], y [m], theta [rad]) in odom
 
 Frames follow REP 103/105: the pose is base_link in odom, the twist is in base_link.
 
-Integration. `integrate_euler` is the seed's step: rotate the body displacement by the
-heading at the START of the step and add. `integrate_exact` treats the displacement as a
+Integration. The Euler step (`integration: euler`) is the seed's: rotate the body
+displacement by the heading at the START of the step and add. The exact step treats it as a
 constant body twist over the step and applies the exponential map of se(2) (an arc of a
 circle), which is what the platform does when its wheel speeds are constant during the
 step. The exact step is the default: it reproduces a constant-twist arc to rounding error
@@ -56,13 +56,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import validation as check
 from .errors import ConfigError
-from .geometry import wrap_angle
+from .geometry import arc_terms, wrap_angle
 from .kinematics import WHEEL_NAMES, MecanumGeometry
 
 __all__ = [
     'INTEGRATIONS', 'MOTOR_SPEED_LIMIT', 'OdometryConfig', 'OdometryUpdate', 'WheelOdometry',
-    'tick_delta', 'integrate_euler', 'integrate_exact', 'integrate', 'step_jacobians',
 ]
 
 INTEGRATIONS = ('exact', 'euler')
@@ -79,29 +79,6 @@ _SERIES_BELOW = 1e-3
 
 # --------------------------------------------------------------------------- pure functions
 
-def tick_delta(prev, curr) -> np.ndarray:
-    """Increment curr - prev [ticks] of int32 counters that may have wrapped around.
-
-    Vectorised over any matching shapes of integer values in the int32 range; the result
-    (int64) is the representative of curr - prev modulo 2**32 in [-2**31, 2**31), i.e.
-    the right increment whenever the true one is smaller than 2**31 in magnitude
-    (2**31 - 10 -> -2**31 + 5 gives +15)."""
-    prev64 = np.asarray(prev, dtype=np.int64)
-    curr64 = np.asarray(curr, dtype=np.int64)
-    return (curr64 - prev64 - _INT32_MIN) % _INT32_SPAN + _INT32_MIN
-
-
-def _arc_coefficients(a):
-    """sin(a)/a and (1 - cos a)/a, the entries of the se(2) left Jacobian V(a)."""
-    a = np.asarray(a, dtype=float)
-    zero = a == 0.0
-    safe = np.where(zero, 1.0, a)
-    sin_over = np.where(zero, 1.0, np.sin(a) / safe)
-    # 2 sin^2(a/2) is 1 - cos(a) without cancellation for small a.
-    one_minus_cos_over = np.where(zero, 0.0, 2.0 * np.sin(0.5 * a) ** 2 / safe)
-    return sin_over, one_minus_cos_over
-
-
 def _arc_coefficient_derivatives(a: float) -> tuple[float, float]:
     """d/da of sin(a)/a and of (1 - cos a)/a."""
     if abs(a) < _SERIES_BELOW:
@@ -111,61 +88,12 @@ def _arc_coefficient_derivatives(a: float) -> tuple[float, float]:
     return (a * c - s) / (a * a), (a * s - 2.0 * math.sin(0.5 * a) ** 2) / (a * a)
 
 
-def integrate_euler(pose, body_delta) -> np.ndarray:
-    """The seed's Euler step: pose (x, y, theta) in odom plus R(theta) (dx, dy), theta + dtheta.
-
-    pose [m, m, rad] and body_delta (dx [m], dy [m], dtheta [rad], in base_link at the start
-    of the step) broadcast over leading axes; theta of the result is wrapped to (-pi, pi]."""
-    pose = np.asarray(pose, dtype=float)
-    delta = np.asarray(body_delta, dtype=float)
-    theta = pose[..., 2]
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.empty(np.broadcast_shapes(pose.shape, delta.shape))
-    out[..., 0] = pose[..., 0] + c * delta[..., 0] - s * delta[..., 1]
-    out[..., 1] = pose[..., 1] + s * delta[..., 0] + c * delta[..., 1]
-    out[..., 2] = wrap_angle(theta + delta[..., 2])
-    return out
-
-
-def integrate_exact(pose, body_delta) -> np.ndarray:
-    """Exact SE(2) step: pose composed with exp(body_delta), body_delta = constant twist * dt.
-
-    The robot moves along the arc of constant body twist (dx, dy, dtheta)/dt for the step,
-    so the translation in the start frame is V(dtheta) (dx, dy) with
-    V(a) = [[sin a / a, -(1 - cos a)/a], [(1 - cos a)/a, sin a / a]] (V(0) = I, Euler's).
-    Same shapes, units and wrapping as integrate_euler."""
-    pose = np.asarray(pose, dtype=float)
-    delta = np.asarray(body_delta, dtype=float)
-    sin_over, one_minus_cos_over = _arc_coefficients(delta[..., 2])
-    tx = sin_over * delta[..., 0] - one_minus_cos_over * delta[..., 1]
-    ty = one_minus_cos_over * delta[..., 0] + sin_over * delta[..., 1]
-    theta = pose[..., 2]
-    c, s = np.cos(theta), np.sin(theta)
-    out = np.empty(np.broadcast_shapes(pose.shape, delta.shape))
-    out[..., 0] = pose[..., 0] + c * tx - s * ty
-    out[..., 1] = pose[..., 1] + s * tx + c * ty
-    out[..., 2] = wrap_angle(theta + delta[..., 2])
-    return out
-
-
-def integrate(pose, body_delta, integration: str = 'exact') -> np.ndarray:
-    """integrate_exact or integrate_euler by name ('exact' | 'euler')."""
-    if integration == 'exact':
-        return integrate_exact(pose, body_delta)
-    if integration == 'euler':
-        return integrate_euler(pose, body_delta)
-    raise ConfigError(f'integration must be one of {INTEGRATIONS}, got {integration!r}')
-
-
 def _step_terms(exact: bool, dx: float, dy: float, da: float, c: float, s: float) -> tuple:
     """Scalars of one step from heading (c, s) = (cos, sin) theta by the body displacement
     (dx, dy, da): the translation (tx, ty) in the start frame and the entries g00, g01, g10,
     g11, g02, g12 of G = d pose' / d body_delta (its last row is (0, 0, 1))."""
     if exact:
-        if da == 0.0:
-            p, q = 1.0, 0.0
-        else:
-            p, q = math.sin(da) / da, 2.0 * math.sin(0.5 * da) ** 2 / da
+        p, q = arc_terms(da)
         dp, dq = _arc_coefficient_derivatives(da)
         # R(theta) V(a) and R(theta) V'(a) (dx, dy), V = [[p, -q], [q, p]].
         ux, uy = dp * dx - dq * dy, dq * dx + dp * dy
@@ -175,45 +103,15 @@ def _step_terms(exact: bool, dx: float, dy: float, da: float, c: float, s: float
     return dx, dy, c, -s, s, c, 0.0, 0.0                   # Euler: translation = (dx, dy)
 
 
-def step_jacobians(pose, body_delta, integration: str = 'exact') -> tuple[np.ndarray, np.ndarray]:
-    """Jacobians (F, G) of one step pose' = step(pose, body_delta) for a single pose.
-
-    F = d pose' / d pose (3x3), G = d pose' / d body_delta (3x3); pose in odom, body_delta
-    in base_link, units as in integrate_exact. Used for P' = F P F^T + G Q G^T (the EKF's
-    prediction can reuse them with body_delta = twist * dt)."""
-    theta = float(pose[2])
-    dx, dy, da = (float(v) for v in body_delta)
-    c, s = math.cos(theta), math.sin(theta)
-    # Scalar arithmetic: this runs on every reading and 3x3 numpy products cost more.
-    if integration not in INTEGRATIONS:
-        raise ConfigError(f'integration must be one of {INTEGRATIONS}, got {integration!r}')
-    tx, ty, g00, g01, g10, g11, g02, g12 = _step_terms(integration == 'exact', dx, dy, da, c, s)
-    mx, my = c * tx - s * ty, s * tx + c * ty            # step translation in odom
-    F = np.array([[1.0, 0.0, -my], [0.0, 1.0, mx], [0.0, 0.0, 1.0]])
-    G = np.array([[g00, g01, g02], [g10, g11, g12], [0.0, 0.0, 1.0]])
-    return F, G
-
-
 # --------------------------------------------------------------------------- configuration
 
 def _positive_finite(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f'{name} must be a positive finite number, got {value!r}')
-    return float(value)
+    return check.number(name, value, minimum=0.0, strict=True)
 
 
 def _triple(name: str, value, allow_zero: bool) -> tuple[float, float, float]:
-    try:
-        items = tuple(value)
-    except TypeError:
-        raise ConfigError(f'{name} must be three numbers (x, y, yaw), got {value!r}') from None
-    bound = 'non-negative' if allow_zero else 'positive'
-    if len(items) != 3 or any(
-            isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-            or v < 0 or (v == 0 and not allow_zero) for v in items):
-        raise ConfigError(f'{name} must be three {bound} finite numbers (x, y, yaw), got {value!r}')
-    return tuple(float(v) for v in items)
+    """Three finite numbers (x, y, yaw), positive (or non-negative with allow_zero)."""
+    return check.vector(name, value, 3, minimum=0.0, strict=not allow_zero)
 
 
 @dataclass(frozen=True)
@@ -326,7 +224,8 @@ def _as_counts(ticks) -> tuple[tuple | None, str]:
 
 
 def _tick_deltas(prev: tuple, curr: tuple) -> list:
-    """tick_delta for two 4-tuples of Python ints (exact integer arithmetic, no arrays)."""
+    """curr - prev modulo 2**32, in [-2**31, 2**31), for two 4-tuples of Python ints: the
+    right increment of wrapping int32 counters whenever the true one is below 2**31."""
     return [(c - p - _INT32_MIN) % _INT32_SPAN + _INT32_MIN for p, c in zip(prev, curr)]
 
 
@@ -529,7 +428,8 @@ class WheelOdometry:
         the body displacement (dx, dy, dtheta).
 
         Written in scalars, once per encoder reading: the same algebra as integrate() and
-        step_jacobians() with P' = F P F^T + G Q_slip G^T + var_q N N^T (see the module doc),
+        the step's Jacobians with P' = F P F^T + G Q_slip G^T + var_q N N^T (see the module doc;
+        test/oracles.py has the array forms it is checked against),
         but 3x3 / 3x4 numpy products cost several times their arithmetic."""
         w0, w1, w2, w3 = wheel_deltas
         (b00, b01, b02, b03), (b10, b11, b12, b13), (b20, b21, b22, b23) = self._B_rows

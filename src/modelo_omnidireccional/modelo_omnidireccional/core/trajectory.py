@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import validation as check
 from .errors import ConfigError
 
 DIRECTIONS = ('ccw', 'cw')
@@ -88,9 +89,7 @@ class SquareConfig:
 
 
 def _check_half_side(half_side) -> None:
-    if isinstance(half_side, bool) or not isinstance(half_side, (int, float)) \
-            or not math.isfinite(half_side) or half_side <= 0:
-        raise ConfigError(f'half_side must be a positive finite length [m], got {half_side!r}')
+    check.number('half_side', half_side, minimum=0.0, strict=True)   # [m]
 
 
 def square_corners(half_side: float = 2.0, direction: str = 'ccw') -> np.ndarray:

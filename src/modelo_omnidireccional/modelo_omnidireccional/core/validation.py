@@ -1,11 +1,13 @@
-"""Validation helpers shared by the simulator's configuration classes.
+"""The checks of every configuration class (the core's and the simulator's), written once.
 
-Every check raises FieldError, a ConfigError that remembers the offending field, so the
-world-file loader can name the YAML key (which may differ, e.g. ``yaw_deg``) in its message.
+Every check raises FieldError, a ConfigError that names the offending field (and remembers
+it, so the world-file loader can name the YAML key, which may differ, e.g. ``yaw_deg``).
 """
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from .errors import ConfigError
 
@@ -63,3 +65,39 @@ def boolean(field: str, value) -> bool:
 def set_field(obj, field: str, value) -> None:
     """Store a normalised value on a frozen dataclass during __post_init__."""
     object.__setattr__(obj, field, value)
+
+
+def choice(field: str, value, choices) -> str:
+    if value not in choices:
+        raise FieldError(field, f'must be one of {", ".join(map(repr, choices))}, got {value!r}')
+    return value
+
+
+def vector(field: str, value, length: int, *, minimum: float | None = None,
+           strict: bool = False) -> tuple:
+    """`length` finite numbers (each >= minimum, or > it with strict) as a tuple of floats."""
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise FieldError(field, f'must be {length} numbers, got {value!r}') from None
+    if len(items) != length:
+        raise FieldError(field, f'must have {length} entries, got {len(items)}: {value!r}')
+    out = []
+    for item in items:
+        if not is_number(item) and not isinstance(item, np.floating):
+            raise FieldError(field, f'entries must be numbers, got {value!r}')
+        item = float(item)
+        bad_low = minimum is not None and (item <= minimum if strict else item < minimum)
+        if not math.isfinite(item) or bad_low:
+            bound = '' if minimum is None else \
+                f' and {"positive" if strict and minimum == 0 else f">= {minimum:g}"}'
+            raise FieldError(field, f'entries must be finite{bound}, got {value!r}')
+        out.append(item)
+    return tuple(out)
+
+
+def pose(field: str, value):
+    """(x, y, theta) of three finite numbers, or None."""
+    if value is None:
+        return None
+    return vector(field, value, 3)

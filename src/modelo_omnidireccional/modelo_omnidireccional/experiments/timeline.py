@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.geometry import compose, quaternion_to_yaw
+from ..core.geometry import compose, quaternion_to_yaw, wrap_angle
 
 
 def _stamp(header) -> float:
@@ -50,7 +50,7 @@ class PoseSeries:
         yaw = np.unwrap(self.pose[:, 2])
         for k, column in enumerate((self.pose[:, 0], self.pose[:, 1], yaw)):
             out[inside, k] = np.interp(times[inside], self.t, column)
-        out[:, 2] = np.arctan2(np.sin(out[:, 2]), np.cos(out[:, 2]))
+        out[:, 2] = wrap_angle(out[:, 2])
         return out
 
     def cov_at(self, times) -> np.ndarray | None:

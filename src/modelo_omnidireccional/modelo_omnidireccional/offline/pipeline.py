@@ -48,6 +48,7 @@ import numpy as np
 from ..core.control import FollowerConfig, WaypointFollower
 from ..core.detector import DetectorConfig, PostDetector
 from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
+from ..core import validation as check
 from ..core.errors import ConfigError
 from ..core.geometry import compose
 from ..core.kinematics import feasible_wheel_speeds
@@ -65,22 +66,11 @@ PRIMARY = 'ekf'   # name of the estimator the 'ekf' pose source follows
 
 
 def _positive(name: str, value, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f'{name} must be a positive finite number [{unit}], got {value!r}')
-    return float(value)
+    return check.number(name, value, minimum=0.0, strict=True)   # [unit]
 
 
 def _pose_or_none(name: str, value):
-    if value is None:
-        return None
-    try:
-        pose = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(f'{name} must be (x, y, theta) or None, got {value!r}') from None
-    if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
-        raise ConfigError(f'{name} must be three finite numbers (x, y, theta), got {value!r}')
-    return pose
+    return check.pose(name, value)
 
 
 def _schedule(value) -> tuple:

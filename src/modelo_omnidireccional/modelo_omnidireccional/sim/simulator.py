@@ -28,7 +28,7 @@ from typing import Iterator
 import numpy as np
 
 from ..core.errors import ConfigError
-from ..core.geometry import compose
+from ..core.geometry import between, compose, exact_step, wrap_angle
 from ..core import validation as chk
 from .config import FaultConfig, Kick, EncoderGlitch, SimConfig, check_faults_against_lidar
 from .lidar import Scan, cast_rays, measured_ranges
@@ -94,25 +94,6 @@ def wrap_int32(counts) -> np.ndarray:
     """Two's-complement wrap of integer counts into int32."""
     counts = np.asarray(counts, dtype=np.int64)
     return ((counts + 2 ** 31) % _INT32_SPAN - 2 ** 31).astype(np.int32)
-
-
-def _exact_step(x: float, y: float, yaw: float, dx: float, dy: float, dyaw: float):
-    """Pose after a body-frame increment (dx, dy, dyaw) taken at constant twist."""
-    if abs(dyaw) < 1e-6:
-        # Series of sin(a)/a and (1 - cos a)/a: the closed forms lose digits near 0.
-        a2 = dyaw * dyaw
-        along, across = 1.0 - a2 / 6.0, dyaw * (0.5 - a2 / 24.0)
-    else:
-        along, across = math.sin(dyaw) / dyaw, (1.0 - math.cos(dyaw)) / dyaw
-    lx, ly = along * dx - across * dy, across * dx + along * dy
-    c, s = math.cos(yaw), math.sin(yaw)
-    yaw += dyaw
-    # Wrap only when needed: re-wrapping every step through atan2 would add rounding noise.
-    if yaw > math.pi:
-        yaw -= 2.0 * math.pi
-    elif yaw <= -math.pi:
-        yaw += 2.0 * math.pi
-    return x + c * lx - s * ly, y + s * lx + c * ly, yaw
 
 
 def _forward_values(rows, wheels) -> tuple:
@@ -204,16 +185,7 @@ class Simulator:
     @property
     def pose_odom(self) -> np.ndarray:
         """True pose of base_link in odom (base_link_gt): between(map_to_odom, pose)."""
-        # geometry.between written out in scalars: it runs every physics step.
-        x0, y0, yaw0 = self._odom_origin
-        x, y, yaw = self._pose
-        c, s = math.cos(yaw0), math.sin(yaw0)
-        ex, ey = x - x0, y - y0
-        relative = yaw - yaw0
-        if not -math.pi < relative <= math.pi:
-            relative = math.atan2(math.sin(relative), math.cos(relative))
-            relative = math.pi if relative == -math.pi else relative
-        return np.array([c * ex + s * ey, -s * ex + c * ey, relative])
+        return between(self._odom_origin, self._pose)
 
     @property
     def map_to_odom(self) -> np.ndarray:
@@ -367,7 +339,7 @@ class Simulator:
         normals = self._slip_rng.standard_normal(3).tolist()
         dx, dy, dyaw = self._slip.increment_values(
             _forward_values(self._forward_rows, increments), moving, normals)
-        self._pose = _exact_step(*self._pose, dx, dy, dyaw)
+        self._pose = exact_step(*self._pose, dx, dy, dyaw)
 
         self._steps += 1
         now = self.time
@@ -421,10 +393,7 @@ class Simulator:
     # ---------------------------------------------------------------- internals
     def _apply_kick(self, dx: float, dy: float, dyaw: float) -> None:
         x, y, yaw = self._pose
-        yaw += dyaw
-        if not -math.pi < yaw <= math.pi:
-            yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-        self._pose = (x + dx, y + dy, yaw)
+        self._pose = (x + dx, y + dy, wrap_angle(yaw + dyaw))
 
     def _read_encoders(self, stamp: float) -> EncoderReading | None:
         if _in_intervals(stamp, self._faults.encoder_dropouts):

@@ -11,9 +11,9 @@ from scipy.integrate import solve_ivp
 
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.kinematics import MecanumGeometry, inverse_kinematics
-from modelo_omnidireccional.core.odometry import (
-    OdometryConfig, WheelOdometry, integrate, integrate_euler, integrate_exact, step_jacobians,
-    tick_delta)
+from modelo_omnidireccional.core.odometry import OdometryConfig, WheelOdometry
+
+from ..oracles import integrate, integrate_euler, integrate_exact, step_jacobians, tick_delta
 
 R, L, TICKS = 0.05, 0.35, 500          # the course platform, written out (not read from code)
 RAD_PER_TICK = 2.0 * math.pi / TICKS

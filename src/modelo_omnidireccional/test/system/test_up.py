@@ -279,15 +279,16 @@ def _constants(path: Path) -> dict:
     return values
 
 
-def test_launch_file_names_the_same_executables_and_parameters_files():
-    compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), 'exec')
+def test_launch_file_takes_the_packages_tables():
+    """The launch file starts what ./omni up starts because it reads the same tables."""
+    tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
+    imported = {alias.name for node in tree.body if isinstance(node, ast.ImportFrom)
+                and node.module == 'modelo_omnidireccional.launching' for alias in node.names}
+    assert {'CONFIG_FILES', 'NODE_NAMES', 'NODES', 'PACKAGE', 'POSE_SOURCE_NODES',
+            'POSE_SOURCES', 'SIMULATOR'} <= imported
     c = _constants(LAUNCH_FILE)
-    assert c['PACKAGE'] == launching.PACKAGE
-    table = [c['SIMULATOR'], *c['NODES']]
-    assert [exe for exe, _ in table] == list(SYSTEM)
-    assert {exe: f for exe, f in table} == launching.CONFIG_FILES
-    assert tuple(c['POSE_SOURCES']) == launching.POSE_SOURCES
-    assert tuple(c['POSE_SOURCE_NODES']) == launching.POSE_SOURCE_NODES
+    assert not {'NODES', 'SIMULATOR', 'NODE_NAMES'} & set(c), 'a table of its own'
+    assert list(SYSTEM) == [launching.SIMULATOR, *launching.NODES]
     # Parameters files that exist are keyed by the node's own name.
     for exe, name in launching.CONFIG_FILES.items():
         path = PACKAGE_DIR / 'config' / name

@@ -8,6 +8,7 @@ from typing import Mapping
 
 import numpy as np
 
+from .. import validation as check
 from ..errors import ConfigError
 from .association import chi2_threshold_2dof
 from .models import body_to_map_noise
@@ -20,36 +21,17 @@ SCAN_TIMINGS = ('stamp', 'arrival')
 
 
 def _check_vector(name: str, value, length: int, positive: bool = False) -> tuple:
-    try:
-        values = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(f'{name} must be a sequence of {length} numbers, got {value!r}') from None
-    if len(values) != length:
-        raise ConfigError(f'{name} must have {length} entries, got {len(values)}: {value!r}')
-    for v in values:
-        if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
-            kind = 'positive' if positive else 'non-negative'
-            raise ConfigError(f'{name} entries must be finite and {kind}, got {value!r}')
-    return values
+    return check.vector(name, value, length, minimum=0.0, strict=positive)
 
 
 def _check_scalar(name: str, value, low: float, high: float = math.inf,
                   low_open: bool = True, high_open: bool = True) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f'{name} must be a number, got {value!r}') from None
-    too_low = v <= low if low_open else v < low
-    too_high = v >= high if high_open else v > high
-    if not math.isfinite(v) or too_low or too_high:
+    """A number in the interval (low, high), each end open or closed."""
+    v = check.number(name, value, minimum=low, strict=low_open)
+    if not (v < high if high_open else v <= high):
         lo, hi = ('(' if low_open else '['), (')' if high_open else ']')
-        raise ConfigError(f'{name} must be in {lo}{low}, {high}{hi}, got {value!r}')
+        raise check.FieldError(name, f'must be in {lo}{low}, {high}{hi}, got {value!r}')
     return v
-
-
-def _check_choice(name: str, value, choices: tuple) -> None:
-    if value not in choices:
-        raise ConfigError(f'{name} must be one of {", ".join(map(repr, choices))}, got {value!r}')
 
 
 @dataclass(frozen=True)
@@ -123,11 +105,11 @@ class EkfConfig:
     reacquire_std: tuple = (0.1, 0.1, 0.05)   # [m, m, rad] added per lost scan
 
     def __post_init__(self):
-        _check_choice('motion_model', self.motion_model, MOTION_MODELS)
-        _check_choice('process_noise', self.process_noise, PROCESS_NOISE_MODELS)
-        _check_choice('measurement_noise', self.measurement_noise, MEASUREMENT_NOISE_SOURCES)
-        _check_choice('association', self.association, ASSOCIATIONS)
-        _check_choice('scan_timing', self.scan_timing, SCAN_TIMINGS)
+        check.choice('motion_model', self.motion_model, MOTION_MODELS)
+        check.choice('process_noise', self.process_noise, PROCESS_NOISE_MODELS)
+        check.choice('measurement_noise', self.measurement_noise, MEASUREMENT_NOISE_SOURCES)
+        check.choice('association', self.association, ASSOCIATIONS)
+        check.choice('scan_timing', self.scan_timing, SCAN_TIMINGS)
         # Normalise sequences to tuples of floats so the frozen config stays hashable.
         if not isinstance(self.estimate_odometry_scale, (bool, np.bool_)):
             raise ConfigError('estimate_odometry_scale must be true or false, got '
