@@ -260,6 +260,7 @@ class EkfProcessor:
         self._last_nis = None
         self._stamps: OrderedDict = OrderedDict()
         self._last_tf_stamp = -math.inf
+        self.last_scan_result = None
 
     # --- counters -------------------------------------------------------------------------------
     def _carry(self, localizer: EkfLocalizer) -> None:
@@ -412,6 +413,7 @@ class EkfProcessor:
     def on_landmarks(self, msg) -> Step:
         step = Step()
         cfg = self.config
+        self.last_scan_result = None   # the localizer's StepResult of this scan, if it had one
         if self._wrong_frame(msg, cfg.base_frame, 'landmarks', 'scans_refused', step):
             return step
         if self.localizer is None:
@@ -428,6 +430,7 @@ class EkfProcessor:
                               dtype=float).reshape(-1, 2)
         stamp = stamp_to_seconds(msg.header.stamp)
         result = self.localizer.on_landmarks(stamp, detections)
+        self.last_scan_result = result
         if not result.accepted:
             step.refuse('landmarks_rejected', f'landmarks refused: {result.reason}')
             return step

@@ -98,6 +98,7 @@ class OdometryProcessor:
         self.last_cmd_ns = None      # node-clock time of the last valid Twist
         self.last_sent_ns = None     # node-clock time of the last wheel commands sent
         self.timed_out = True
+        self.command_scale = 1.0     # the factor the last Twist was scaled by (1: feasible)
 
     # --- commands -------------------------------------------------------------------------------
     def on_cmd_vel(self, msg, now_ns: int) -> Step:
@@ -125,6 +126,7 @@ class OdometryProcessor:
         self.last_cmd_ns = now_ns
         self.timed_out = False
         self.last_sent_ns = now_ns
+        self.command_scale = command.scale
         return self._send_wheels(step, command.wheel_speeds)
 
     def on_command_timer(self, now_ns: int) -> Step:

@@ -1,39 +1,26 @@
-"""The whole system in one process: simulator -> odometry -> detector -> EKF -> follower.
+"""The whole system in one process: the five nodes' own logic (nodelogic: the simulator's
+messages, the odometry, detector, EKF and follower processors) wired as the lock-step graph
+wires them, with messages handed over in process instead of over DDS.
 
-The objects are the ones the ROS nodes wrap, wired the way the nodes wire them, so a run
-here is what the launched system would do with ideal (zero-latency, in-order) transport:
+An instant t goes as in the lock-step graph (README, "Lock-step simulation"):
+    the timers due at t    omni_odometry_node's command timer, then the follower's control tick
+                           (trajectory_follower_node, on the poses the TF tree holds: those of
+                           the previous instant) or a twist schedule (as an experiment's
+                           driver): its Twist reaches the odometry processor, whose wheel
+                           commands reach the simulator, and drive the physics from t on
+    the encoders of t      odometry -> /robot/odometry and /tf -> every EKF
+    the scan of t          detector -> /landmarks -> every EKF
+and then the physics steps to the next instant. Messages are rosbags objects (offline.bags'
+typestore) built by the processors exactly as the nodes build rclpy ones; the one thing DDS
+changes on the way, the float32 fields of robmovil_msgs/Landmark, is rounded on delivery. So
+a run here is the lock-step graph's run, to the last bit (test/system/test_lockstep_runs.py
+compares them), and the benchmark times the nodes' code.
 
-    wheel commands  = feasible_wheel_speeds(IK(twist), max_wheel_speed)    (omni_odometry_node)
-    encoders        -> WheelOdometry.update(ticks, header stamp)           (omni_odometry_node)
-                    -> EkfLocalizer.on_odometry(stamp, pose in odom, twist) (ekf node)
-    scan            -> PostDetector.detect(..., laser_pose=base_link -> front_laser)
-                    -> (range, bearing) rounded to float32 as in robmovil_msgs/Landmark
-                    -> EkfLocalizer.on_landmarks(scan stamp, detections)    (ekf node)
-    control tick    -> WaypointFollower.compute(pose in map, t) or a fixed twist schedule
-                       (trajectory_follower_node), the twist held until the next tick
-
-Frames (REP 105): the odometry pose is base_link in odom; map -> odom is the simulator's
-constant start pose, so the odometry pose in map is map_to_odom (+) odometry pose. The EKF
-starts at map_to_odom (+) the first published odometry pose (the start pose), unless an
-explicit initial pose is given (the seed started at the map origin).
-
-Order within one physics step, so runs are deterministic: physics step -> encoder reading
-(odometry, then every EKF) -> scan (detector, then every EKF) -> control tick, if one is due
-at the step's end time, on the estimates just updated (the first tick, at t = 0, comes
-before the first step). The new command drives the following steps. Encoder and scan stamps
-that coincide therefore reach the EKF odometry first, which is also the order the localizer
-sorts them into, and the controller sees the freshest pose (no transport delay). The
-odometry node only publishes integrated readings (not the first, which only sets the
-encoder reference, nor rejected ones): the trace has one row per published odometry.
-Not modelled: message round-offs other than the landmarks' float32 (stamps through
-builtin_interfaces/Time, yaw through a quaternion: ~1e-10 s and ~1e-16 rad).
-
-Several EKFs can run side by side on the same inputs (``extra_estimators``): the primary
-one (named ``'ekf'``) is the one ``pose_source='ekf'`` feeds back; the others only record,
+Several EKFs can run side by side on the same inputs (``extra_estimators``): the primary one
+(named ``'ekf'``) publishes the TF the follower closes its loop on; the others only record,
 e.g. the seed's filter started at the start pose and at the map origin on the same run.
-``replay_estimator`` runs one more on a finished Trace, offline, with the same result.
-
-Everything is a function of the configuration and the seed (the simulator's random
+``replay_estimator`` runs one more on a finished Trace's recorded EKF inputs, with the same
+result. Everything is a function of the configuration and the seed (the simulator's random
 streams); there is no other randomness.
 """
 from __future__ import annotations
@@ -45,17 +32,20 @@ from typing import Mapping, Optional
 
 import numpy as np
 
-from ..core.control import FollowerConfig, WaypointFollower
-from ..core.detector import DetectorConfig, PostDetector
-from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
 from ..core import validation as check
+from ..core.control import FollowerConfig
+from ..core.detector import DetectorConfig
+from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
+from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose
-from ..core.kinematics import feasible_wheel_speeds
-from ..core.ekf.timeline import EkfLocalizer
-from ..core.odometry import MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
-from ..sim import SimConfig, Simulator, StepOutput
+from ..core.odometry import MOTOR_SPEED_LIMIT, OdometryConfig
 from ..core.trajectory import SquareConfig
+from ..nodelogic import detector, ekf, follower, odometry, sim
+from ..nodelogic.messages import RosbagsMessages, pose2d_of, stamp_to_seconds
+from ..nodelogic.params import defaults
+from ..nodelogic.tf import TransformTree
+from ..sim import SimConfig, Simulator, StepOutput
 
 __all__ = ['CONTROLS', 'POSE_SOURCES', 'PRIMARY', 'EstimatorSpec', 'EstimatorTrace',
            'Pipeline', 'PipelineConfig', 'Trace', 'replay_estimator', 'run_pipeline']
@@ -238,6 +228,8 @@ class Trace:
     duration: float            # [s] sim time run
     pose_source: str
     control: str
+    ekf_inputs: tuple = ()     # ('odometry' | 'landmarks', message, physics step of the
+    #                            instant) in the order the EKFs took them (for replay_estimator)
 
     @property
     def ekf(self) -> EstimatorTrace:
@@ -264,34 +256,76 @@ class Trace:
         return self.odom_map if self.pose_source == 'odom' else self.truth
 
 
-class _Estimator:
-    """An EkfLocalizer and its recording, created at the first published odometry."""
 
-    def __init__(self, name: str, config: EkfConfig, initial_pose):
-        self.name, self.config, self.initial_pose = name, config, initial_pose
-        self.localizer: Optional[EkfLocalizer] = None
-        self.start_pose = np.full(3, np.nan)   # what the filter started from, once started
+_TWIST_T = 'geometry_msgs/msg/Twist'
+_DRIVER_RATE = 20.0    # [Hz] an experiment's Twist driver (experiments.runner.DRIVER_RATE)
+_TRUTH_FRAME = 'base_link_gt'
+
+
+def _node_config(module, **changes):
+    """A node's configuration from its parameter table's defaults, with core objects replaced."""
+    return dataclasses.replace(module.build_config(defaults(module.PARAMS)), **changes)
+
+
+# The float32 fields of the messages the processors take: DDS rounds them on the way (a node
+# sets Python floats). The others they take are all float64 or integers.
+_FLOAT32_FIELDS = {
+    'sensor_msgs/msg/LaserScan': ('angle_min', 'angle_max', 'angle_increment',
+                                  'time_increment', 'scan_time', 'range_min', 'range_max'),
+    'robmovil_msgs/msg/Landmark': ('range', 'bearing'),
+}
+
+
+def _as_delivered(msg, msgtype: str):
+    """msg with its float32 fields rounded as DDS delivers them (in place)."""
+    for name in _FLOAT32_FIELDS[msgtype]:
+        setattr(msg, name, float(np.float32(getattr(msg, name))))
+    return msg
+
+
+class _Estimator:
+    """One EKF processor and its recording."""
+
+    def __init__(self, name: str, config: EkfConfig, initial_pose, messages, tf, posts):
+        self.name = name
+        changes = {'ekf': config}
+        if initial_pose is not None:
+            changes.update(initial_pose_source='parameter',
+                           initial_pose=tuple(float(v) for v in initial_pose))
+        self.processor = ekf.EkfProcessor(_node_config(ekf, **changes), messages, tf, posts,
+                                          'the simulator')
         self.poses, self.covariances, self.scales = [], [], []
         self.update_t, self.nis, self.update_post = [], [], []
         self.counts = {REJECTED: 0, AMBIGUOUS: 0, INVALID: 0}
+        self.start_pose = np.full(3, np.nan)
 
-    def start(self, start_pose, posts) -> None:
-        pose = start_pose if self.initial_pose is None else self.initial_pose
-        self.localizer = EkfLocalizer(self.config, pose, posts=posts)
-        self.start_pose = self.localizer.pose
+    @property
+    def localizer(self) -> Optional[EkfLocalizer]:
+        return self.processor.localizer
 
-    def on_landmarks(self, stamp: float, detections) -> None:
-        result = self.localizer.on_landmarks(stamp, detections)
-        for update in result.updates:
-            if update.status == ACCEPTED:
-                self.update_t.append(stamp)
-                self.nis.append(update.nis)
-                self.update_post.append(update.post)
-            else:
-                self.counts[update.status] = self.counts.get(update.status, 0) + 1
+    def on_odometry(self, msg):
+        started = self.processor.localizer is not None
+        step = self.processor.on_odometry(msg)
+        if not started and self.processor.localizer is not None:
+            self.start_pose = self.processor.localizer.pose
+        return step
+
+    def on_landmarks(self, msg):
+        step = self.processor.on_landmarks(msg)
+        result = self.processor.last_scan_result
+        if result is not None:
+            stamp = stamp_to_seconds(msg.header.stamp)
+            for update in result.updates:
+                if update.status == ACCEPTED:
+                    self.update_t.append(stamp)
+                    self.nis.append(update.nis)
+                    self.update_post.append(update.post)
+                else:
+                    self.counts[update.status] = self.counts.get(update.status, 0) + 1
+        return step
 
     def record(self) -> None:
-        filt = self.localizer.filter   # the current state, without the copies of .pose
+        filt = self.processor.localizer.filter   # the current state, without .pose's copies
         self.poses.append(filt.x[:3].copy())
         self.covariances.append(filt.P[:3, :3].copy())
         self.scales.append(filt.scales)
@@ -311,12 +345,20 @@ def _stack(rows, shape) -> np.ndarray:
     return np.array(rows, dtype=float) if rows else np.zeros((0,) + shape)
 
 
-class Pipeline:
-    """Steps the simulator and feeds odometry, detector, EKF(s) and the controller.
+def _every(rate: float, physics_rate: float) -> int:
+    """Physics steps between two calls of a timer of `rate` [Hz] (it must divide the rate)."""
+    ratio = physics_rate / rate
+    if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ConfigError(f'a {rate:g} Hz timer must divide the physics rate {physics_rate:g} Hz')
+    return int(round(ratio))
 
-    ``step()`` advances one physics step; ``run()`` runs to the end (``duration``, or the
-    follower's last waypoint with ``stop_when_done``) and returns the Trace; ``trace()``
-    snapshots what was recorded so far. Not thread-safe."""
+
+class Pipeline:
+    """Steps the simulator and hands each instant's messages to the nodes' processors.
+
+    ``step()`` advances one physics step (and runs the instant at its end, if any); ``run()``
+    runs to the end (``duration``, or the follower's last waypoint with ``stop_when_done``) and
+    returns the Trace; ``trace()`` snapshots what was recorded so far. Not thread-safe."""
 
     def __init__(self, config: PipelineConfig | None = None):
         config = PipelineConfig() if config is None else config
@@ -324,28 +366,47 @@ class Pipeline:
             raise ConfigError(f'config must be a PipelineConfig, got {type(config).__name__}')
         self.config = config
         self.sim = Simulator(config.sim, seed=config.seed)
-        self.odometry = WheelOdometry(config.odometry)
-        self.detector = PostDetector(config.detector)
-        self.follower = WaypointFollower(config.square.waypoints(), config.follower)
-        self._geometry = config.odometry.geometry
-        self._map_to_odom = self.sim.map_to_odom
-        self._posts = self.sim.posts
-        self._laser_pose = tuple(float(v) for v in self.sim.laser_pose)
-        self._estimators = [_Estimator(PRIMARY, config.ekf, config.ekf_initial_pose)]
-        self._estimators += [_Estimator(e.name, e.config, e.initial_pose)
-                             for e in config.extra_estimators]
+        from .bags import typestore
+        messages = RosbagsMessages(typestore())
+        self.messages = messages
+        self.tf = TransformTree(lambda _text: None)
+        self._sim_messages = sim.SimMessages(_node_config(sim), messages)
+        self.tf.store(self._sim_messages.static_transforms(self.sim.laser_pose,
+                                                           self.sim.map_to_odom), True)
+        posts = self.sim.posts
+        self._odometry_config = _node_config(odometry, odometry=config.odometry,
+                                             max_wheel_speed=float(config.max_wheel_speed))
+        self.odometry = odometry.OdometryProcessor(self._odometry_config, messages)
+        self.detector = detector.DetectorProcessor(
+            _node_config(detector, detector=config.detector), messages, self.tf)
+        self._estimators = [_Estimator(PRIMARY, config.ekf, config.ekf_initial_pose, messages,
+                                       self.tf, posts)]
+        self._estimators += [_Estimator(e.name, e.config, e.initial_pose, messages, self.tf,
+                                        posts) for e in config.extra_estimators]
         self._primary = self._estimators[0]
-        self._steps_per_control = config.steps_per_control
+        source = config.pose_source
+        self._follower_config = _node_config(
+            follower, square=config.square, follower=config.follower,
+            control_rate=float(config.control_rate),
+            pose_source='odom' if source == 'odom' else 'ekf',
+            ekf_frame=_TRUTH_FRAME if source == 'truth' else
+            follower.build_config(defaults(follower.PARAMS)).ekf_frame)
+        self.follower_processor = follower.FollowerProcessor(self._follower_config, messages,
+                                                             self.tf)
+        physics = config.sim.physics_rate
+        self._every_command = _every(self._odometry_config.command_rate, physics)
+        self._every_control = config.steps_per_control
+        self._every_truth_tf = _every(20.0, physics)
         self._schedule = config.twist_schedule
-        self._schedule_index = 0
-        self._end_step = math.ceil(config.duration * config.sim.physics_rate - 1e-6)
+        self._end_step = math.ceil(config.duration * physics - 1e-6)
         self._finished = False
-        self._started = False   # the tick at t = 0, before the first step
-        # Command in force (held between control ticks).
+        # The Twist in force and the wheel commands it gave (for the trace).
         self._command = np.zeros(3)
         self._wheel_command = np.zeros(4)
         self._scale = 1.0
         self._odom_map: Optional[np.ndarray] = None
+        # ('odometry' | 'landmarks', message, physics step of its instant), as the EKFs took them
+        self.ekf_inputs: list = []
         # Recording.
         self._t, self._truth, self._odom_pose, self._odom_twist, self._odom_map_rows = \
             [], [], [], [], []
@@ -353,8 +414,13 @@ class Pipeline:
         self._reached = []
         self._scan_t, self._scan_delivered, self._scan_truth = [], [], []
         self._scan_count, self._landmarks = [], []
+        self.follower_processor.start(0)
 
     # ------------------------------------------------------------------ state
+    @property
+    def follower(self):
+        return self.follower_processor.follower
+
     @property
     def time(self) -> float:
         """Sim time [s]."""
@@ -373,126 +439,149 @@ class Pipeline:
         raise KeyError(f'no estimator named {name!r}')
 
     def feedback_pose(self) -> Optional[np.ndarray]:
-        """The pose (map) the controller is fed now, per pose_source; None if none yet."""
-        source = self.config.pose_source
-        if source == 'truth':
-            return self.sim.pose
-        if source == 'odom':
-            return None if self._odom_map is None else self._odom_map.copy()
-        localizer = self._primary.localizer
-        return None if localizer is None else localizer.filter.x[:3].copy()
+        """The pose (map) the follower reads from TF now, per pose_source; None if none."""
+        found = self.tf.lookup(self._follower_config.map_frame,
+                               self._follower_config.pose_frame)
+        return None if found is None else found.pose
 
     # ------------------------------------------------------------------ stepping
     def step(self):
-        """One physics step, its sensor processing and the control tick due at its end;
-        returns the simulator's StepOutput."""
-        sim = self.sim
-        if sim.step_count == 0 and not self._started:
-            self._started = True
-            self._control_tick(0.0)
-        now, encoders, scan = sim.advance()
-        # The truth at the end of the physics step (the processing below does not move it).
-        out = StepOutput(time=now, ground_truth=sim.ground_truth(), encoders=encoders,
+        """One physics step and the instant at its end; returns the simulator's StepOutput."""
+        now, encoders, scan = self.sim.advance()
+        out = StepOutput(time=now, ground_truth=self.sim.ground_truth(), encoders=encoders,
                          scan=scan)
-        self._process(now, encoders, scan)
+        self._instant(encoders, scan)
         return out
 
     def run(self) -> Trace:
         """Run to the end and return the Trace."""
-        # step() without its StepOutput, and _process only on steps with something to do
-        # (one in ten: a sensor reading or a control tick), so the ~19k physics steps of a
-        # lap cost little more than the physics.
-        sim, process, advance = self.sim, self._process, self.sim.advance
-        if not self.finished and sim.step_count == 0 and not self._started:
-            self._started = True
-            self._control_tick(0.0)
-        per_control, end_step = self._steps_per_control, self._end_step
-        while not self._finished and sim.step_count < end_step:   # not self.finished
-            now, encoders, scan = advance()
-            if encoders is not None or scan is not None or sim.step_count % per_control == 0:
-                process(now, encoders, scan)
+        sim, advance, instant = self.sim, self.sim.advance, self._instant
+        command, control = self._every_command, self._every_control
+        truth_tf = self._every_truth_tf if self.config.pose_source == 'truth' else 0
+        end_step = self._end_step
+        while not self._finished and sim.step_count < end_step:
+            _, encoders, scan = advance()
+            n = sim.step_count
+            # Only the steps at which something happens are instants (one in ten).
+            if encoders is not None or scan is not None or n % command == 0 \
+                    or n % control == 0 or (truth_tf and n % truth_tf == 0):
+                instant(encoders, scan)
         return self.trace()
 
-    def _process(self, now: float, encoders, scan) -> None:
-        """Everything after one physics step: sensors, EKF rows, the control tick due."""
-        published = encoders is not None and self._on_encoders(encoders)
-        if scan is not None:
-            self._on_scan(now, scan)
-        if published:
-            # EKF rows after the scan of the same step: the estimate the node holds at t.
-            for estimator in self._estimators:
-                estimator.record()
-        if self.sim.step_count % self._steps_per_control == 0:
-            self._control_tick(now)
-
-    # ------------------------------------------------------------------ internals
-    def _control_tick(self, now: float) -> None:
-        config = self.config
-        if config.control == 'schedule':
-            rows = self._schedule
-            while self._schedule_index + 1 < len(rows) \
-                    and rows[self._schedule_index + 1][0] <= now + 1e-9:
-                self._schedule_index += 1
-            twist = np.array(rows[self._schedule_index][1:])
-        else:
-            pose = self.feedback_pose()
-            if pose is None:
-                twist = self.follower.hold('no pose yet').twist
-            else:
-                output = self.follower.compute(pose, now)
-                twist = output.twist
-                if output.done and config.stop_when_done:
-                    self._finished = True
-        command = feasible_wheel_speeds(self._geometry, twist, config.max_wheel_speed)
-        self._command = np.asarray(twist, dtype=float)
-        self._wheel_command = command.wheel_speeds
-        self._scale = command.scale
-        self.sim.set_wheel_commands(command.wheel_speeds, stamp=now)
-
-    def _on_encoders(self, reading) -> bool:
-        """Odometry and the EKFs' prediction; True when odometry was published."""
-        update = self.odometry.update(reading.ticks, reading.stamp)
-        if not update.accepted or update.initialised:
-            return False   # the odometry node publishes nothing for these
-        stamp, pose, twist = update.stamp, update.pose, update.twist
-        self._odom_map = compose(self._map_to_odom, pose)
-        for estimator in self._estimators:
-            if estimator.localizer is None:
-                estimator.start(self._odom_map, self._posts)
-            estimator.localizer.on_odometry(stamp, pose, twist)
+    def _instant(self, encoders, scan) -> None:
+        """What the lock-step graph does at the end of a physics step: timers, then the
+        encoder reading, then the scan (see the module doc)."""
         sim = self.sim
-        self._t.append(stamp)
+        n = sim.step_count
+        now_ns = round(n * 1e9 / self.config.sim.physics_rate)
+        command, wheel_command, scale = self._command, self._wheel_command, self._scale
+        reached = self.follower.reached
+        if self.config.pose_source == 'truth' and n % self._every_truth_tf == 0:
+            for topic, msg in self._sim_messages.truth(sim.ground_truth(), False, True):
+                self.tf.store(msg, False)
+        if n % self._every_command == 0:
+            self._wheels(self.odometry.on_command_timer(now_ns))
+        if n % self._every_control == 0:
+            self._control_tick(now_ns)
+            if self._finished:
+                return   # the lap ends at this tick: an experiment stops the graph here
+        published = False
+        if encoders is not None:
+            published = self._on_encoders(encoders, command, wheel_command, scale, reached)
+        if scan is not None:
+            self._on_scan(scan)
+        if published:
+            # EKF rows after the scan of the same instant: the estimate the node holds at t.
+            for estimator in self._estimators:
+                if estimator.localizer is not None:
+                    estimator.record()
+
+    def _control_tick(self, now_ns: int) -> None:
+        if self.config.control == 'schedule':
+            twist = self.messages.new(_TWIST_T)
+            twist.linear.x, twist.linear.y, twist.angular.z = _scheduled(self._schedule,
+                                                                         now_ns * 1e-9)
+        else:
+            step = self.follower_processor.on_control(now_ns)
+            twist = next(msg for topic, msg in step.outputs if topic == follower.CMD_VEL)
+            if self.follower.done and self.config.stop_when_done:
+                self._finished = True
+        self._command = np.array([twist.linear.x, twist.linear.y, twist.angular.z])
+        self._wheels(self.odometry.on_cmd_vel(twist, now_ns))
+        self._scale = self.odometry.command_scale
+
+    def _wheels(self, step) -> None:
+        """The odometry processor's wheel commands, to the motors."""
+        speeds = [msg.data for topic, msg in step.outputs if topic in odometry.WHEEL_TOPICS]
+        if speeds:
+            self._wheel_command = np.array(speeds)
+            self.sim.set_wheel_commands(self._wheel_command)
+
+    def _on_encoders(self, reading, command, wheel_command, scale, reached) -> bool:
+        """The reading through the odometry processor to every EKF; True when published."""
+        msg = self._sim_messages.encoders(reading)
+        odometry_msg = tf_msg = None
+        for topic, out in self.odometry.on_encoders(msg).outputs:
+            if topic == odometry.ODOMETRY:
+                odometry_msg = out
+            elif topic == odometry.TF:
+                tf_msg = out
+        if odometry_msg is None:
+            return False   # the first reading only sets the reference; refused ones too
+        if tf_msg is not None:
+            self.tf.store(tf_msg, False)
+        self.ekf_inputs.append(('odometry', odometry_msg, self.sim.step_count))
+        self._deliver_ekf('on_odometry', odometry_msg)
+        pose = pose2d_of(odometry_msg.pose.pose)
+        twist = odometry_msg.twist.twist
+        self._odom_map = self.odometry_in_map(pose)
+        sim = self.sim
+        self._t.append(stamp_to_seconds(odometry_msg.header.stamp))
         self._truth.append(sim.pose)
         self._odom_pose.append(pose)
-        self._odom_twist.append(twist)
+        self._odom_twist.append(np.array([twist.linear.x, twist.linear.y, twist.angular.z]))
         self._odom_map_rows.append(self._odom_map)
-        self._commands.append(self._command)
-        self._wheel_commands.append(self._wheel_command)
-        self._scales.append(self._scale)
+        self._commands.append(command)
+        self._wheel_commands.append(wheel_command)
+        self._scales.append(scale)
         self._wheel_speeds.append(sim.wheel_speeds)
-        self._reached.append(self.follower.reached)
+        self._reached.append(reached)
         return True
 
-    def _on_scan(self, now: float, scan) -> None:
-        result = self.detector.detect(scan.ranges, scan.angle_min, scan.angle_increment,
-                                      scan.range_min, scan.range_max, self._laser_pose)
-        # robmovil_msgs/Landmark carries float32 range and bearing.
-        landmarks = np.array([(d.range, d.bearing) for d in result.detections],
-                             dtype=np.float32).reshape(-1, 2).astype(float)
-        self._scan_t.append(scan.stamp)
-        self._scan_delivered.append(now)
-        self._scan_truth.append(self.sim.pose)
-        self._scan_count.append(len(landmarks))
-        self._landmarks.append(landmarks)
-        if self._primary.localizer is None:
-            return   # the EKF drops scans before its first odometry
+    def odometry_in_map(self, pose) -> np.ndarray:
+        """The odometry pose in map, through map -> odom as the nodes know it (/tf_static)."""
+        return compose(self.tf.lookup('map', 'odom').pose, pose)
+
+    def _deliver_ekf(self, method: str, msg) -> None:
+        primary = True
         for estimator in self._estimators:
-            estimator.on_landmarks(scan.stamp, landmarks)
+            step = getattr(estimator, method)(msg)
+            if primary:   # the primary EKF's /tf is what the follower reads
+                for topic, out in step.outputs:
+                    if topic == ekf.TF:
+                        self.tf.store(out, False)
+            primary = False
+
+    def _on_scan(self, scan) -> None:
+        msg = _as_delivered(self._sim_messages.scan(scan), 'sensor_msgs/msg/LaserScan')
+        landmarks = next(out for topic, out in self.detector.on_scan(msg).outputs
+                         if topic == detector.LANDMARKS)
+        for landmark in landmarks.landmarks:
+            _as_delivered(landmark, 'robmovil_msgs/msg/Landmark')
+        values = np.array([(lm.range, lm.bearing) for lm in landmarks.landmarks],
+                          dtype=float).reshape(-1, 2)
+        self._scan_t.append(scan.stamp)
+        self._scan_delivered.append(self.sim.time)
+        self._scan_truth.append(self.sim.pose)
+        self._scan_count.append(len(values))
+        self._landmarks.append(values)
+        self.ekf_inputs.append(('landmarks', landmarks, self.sim.step_count))
+        self._deliver_ekf('on_landmarks', landmarks)
 
     # ------------------------------------------------------------------ output
     def trace(self) -> Trace:
         """What was recorded so far, as arrays (copies)."""
-        follower = self.follower
+        follower_ = self.follower
         return Trace(
             t=np.array(self._t, dtype=float), truth=_stack(self._truth, (3,)),
             odom_pose=_stack(self._odom_pose, (3,)), odom_twist=_stack(self._odom_twist, (3,)),
@@ -506,44 +595,49 @@ class Pipeline:
             scan_delivered=np.array(self._scan_delivered, dtype=float),
             scan_truth=_stack(self._scan_truth, (3,)),
             scan_detections=np.array(self._scan_count, dtype=int),
-            landmarks=tuple(self._landmarks), map_to_odom=self._map_to_odom.copy(),
-            posts=self._posts.copy(), waypoints=follower.waypoints.copy(),
-            total_waypoints=follower.total, started_at=follower.started_at,
-            finished_at=follower.finished_at, reached_at=tuple(follower.reached_at),
+            landmarks=tuple(self._landmarks), map_to_odom=self.sim.map_to_odom,
+            posts=self.sim.posts.copy(), waypoints=follower_.waypoints.copy(),
+            total_waypoints=follower_.total, started_at=follower_.started_at,
+            finished_at=follower_.finished_at, reached_at=tuple(follower_.reached_at),
             duration=self.sim.time, pose_source=self.config.pose_source,
-            control=self.config.control)
+            control=self.config.control, ekf_inputs=tuple(self.ekf_inputs))
+
+
+def _scheduled(rows, t: float) -> tuple:
+    """(vx, vy, wz) of the last schedule row that started at or before t."""
+    current = rows[0]
+    for row in rows:
+        if row[0] <= t + 1e-9:
+            current = row
+    return tuple(float(v) for v in current[1:4])
 
 
 def replay_estimator(trace: Trace, config: EkfConfig, initial_pose=None,
                      name: str = 'replay') -> EstimatorTrace:
-    """Run another EKF on a recorded run's odometry and landmarks, offline.
-
-    The events are fed in the order the Pipeline fed them (by delivery time; odometry before
-    a scan delivered in the same step; rows recorded after both), so replaying a
-    configuration that was in the run reproduces its EstimatorTrace exactly. For tuning a
-    filter without simulating again. initial_pose (map) None: the run's start pose, i.e.
-    map_to_odom (+) the first odometry pose."""
+    """Run another EKF on a recorded run's EKF inputs (its odometry and landmark messages, in
+    the order the run's EKFs took them), offline: replaying a configuration that was in the
+    run reproduces its EstimatorTrace exactly. For tuning a filter without simulating again.
+    initial_pose (map) None: the run's start pose, map -> odom (+) the first odometry pose."""
     if not isinstance(config, EkfConfig):
         raise ConfigError(f'config must be an EkfConfig, got {type(config).__name__}')
-    estimator = _Estimator(name, config, _pose_or_none('initial_pose', initial_pose))
-    scans = np.flatnonzero(trace.scan_delivered >= trace.t[0]) if trace.t.size else []
-    next_scan = 0
-    for row, stamp in enumerate(trace.t):
-        if row == 0:
-            estimator.start(trace.odom_map[0], trace.posts)
-        # Scans delivered before this odometry (between two rows) come first.
-        while next_scan < len(scans) and trace.scan_delivered[scans[next_scan]] < stamp:
-            index = scans[next_scan]
-            estimator.on_landmarks(trace.scan_t[index], trace.landmarks[index])
-            next_scan += 1
-        estimator.localizer.on_odometry(stamp, trace.odom_pose[row], trace.odom_twist[row])
-        while next_scan < len(scans) and trace.scan_delivered[scans[next_scan]] == stamp:
-            index = scans[next_scan]
-            estimator.on_landmarks(trace.scan_t[index], trace.landmarks[index])
-            next_scan += 1
-        estimator.record()
-    for index in scans[next_scan:]:   # after the last odometry row: NIS only, no row
-        estimator.on_landmarks(trace.scan_t[index], trace.landmarks[index])
+    from .bags import typestore
+    tf = TransformTree(lambda _text: None)
+    messages = RosbagsMessages(typestore())
+    frames = _node_config(sim)
+    tf.store(sim.SimMessages(frames, messages).static_transforms((0.0, 0.0, 0.0),
+                                                                 trace.map_to_odom), True)
+    estimator = _Estimator(name, config, check.pose('initial_pose', initial_pose), messages,
+                           tf, trace.posts)
+    inputs = list(trace.ekf_inputs)
+    for i, (kind, msg, instant) in enumerate(inputs):
+        if kind == 'odometry':
+            estimator.on_odometry(msg)
+        else:
+            estimator.on_landmarks(msg)
+        last_of_instant = i + 1 == len(inputs) or inputs[i + 1][2] != instant
+        if last_of_instant and estimator.localizer is not None and \
+                any(k == 'odometry' and n == instant for k, _, n in inputs[max(0, i - 2):i + 1]):
+            estimator.record()   # as the run recorded: after the instant's odometry and scan
     return estimator.trace()
 
 

@@ -2,6 +2,7 @@
 the nodes' descriptions), frames, timing of control and sensors, determinism, replay."""
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -10,7 +11,8 @@ from modelo_omnidireccional.core.control import FollowerConfig
 from modelo_omnidireccional.core.detector import PostDetector
 from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.errors import ConfigError
-from modelo_omnidireccional.core.geometry import between, compose
+from modelo_omnidireccional.core.geometry import (between, compose, quaternion_to_yaw,
+                                                  yaw_to_quaternion)
 from modelo_omnidireccional.core.kinematics import MecanumGeometry, feasible_wheel_speeds
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.core.odometry import WheelOdometry
@@ -19,6 +21,7 @@ from modelo_omnidireccional.offline.pipeline import (EstimatorSpec, Pipeline, Pi
 from modelo_omnidireccional.sim import (FaultConfig, MotorConfig, SimConfig,
                                                    Simulator, SlipConfig)
 from modelo_omnidireccional.core.trajectory import SquareConfig
+from modelo_omnidireccional.nodelogic.messages import split_seconds, stamp_to_seconds
 
 # A few seconds with a turn, a sideways leg and one twist beyond the motor limit.
 SCHEDULE = ((0.0, 0.2, 0.0, 0.3), (1.0, 0.0, 0.25, -0.2), (2.0, -0.5, -0.5, 0.0),
@@ -66,11 +69,28 @@ def test_an_estimator_may_not_take_the_primary_name():
         EstimatorSpec('origin', initial_pose=(0.0, math.nan, 0.0))
 
 
+def _as_message(value: float, kind: str = 'float64') -> float:
+    """What a value is once it has been through a message field."""
+    return float(np.float32(value)) if kind == 'float32' else value
+
+
+def _yaw_through_quaternion(theta: float) -> float:
+    return quaternion_to_yaw(*yaw_to_quaternion(theta))
+
+
+def _stamp(seconds: float) -> float:
+    return stamp_to_seconds(SimpleNamespace(**dict(zip(('sec', 'nanosec'),
+                                                       split_seconds(seconds)))))
+
+
 def reference_run(config: PipelineConfig):
-    """The system wired by hand from the nodes' descriptions (omni_odometry_node: IK, scaled
-    to the motor limit, re-sent at 20 Hz; odometry on header stamps, published from the second
-    reading; laser_detector_node: float32 landmarks; ekf node: start pose = map->odom (+) first
-    odometry pose, scans at their stamp)."""
+    """The system wired by hand from the nodes' descriptions and the lock-step order of an
+    instant: the timers (omni_odometry_node's command timer, a driver's Twist at 20 Hz: IK
+    scaled to the motor limit), then the encoder reading (odometry on header stamps,
+    published from the second reading; the EKF, started at map -> odom (+) the first
+    odometry pose, takes it through the message: its stamp and its yaw through a
+    quaternion), then the scan (its float32 fields; laser_detector_node's float32
+    landmarks)."""
     sim = Simulator(config.sim, seed=config.seed)
     geometry = MecanumGeometry()
     odometry = WheelOdometry()
@@ -79,43 +99,52 @@ def reference_run(config: PipelineConfig):
     rows = dict(t=[], truth=[], odom=[], twist=[], ekf=[], cov=[], command=[], wheels=[])
     landmarks = []
     command, wheels = np.zeros(3), np.zeros(4)
+    map_to_odom = np.array(sim.map_to_odom)
+    map_to_odom[2] = _yaw_through_quaternion(map_to_odom[2])   # as /tf_static carries it
 
     def tick(now):
         nonlocal command, wheels
         command = np.array([row[1:] for row in config.twist_schedule if row[0] <= now + 1e-9][-1])
         wheels = feasible_wheel_speeds(geometry, command, 10.4).wheel_speeds
-        sim.set_wheel_commands(wheels, now)
+        sim.set_wheel_commands(wheels)
 
-    tick(0.0)
     while sim.time < config.duration - 1e-9:
         out = sim.step()
+        before = command.copy(), wheels.copy()
+        if sim.step_count % 10 == 0:
+            tick(sim.time)
         published = False
         if out.encoders is not None:
-            update = odometry.update(out.encoders.ticks, out.encoders.stamp)
+            update = odometry.update(out.encoders.ticks, _stamp(out.encoders.stamp))
             if update.accepted and not update.initialised:
+                stamp = update.stamp
+                pose = np.array([update.pose[0], update.pose[1],
+                                 _yaw_through_quaternion(update.pose[2])])
                 if localizer is None:
-                    localizer = EkfLocalizer(EkfConfig(), compose(sim.map_to_odom, update.pose),
+                    localizer = EkfLocalizer(EkfConfig(), compose(map_to_odom, pose),
                                              posts=sim.posts)
-                localizer.on_odometry(update.stamp, update.pose, update.twist)
+                localizer.on_odometry(stamp, pose, update.twist)
                 published = True
-                for key, value in (('t', update.stamp), ('truth', out.ground_truth.pose_map),
-                                   ('odom', update.pose), ('twist', update.twist),
-                                   ('command', command), ('wheels', wheels)):
+                for key, value in (('t', stamp), ('truth', out.ground_truth.pose_map),
+                                   ('odom', pose), ('twist', update.twist),
+                                   ('command', before[0]), ('wheels', before[1])):
                     rows[key].append(value)
         if out.scan is not None:
             scan = out.scan
-            found = detector.detect(scan.ranges, scan.angle_min, scan.angle_increment,
-                                    scan.range_min, scan.range_max, sim.laser_pose).detections
+            laser = tuple(float(v) for v in sim.laser_pose)
+            found = detector.detect(np.asarray(scan.ranges, dtype=float),
+                                    _as_message(scan.angle_min, 'float32'),
+                                    _as_message(scan.angle_increment, 'float32'),
+                                    _as_message(scan.range_min, 'float32'),
+                                    _as_message(scan.range_max, 'float32'), laser).detections
             z = np.array([[np.float32(d.range), np.float32(d.bearing)] for d in found],
                          dtype=float).reshape(-1, 2)
             landmarks.append(z)
             if localizer is not None:
-                localizer.on_landmarks(scan.stamp, z)
+                localizer.on_landmarks(_stamp(scan.stamp), z)
         if published:
             rows['ekf'].append(localizer.pose)
             rows['cov'].append(localizer.covariance)
-        if sim.step_count % 10 == 0:
-            tick(sim.time)
     return {key: np.array(value) for key, value in rows.items()}, landmarks
 
 
@@ -159,8 +188,9 @@ def test_frames_start_pose_and_odometry_in_map():
 
 def test_without_slip_odometry_follows_the_truth_to_a_tick():
     """Ideal motors and rolling: from the first published row on, odometry moves like the
-    truth up to the encoders' quantisation (0.63 mm of rolling per tick). Odometry misses
-    the motion before its first reading (the reference, at 0.05 s): 0.2 m/s x 0.05 s."""
+    truth up to the encoders' quantisation (0.63 mm of rolling per tick). Nothing moves
+    before the first reading: the driver's timer first fires one period in (0.05 s), the
+    instant of the first encoder reading, whose counts odometry takes as its reference."""
     trace = run_pipeline(schedule_config(sim=IDEAL, duration=3.0))
     per_tick = 0.05 * 2 * math.pi / 500
     for row in range(len(trace.t)):
@@ -169,7 +199,8 @@ def test_without_slip_odometry_follows_the_truth_to_a_tick():
         assert np.hypot(*(odometry[:2] - truth[:2])) < 3 * per_tick
         assert abs(odometry[2] - truth[2]) < 3 * per_tick / 0.35
     first_offset = np.hypot(*(trace.odom_map[0, :2] - trace.truth[0, :2]))
-    assert first_offset == pytest.approx(0.2 * 0.05, abs=2 * per_tick)
+    assert first_offset < per_tick
+    assert np.all(trace.wheel_command[0] != 0.0)
 
 
 def test_an_infeasible_twist_is_scaled_as_a_whole_like_the_seeds_experiment():
@@ -203,21 +234,26 @@ def test_the_follower_on_truth_completes_a_small_square_and_the_run_stops_there(
                                         duration=60.0))
     assert trace.done and len(trace.reached_at) == trace.total_waypoints == 8
     assert trace.duration == pytest.approx(trace.finished_at)
-    assert trace.started_at == pytest.approx(0.0)   # the truth is available at t = 0
-    assert trace.lap_time == pytest.approx(trace.finished_at)
+    # The truth is there at t = 0; the follower's timer first fires one period in.
+    assert trace.started_at == pytest.approx(0.05)
+    assert trace.lap_time == pytest.approx(trace.finished_at - 0.05)
     assert np.all(np.diff(trace.reached) >= 0) and trace.reached[-1] >= 7
     np.testing.assert_array_equal(trace.feedback, trace.truth)
 
 
 def test_without_a_pose_the_follower_holds_still():
-    """On the EKF pose, nothing moves before the first published odometry (t = 0.1 s)."""
+    """On the EKF pose, nothing moves before the first published odometry (t = 0.1 s).
+    At an instant timers run before the sensors' messages (as in lock-step), so the tick
+    at 0.1 s still has no pose and the follower starts at the next one, 0.15 s."""
     pipeline = Pipeline(PipelineConfig(seed=0, duration=1.0))
-    outputs = [pipeline.step() for _ in range(20)]
-    assert outputs[-1].time == pytest.approx(0.1)
+    outputs = [pipeline.step() for _ in range(29)]
+    assert outputs[-1].time == pytest.approx(0.145)
     assert np.all(outputs[-1].ground_truth.wheel_speeds == 0.0)
+    assert not pipeline.follower.started
     trace = pipeline.trace()
     assert trace.t.size == 1 and np.all(trace.command == 0.0)
-    assert pipeline.follower.started and not pipeline.finished   # started at the tick at 0.1
+    pipeline.step()
+    assert pipeline.follower.started and not pipeline.finished   # the tick at 0.15 s
 
 
 def test_an_extra_estimator_sees_the_same_inputs_and_replay_reproduces_it():
