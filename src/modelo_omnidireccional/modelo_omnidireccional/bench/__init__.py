@@ -156,19 +156,24 @@ def bench_pipeline(settings: Settings, checks: Checks) -> tuple[dict, Trace]:
             'pipeline_wall_s': wall, 'pipeline_runs_timed': len(walls)}, trace
 
 
-# Where a lap's time goes: (label, source file suffix, function) of the pipeline's stages;
-# cumulative times, so each includes the numpy calls it makes.
-PROFILE_STAGES = (
-    ('simulator step (physics, motors, slip, encoders, LiDAR)', 'simulator/simulator.py',
-     'advance'),
-    ('  of which the LiDAR scan (ray cast + noise)', 'simulator/simulator.py', '_measure_scan'),
-    ('detector (PostDetector.detect)', 'core/detector.py', 'detect'),
-    ('EKF on odometry (EkfLocalizer.on_odometry)', 'core/localizer.py', 'on_odometry'),
-    ('EKF on landmarks (EkfLocalizer.on_landmarks)', 'core/localizer.py', 'on_landmarks'),
-    ('wheel odometry (WheelOdometry.update)', 'core/odometry.py', 'update'),
-    ('follower (WaypointFollower.compute)', 'core/control.py', 'compute'),
-    ('wheel limits (feasible_wheel_speeds)', 'core/kinematics.py', 'feasible_wheel_speeds'),
-)
+# Where a lap's time goes: (label, function) of the pipeline's stages, named by the function
+# object so that a move or rename shows up here; cumulative times, so each includes the numpy
+# calls it makes.
+def profile_stages() -> tuple:
+    from ..core.control import WaypointFollower
+    from ..core.ekf.timeline import EkfLocalizer
+    from ..core.kinematics import feasible_wheel_speeds
+    from ..core.odometry import WheelOdometry
+    return (
+        ('simulator step (physics, motors, slip, encoders, LiDAR)', Simulator.advance),
+        ('  of which the LiDAR scan (ray cast + noise)', Simulator._measure_scan),
+        ('detector (PostDetector.detect)', PostDetector.detect),
+        ('EKF on odometry (EkfLocalizer.on_odometry)', EkfLocalizer.on_odometry),
+        ('EKF on landmarks (EkfLocalizer.on_landmarks)', EkfLocalizer.on_landmarks),
+        ('wheel odometry (WheelOdometry.update)', WheelOdometry.update),
+        ('follower (WaypointFollower.compute)', WaypointFollower.compute),
+        ('wheel limits (feasible_wheel_speeds)', feasible_wheel_speeds),
+    )
 
 
 def profile_pipeline(config: PipelineConfig | None = None) -> dict:
@@ -186,9 +191,11 @@ def profile_pipeline(config: PipelineConfig | None = None) -> dict:
     stats = pstats.Stats(profiler).stats
     total = sum(tt for (_, _, _), (_, _, tt, _, _) in stats.items())
     stages = []
-    for label, suffix, function in PROFILE_STAGES:
-        seconds = sum(ct for (file, _, name), (_, _, _, ct, _) in stats.items()
-                      if name == function and file.replace('\\', '/').endswith(suffix))
+    for label, function in profile_stages():
+        code = function.__code__
+        seconds = sum(ct for (file, line, name), (_, _, _, ct, _) in stats.items()
+                      if (file, line, name) == (code.co_filename, code.co_firstlineno,
+                                                code.co_name))
         stages.append((label, seconds, seconds / total if total else 0.0))
     return {'total_s': total, 'stages': stages}
 
