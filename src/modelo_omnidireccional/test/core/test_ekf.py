@@ -759,7 +759,7 @@ def test_pose_increment_and_velocity_models_agree_on_consistent_odometry():
 
 def test_seed_model_matches_filterpy_extended_kalman_filter():
     pytest.importorskip('filterpy')
-    from modelo_omnidireccional.bench import FilterpySeedEkf
+    from modelo_omnidireccional.bench.references import FilterpySeedEkf
 
     rng = np.random.default_rng(8)
     config = EkfConfig.seed()

@@ -229,7 +229,7 @@ def test_seed_filter_matches_filterpy_on_a_recorded_sequence(runs):
     association, scans on arrival) against filterpy's ExtendedKalmanFilter replaying the
     same recorded odometry and landmarks: same posterior at every odometry row, to 1e-9."""
     pytest.importorskip('filterpy')
-    from modelo_omnidireccional.bench import FilterpySeedEkf
+    from modelo_omnidireccional.bench.references import FilterpySeedEkf
 
     trace = runs[0]
     seed = trace.estimates['seed']
