@@ -136,12 +136,12 @@ def time_detector(detector: PostDetector, scans: ScanSet, settings: Settings):
     return median_of_repeats(once, settings.repeats, settings.warmup), list(results)
 
 
-def _spread_rows(rows: np.ndarray, count: int) -> np.ndarray:
+def spread_rows(rows: np.ndarray, count: int) -> np.ndarray:
     return rows[np.linspace(0, len(rows) - 1, count).round().astype(int)]
 
 
 def bench_detector(trace: Trace, settings: Settings, checks: Checks) -> dict:
-    poses = _spread_rows(trace.scan_truth, DETECTOR_POSES)
+    poses = spread_rows(trace.scan_truth, DETECTOR_POSES)
     out = {}
     circle_results = {}
     for beams in DETECTOR_BEAMS:

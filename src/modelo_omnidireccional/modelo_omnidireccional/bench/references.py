@@ -128,7 +128,7 @@ def reference_association(ekf: LandmarkEkf, z) -> tuple[str, int]:
     return ACCEPTED, best
 
 
-def _reference_cast(ox: float, oy: float, angles, circles, max_range: float) -> np.ndarray:
+def reference_cast(ox: float, oy: float, angles, circles, max_range: float) -> np.ndarray:
     """Nearest positive root of |o + t d - c| = r per beam, scalar textbook formula."""
     out = np.full(len(angles), math.inf)
     for k, angle in enumerate(angles):

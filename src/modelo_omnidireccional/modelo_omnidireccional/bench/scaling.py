@@ -11,8 +11,8 @@ from ..core.geometry import compose
 from ..offline.pipeline import Trace
 from ..sim import SimConfig, cast_rays
 from .common import Checks, SEED, Settings, median_of_repeats
-from .detector import _spread_rows
-from .references import _reference_cast, reference_association
+from .detector import spread_rows
+from .references import reference_cast, reference_association
 
 
 SCALING_POSTS = (16, 64, 256)
@@ -103,7 +103,7 @@ def bench_scaling(trace: Trace, settings: Settings, checks: Checks) -> dict:
     # Scan cast: the simulator's ray casting of 683 beams against n posts (no walls).
     lidar = SimConfig().lidar
     angles = lidar.beam_angles()
-    origins = [compose(p, lidar.mount) for p in _spread_rows(trace.truth, CAST_POSES)]
+    origins = [compose(p, lidar.mount) for p in spread_rows(trace.truth, CAST_POSES)]
     cast_us, worst = {}, 0.0
     for n in SCALING_POSTS:
         circles = np.column_stack([maps[n], np.full(n, 0.05)])
@@ -118,7 +118,7 @@ def bench_scaling(trace: Trace, settings: Settings, checks: Checks) -> dict:
 
         cast_us[n] = median_of_repeats(once, settings.repeats, settings.warmup) * 1e6
         for (x, y, yaw), got in zip(origins, ranges):
-            want = _reference_cast(x, y, yaw + angles[::17], circles, lidar.range_max)
+            want = reference_cast(x, y, yaw + angles[::17], circles, lidar.range_max)
             same_inf = np.array_equal(np.isinf(want), np.isinf(got[::17]))
             finite = np.isfinite(want)
             error = float(np.abs(want[finite] - got[::17][finite]).max()) if finite.any() else 0.0

@@ -1,6 +1,6 @@
 """Pipeline.run()'s loop and Simulator.advance() give exactly what stepping gives.
 
-Issue 8's rule: a fast path that changes results is a bug. run() skips the StepOutput /
+The rule: a fast path that changes results is a bug. run() skips the StepOutput /
 GroundTruth of every physics step and calls the sensor processing only on steps that have a
 reading or a control tick; the truth rows it records are read from the simulator then. Both
 are checked bit for bit against the plain forms (Simulator.step(), Pipeline.step() in a

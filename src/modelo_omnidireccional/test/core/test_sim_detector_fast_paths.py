@@ -1,6 +1,6 @@
 """The simulator's and the detector's fast paths give exactly what the plain forms give.
 
-Issue 8's rule: a fast path that changes results is a bug. Each fast path here is checked
+The rule: a fast path that changes results is a bug. Each fast path here is checked
 bit for bit against the straightforward formulation it replaced (the dense ray cast, the
 array motor and slip formulas, the one-array-per-axis Gauss-Newton fit), on seeded inputs
 that include the edge cases (origin inside or on a circle, tangent beams, full and multiple

@@ -1,4 +1,4 @@
-"""Issue 4, measured on simulator scans: the post detector's centre error, recall and false
+"""The detector's targets, measured on simulator scans: its centre error, recall and false
 positives.
 
 Scans are the simulator's own (Simulator.true_ranges' ray casting, cast_rays, and its sensor

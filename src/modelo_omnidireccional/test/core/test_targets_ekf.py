@@ -1,6 +1,6 @@
-"""Issue 5, measured on the in-process pipeline: the landmark EKF on the simulator (default
-slip: ground truth / odometry 0.98 x, 0.90 y, 1.10 yaw plus random slip; 16 posts; circle-fit
-detections), the robot driven open loop by constant twists for 60 s.
+"""The EKF's targets, measured on the in-process pipeline: the landmark EKF on the simulator
+(default slip: ground truth / odometry 0.98 x, 0.90 y, 1.10 yaw plus random slip; 16 posts;
+circle-fit detections), the robot driven open loop by constant twists for 60 s.
 
 The twists are chosen so the TRUE path (slip included) is a circle through the start pose
 (-2, 2) facing +y, moving 45 degrees to the right of its heading: about 2.4 m around
@@ -262,7 +262,7 @@ def recovery_time(trace, name, t_fault, threshold=0.05):
 
 
 def test_a_kidnapped_filter_reacquires_the_posts():
-    """Issue 8's small kidnapping on the square, EKF in the loop: the robot pushed 0.3 m
+    """The small kidnapping of the fault scenarios, on the square, EKF in the loop: the robot pushed 0.3 m
     sideways (encoders blind to it), and a 0.5 m push. Most posts then fall outside the gate;
     the default widens its pose covariance after 3 such scans and is back under 5 cm within
     10 s (measured 0.3 s and 0.4 s); without re-acquisition the same filter stays lost for
@@ -280,7 +280,7 @@ def test_a_kidnapped_filter_reacquires_the_posts():
 @pytest.mark.parametrize('dx, dy, dyaw', [(0.7, 0.0, 0.0), (0.0, 0.0, 0.3), (0.3, 0.3, 0.3)],
                          ids=['0.7 m along x', '0.3 rad', '0.3 m, 0.3 m, 0.3 rad'])
 def test_reacquisition_envelope(dx, dy, dyaw):
-    """Beyond issue 8's 0.3 m: pushes the re-acquisition still recovers from within 10 s
+    """Beyond the 0.3 m of the fault scenarios: pushes the re-acquisition still recovers from within 10 s
     (measured 0.55, 0.65 and 0.75 s, seed 0; with reacquire_after_scans=0 none of the three
     ever recovers). Its limit, measured on the same lap and left
     alone (there is no global relocalisation): a 1 m push takes 22.6 s, a 0.6 rad turn 39 s

@@ -1,6 +1,6 @@
-"""Issue 6, measured on the in-process pipeline: one lap of the seed's square (80 waypoints,
-half side 2 m, default follower gains and limits) on the simulator with its default slip,
-the follower fed the EKF pose or the odometry pose in map.
+"""The follower's targets, measured on the in-process pipeline: one lap of the seed's square
+(80 waypoints, half side 2 m, default follower gains and limits) on the simulator with its
+default slip, the follower fed the EKF pose or the odometry pose in map.
 
 Path RMSE is the ground-truth position's distance to the square path (the continuous
 boundary, trajectory.distance_to_square); the heading error is the true yaw against the

@@ -1,4 +1,4 @@
-"""Hostile input over real DDS against the running nodes (issue 8, "Hostile input").
+"""Hostile input over real DDS against the running nodes .
 
 Each case gives a node a message it must refuse (or, for /posts that changes, a legitimate
 surprise) between valid ones, and checks that the node

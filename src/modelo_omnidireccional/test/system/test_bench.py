@@ -1,4 +1,4 @@
-"""./omni bench --quick --no-graph --json, in process: every figure issue 8 names is there and
+"""./omni bench --quick --no-graph --json, in process: every headline figure is there and
 is a finite positive number, and the outputs the benchmark timed passed their checks (our EKF
 equals filterpy's to 1e-9, the detector finds the posts, ...). Timings are never asserted."""
 from __future__ import annotations
