@@ -1,14 +1,18 @@
 """Lock-step runs of the whole system (the simulator, the four nodes and the recorder, each a
 process over DDS) do not depend on the machine: one seed gives the same bag, whether the
-machine is idle or two busy processes share its cores."""
+machine is idle or two busy processes share its cores; and that bag is what the in-process
+pipeline, which runs the nodes' own processors, computes for the same seed."""
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+from modelo_omnidireccional.core.trajectory import SquareConfig
 from modelo_omnidireccional.experiments import square
 from modelo_omnidireccional.experiments.runner import read_bag, stamp_of
+from modelo_omnidireccional.nodelogic.messages import pose2d_of
+from modelo_omnidireccional.offline.pipeline import PipelineConfig, run_pipeline
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
 
@@ -48,3 +52,24 @@ def test_one_seed_gives_the_same_run_idle_and_under_load(tmp_path):
     assert ca.shape == cb.shape and np.array_equal(ca, cb)
     for key in ('waypoints_reached', 'path_rmse_m', 'ate_rmse_m', 'heading_rmse_rad'):
         assert idle[key] == loaded[key], key
+
+
+def test_the_graph_in_lock_step_publishes_what_the_pipeline_computes(tmp_path):
+    """Every odometry and EKF pose of a DDS run, at each odometry stamp, equals the in-process
+    pipeline's row for that stamp: the two run the same processors in the same order."""
+    square.run(tmp_path / 'dds', seed=4, duration=SECONDS, waypoints_per_side=5)
+    data = read_bag(tmp_path / 'dds' / 'bag', ['/robot/odometry', '/robot/odometry_ekf'])
+    odometry = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
+                for _, m in data.get('/robot/odometry')}
+    ekf = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
+           for _, m in data.get('/robot/odometry_ekf')}   # the last one at each stamp
+    trace = run_pipeline(PipelineConfig(seed=4, square=SquareConfig(per_side=5),
+                                        duration=SECONDS - 1.0))
+    compared = 0
+    for t, odom_pose, ekf_pose in zip(trace.t, trace.odom_pose, trace.ekf.pose):
+        key = round(float(t), 6)
+        np.testing.assert_allclose(odometry[key], odom_pose, rtol=0, atol=1e-9, err_msg=key)
+        if key in ekf and np.all(np.isfinite(ekf_pose)):
+            np.testing.assert_allclose(ekf[key], ekf_pose, rtol=0, atol=1e-9, err_msg=key)
+            compared += 1
+    assert len(trace.t) > 15 * SECONDS and compared > 0.9 * len(trace.t)
