@@ -71,35 +71,52 @@ _NUMPY_TYPES = {'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'int8': np
                 'float32': np.float32, 'float64': np.float64}
 
 
-def new_message(store, msgtype: str):
-    """A rosbags message of msgtype with every field at its zero value, as rclpy's constructor
-    gives (rosbags classes have no defaults). The one .msg default among the types built here,
-    geometry_msgs/Quaternion's w = 1, is kept, so an untouched orientation is the identity."""
+def _zero_builder(store, msgtype: str, builders: dict):
+    """A callable returning a new zeroed rosbags message of msgtype (see new_message); the
+    field layout is read from the typestore once per type, nested types share `builders`."""
+    found = builders.get(msgtype)
+    if found is not None:
+        return found
     from rosbags.interfaces import Nodetype
 
-    def value(nodetype, detail):
+    def field_maker(nodetype, detail):
         if nodetype == Nodetype.BASE:
             typename = detail[0]
-            if typename in ('string', 'wstring'):
-                return ''
-            if typename == 'bool':
-                return False
-            return 0.0 if typename.startswith('float') else 0
+            zero = ('' if typename in ('string', 'wstring') else False if typename == 'bool'
+                    else 0.0 if typename.startswith('float') else 0)
+            return lambda: zero
         if nodetype == Nodetype.NAME:
-            return new_message(store, detail)
+            return _zero_builder(store, detail, builders)
         (sub_type, sub_detail), length = detail
-        numeric = sub_type == Nodetype.BASE and sub_detail[0] in _NUMPY_TYPES
+        if sub_type == Nodetype.BASE and sub_detail[0] in _NUMPY_TYPES:
+            dtype = _NUMPY_TYPES[sub_detail[0]]
+            size = length if nodetype == Nodetype.ARRAY else 0
+            return lambda: np.zeros(size, dtype=dtype)
         if nodetype == Nodetype.ARRAY:
-            if numeric:
-                return np.zeros(length, dtype=_NUMPY_TYPES[sub_detail[0]])
-            return [value(sub_type, sub_detail) for _ in range(length)]
-        return np.zeros(0, dtype=_NUMPY_TYPES[sub_detail[0]]) if numeric else []
+            element = field_maker(sub_type, sub_detail)
+            return lambda: [element() for _ in range(length)]
+        return list
 
     _, fields = store.fielddefs[msgtype]
-    message = store.types[msgtype](**{name: value(*spec) for name, spec in fields})
-    if msgtype == 'geometry_msgs/msg/Quaternion':
-        message.w = 1.0
-    return message
+    makers = tuple((name, field_maker(*spec)) for name, spec in fields)
+    cls = store.types[msgtype]
+    identity = msgtype == 'geometry_msgs/msg/Quaternion'
+
+    def build():
+        message = cls(**{name: make() for name, make in makers})
+        if identity:
+            message.w = 1.0
+        return message
+    builders[msgtype] = build
+    return build
+
+
+def new_message(store, msgtype: str, builders: dict | None = None):
+    """A rosbags message of msgtype with every field at its zero value, as rclpy's constructor
+    gives (rosbags classes have no defaults). The one .msg default among the types built here,
+    geometry_msgs/Quaternion's w = 1, is kept, so an untouched orientation is the identity.
+    `builders` caches the per-type builders between calls (RosbagsMessages keeps one)."""
+    return _zero_builder(store, msgtype, {} if builders is None else builders)()
 
 
 class RosbagsMessages:
@@ -107,12 +124,13 @@ class RosbagsMessages:
 
     def __init__(self, store):
         self.store = store
+        self._builders: dict = {}
 
     def cls(self, msgtype: str):
         return self.store.types[msgtype]
 
     def new(self, msgtype: str):
-        return new_message(self.store, msgtype)
+        return new_message(self.store, msgtype, self._builders)
 
 
 # --- field conversions --------------------------------------------------------------------------
