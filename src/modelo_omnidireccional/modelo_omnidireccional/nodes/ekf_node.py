@@ -13,7 +13,7 @@ Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_m
               clock): one status 'ekf_localizer' with the filter's counters and last NIS, and
               with estimate_odometry_scale the scale estimates scale_x/_y/_yaw and their std
 
-The filter is core.localizer.EkfLocalizer (core.ekf.LandmarkEkf): odometry predicts, each scan
+The filter is core.ekf.timeline.EkfLocalizer (core.ekf.LandmarkEkf): odometry predicts, each scan
 updates at its stamp (rewinding over newer odometry when late). The estimate is published
 after every accepted odometry message and every scan with detections, stamped with the
 filter's stamp (the header stamp of the input that produced it, kept exactly). /tf is only

@@ -14,7 +14,7 @@ This node is the clock; it runs on wall time itself. Two ways to move the clock:
   real_time_factor times faster than wall time, whether or not the nodes keep up;
 - lock-step (sync true): the simulator publishes the /clock of an instant (with the
   ground-truth samples since the last one), waits until the graph has settled
-  (processing.lockstep: every node of sync_nodes has acknowledged it and taken every message
+  (nodelogic.lockstep: every node of sync_nodes has acknowledged it and taken every message
   sent to it), publishes the encoder reading of that instant, waits again, publishes the
   scan, waits again, and only then steps the physics to the next instant at which something happens: a
   reading, a scan, or the earliest timer of a node. The run is then the same whatever the

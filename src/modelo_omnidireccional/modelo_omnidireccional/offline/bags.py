@@ -1,6 +1,6 @@
 """rosbag2 files with the `rosbags` library: types, reading (sqlite3 and MCAP), writing (MCAP).
 
-No rclpy here: the recorder and the player (cli/bag.py) move the bytes over DDS; replay and
+No rclpy here: the recorder and the player (offline/recorder.py) move the bytes over DDS; replay and
 reports read bags through these helpers without ROS.
 
 - `typestore()`: the ROS 2 Jazzy message definitions plus the project's interfaces

@@ -2,7 +2,7 @@
 
 `replay_bag(BAG, OUT, nodes=('odometry', 'detector', 'ekf'))` reads BAG (sqlite3 or MCAP, e.g.
 a course-scene recording) in log-time order and hands each message to the chosen nodes' own
-processors (modelo_omnidireccional.processing: the nodes' checks, message building and log
+processors (modelo_omnidireccional.nodelogic: the nodes' checks, message building and log
 lines, written once; same parameter tables and `build_config`), which build rosbags messages
 here where the nodes have them build rclpy ones. It runs as fast as the machine allows,
 without DDS or clocks, so the result is a function of the bag and the parameters only. It writes the MCAP bag OUT: every recorded

@@ -1,4 +1,4 @@
-"""A node's half of a processor (modelo_omnidireccional.processing): publish a Step's outputs
+"""A node's half of a processor (modelo_omnidireccional.nodelogic): publish a Step's outputs
 on the node's publishers, then log its lines on the node's logger, throttled per key."""
 from __future__ import annotations
 

@@ -229,7 +229,7 @@ class Simulator:
         taken as now, so a command cannot outlive the watchdog. Non-finite values or a
         wrong length are rejected and the previous commands stay in force."""
         if isinstance(speeds, np.ndarray) and speeds.dtype.kind == 'f' and speeds.shape == (4,):
-            # A float array (every control tick of core.pipeline): the same checks and the
+            # A float array (every control tick of offline.pipeline): the same checks and the
             # same stored values in Python floats, without _command's array calls.
             values = speeds.tolist()
             if not all(map(math.isfinite, values)):
@@ -326,7 +326,7 @@ class Simulator:
     def advance(self):
         """step() without the StepOutput: (time [s], EncoderReading or None, Scan or None).
 
-        For in-process loops (core.pipeline) that read the truth (pose, wheel_speeds) only
+        For in-process loops (offline.pipeline) that read the truth (pose, wheel_speeds) only
         on the few steps that need it: building GroundTruth's arrays every step costs more
         than the physics."""
         # Scalar floats throughout the per-step physics (see WheelMotors, _forward_values).

@@ -1,4 +1,4 @@
-"""Tests of the landmark EKF (core/ekf.py) and its time handling (core/localizer.py)."""
+"""Tests of the landmark EKF (core/ekf/) and its time handling (core/ekf/timeline.py)."""
 import dataclasses
 import inspect
 import math

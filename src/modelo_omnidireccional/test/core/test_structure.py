@@ -63,6 +63,27 @@ def test_nothing_outside_cli_imports_cli():
             assert not name.startswith('modelo_omnidireccional.cli'), (path, name)
 
 
+# The package's layers, lowest first: each imports only layers before it (and nothing imports
+# nodes/, the executables), as the package docstring says.
+LAYERS = ('core', 'sim', 'nodelogic', 'ros', 'nodes', 'launching', 'offline', 'experiments',
+          'bench', 'cli')
+
+
+def test_each_layer_imports_only_the_layers_below_it():
+    assert {p.name.removesuffix('.py') for p in PACKAGE.iterdir()
+            if p.name != '__init__.py' and (p.suffix == '.py' or p.is_dir())
+            and p.name != '__pycache__'} == set(LAYERS)
+    for path in sorted(PACKAGE.rglob('*.py')):
+        own = path.relative_to(PACKAGE).parts[0].removesuffix('.py')
+        if own == '__init__':
+            continue
+        for name in imports_of(path):
+            parts = name.split('.')
+            if parts[0] != 'modelo_omnidireccional' or len(parts) < 2 or parts[1] == own:
+                continue
+            assert parts[1] in LAYERS[:LAYERS.index(own)] and parts[1] != 'nodes', (path, name)
+
+
 def test_the_replay_imports_no_node_module():
     for name in imports_of(PACKAGE / 'offline' / 'replay.py'):
         assert not name.startswith('modelo_omnidireccional.nodes'), name
