@@ -193,7 +193,13 @@ class Coordinator:
             if ack.stamp_ns < clock_ns:
                 lines.append(f'{name} is at {ack.stamp_ns * 1e-9:.3f} s of sim time')
                 continue
-        for ack in self._subscribers():
+        lines += self._untaken(self._subscribers(), totals)
+        return lines
+
+    def _untaken(self, acks, totals: dict) -> list[str]:
+        """One line per node of `acks` that has not taken everything published to it."""
+        lines = []
+        for ack in acks:
             missing = self._missing(ack, totals)
             if missing:
                 who = 'the simulator' if ack.node == OWN else ack.node
@@ -236,13 +242,7 @@ class Coordinator:
                     lines.append(f'{who}: its publisher on {topic} sees {matched} of '
                                  f'{readers[topic]} subscriptions')
         if not lines:
-            totals = self.published_totals()
-            for ack in members:
-                missing = self._missing(ack, totals)
-                if missing:
-                    who = 'the simulator' if ack.node == OWN else ack.node
-                    lines.append(f'{who} has not taken ' + ', '.join(
-                        f'{count} on {topic}' for topic, count in missing))
+            lines = self._untaken(members, self.published_totals())
         return lines
 
     def next_timer_ns(self) -> Optional[int]:
