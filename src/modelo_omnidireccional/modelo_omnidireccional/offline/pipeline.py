@@ -377,8 +377,10 @@ class Pipeline:
         self._odometry_config = _node_config(odometry, odometry=config.odometry,
                                              max_wheel_speed=float(config.max_wheel_speed))
         self.odometry = odometry.OdometryProcessor(self._odometry_config, messages)
+        # No one here views the markers: the node, too, builds them only for a subscriber.
         self.detector = detector.DetectorProcessor(
-            _node_config(detector, detector=config.detector), messages, self.tf)
+            _node_config(detector, detector=config.detector), messages, self.tf,
+            markers_wanted=lambda: False)
         self._estimators = [_Estimator(PRIMARY, config.ekf, config.ekf_initial_pose, messages,
                                        self.tf, posts)]
         self._estimators += [_Estimator(e.name, e.config, e.initial_pose, messages, self.tf,

@@ -89,7 +89,7 @@ def centre_error(detection, centre):
 
 # --- configuration and scan validation -------------------------------------------------
 
-def test_default_config_is_the_issues():
+def test_default_config_is_the_circle_fit_of_the_course_posts():
     cfg = DetectorConfig()
     assert cfg.method == 'circle_fit'
     assert cfg.post_radius == 0.05 and cfg.range_noise_std == 0.01

@@ -99,7 +99,7 @@ def matched_errors(config, lasers, detections):
     return np.concatenate(distances), np.concatenate(errors)
 
 
-def test_circle_fit_centre_error_meets_issue_4(course_scans):
+def test_circle_fit_centre_error_meets_its_targets(course_scans):
     """Median <= 1 cm and 95th percentile <= 2 cm over 0.5-4 m, and in every 1 m band of it
     (measured over the whole band: median 5.2 mm, p95 12.4 mm; worst band 3-4 m: 6.2 / 14.0)."""
     config, lasers, _, detections = course_scans

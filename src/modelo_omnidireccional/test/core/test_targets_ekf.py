@@ -100,7 +100,7 @@ def test_the_circles_stay_among_the_posts_and_see_them(runs):
         assert np.mean(trace.scan_detections) > 4.0 and np.min(trace.scan_detections) >= 2
 
 
-def test_ekf_rmse_meets_issue_5_while_odometry_drifts(runs):
+def test_ekf_rmse_meets_its_targets_while_odometry_drifts(runs):
     """Default EkfConfig: position RMSE <= 0.05 m and yaw RMSE <= 0.03 rad in EVERY run
     (measured: 0.0027-0.0031 m, 0.0027-0.0029 rad); odometry alone drifts by ~1 m RMSE."""
     for trace in runs:

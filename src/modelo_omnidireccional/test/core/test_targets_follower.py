@@ -23,7 +23,7 @@ def laps():
             for source in ('ekf', 'odom')}
 
 
-def test_ekf_fed_lap_meets_issue_6(laps):
+def test_ekf_fed_lap_meets_its_targets(laps):
     """Measured (seed 0): 80/80 waypoints, path RMSE 0.016 m, heading RMS 0.061 rad, lap
     93.75 s."""
     lap = laps['ekf']

@@ -35,7 +35,7 @@ def positive_finite(value) -> bool:
         and math.isfinite(value) and value > 0
 
 
-def test_every_issue_key_is_present(report):
+def test_every_headline_key_is_present(report):
     results, _ = report
     assert set(bench.KEYS) <= set(results)
     # No DDS part was run: its figures are there, empty.
