@@ -29,6 +29,8 @@ from modelo_omnidireccional.sim.config import Kick
 from modelo_omnidireccional.sim.world import config_from_dict
 from modelo_omnidireccional.experiments.ekf import world_with_few_posts
 
+from ..parallel import run_pipelines
+
 RUNS = 20
 DURATION = 60.0   # [s]
 # Commanded (vx [m/s], vy [m/s], wz [rad/s]); slip turns (0.180, -0.196) into ~(0.177, -0.177).
@@ -64,7 +66,7 @@ def circle_config(run: int, **changes) -> PipelineConfig:
 
 @pytest.fixture(scope='module')
 def runs():
-    return [run_pipeline(circle_config(run)) for run in range(RUNS)]
+    return run_pipelines(circle_config(run) for run in range(RUNS))
 
 
 def inside_post_ring(xy, posts):
@@ -168,9 +170,9 @@ def test_few_posts_world_the_default_stays_consistent_where_a_random_walk_does_n
     which estimates the scales, stays near 3 DoF (measured 2.5 over 20 runs; peaks ~24)
     and more accurate (measured ~0.02 m RMSE vs ~0.17 m)."""
     sim = config_from_dict(world_with_few_posts())
-    traces = [run_pipeline(circle_config(run, sim=sim, duration=90.0,
-                                         extra_estimators=(ESTIMATORS[0],)))
-              for run in range(FEW_POSTS_RUNS)]
+    traces = run_pipelines(circle_config(run, sim=sim, duration=90.0,
+                                         extra_estimators=(ESTIMATORS[0],))
+                           for run in range(FEW_POSTS_RUNS))
     default = run_average(traces, lambda trace: time_averaged_nees(trace, 'ekf'))
     matched = run_average(traces, lambda trace: time_averaged_nees(trace, 'matched'))
     assert default < 6.0          # 3 DoF: not in the hundreds, nor even far off
@@ -262,16 +264,17 @@ def recovery_time(trace, name, t_fault, threshold=0.05):
 
 
 def test_a_kidnapped_filter_reacquires_the_posts():
-    """The small kidnapping of the fault scenarios, on the square, EKF in the loop: the robot pushed 0.3 m
-    sideways (encoders blind to it), and a 0.5 m push. Most posts then fall outside the gate;
-    the default widens its pose covariance after 3 such scans and is back under 5 cm within
-    10 s (measured 0.3 s and 0.4 s); without re-acquisition the same filter stays lost for
+    """The small kidnapping of the fault scenarios, on the square, EKF in the loop: the robot
+    pushed 0.3 m sideways (encoders blind to it), and a 0.5 m push. Most posts then fall
+    outside the gate; the default widens its pose covariance after 3 such scans and is back
+    under 5 cm within 10 s (measured 0.3 s and 0.4 s); without re-acquisition the same filter stays lost for
     20 s or more (measured 20.0, 24.6 s and never; 0.5 m: never)."""
-    for push, seed in ((0.3, 0), (0.3, 1), (0.3, 2), (0.5, 0)):
-        kick = FaultConfig(kicks=(Kick(time=30.0, dy=push),))
-        trace = run_pipeline(PipelineConfig(
-            sim=dataclasses.replace(SimConfig(), faults=kick), seed=seed,
-            extra_estimators=(EstimatorSpec('never', EkfConfig(reacquire_after_scans=0)),)))
+    never = (EstimatorSpec('never', EkfConfig(reacquire_after_scans=0)),)
+    traces = run_pipelines(
+        PipelineConfig(sim=dataclasses.replace(SimConfig(), faults=FaultConfig(
+            kicks=(Kick(time=30.0, dy=push),))), seed=seed, extra_estimators=never)
+        for push, seed in ((0.3, 0), (0.3, 1), (0.3, 2), (0.5, 0)))
+    for trace in traces:
         assert trace.done
         assert recovery_time(trace, 'ekf', 30.0) <= 10.0
         assert recovery_time(trace, 'never', 30.0) > 10.0
