@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'bag': ('bag', 'record topics to a rosbag2 MCAP bag, or play a rosbag2 bag (sqlite3 or MCAP)'),
     'replay': ('replay', 're-process a recorded bag offline through the odometry, detector and/or EKF logic'),
     'report': ('report', 'metrics.json, report.md and plots from any bag (course-scene /tf-only bags too)'),
+    'view': ('view', 'watch the live topics or a bag in Foxglove (WebSocket) or in rerun'),
     'bench': ('bench', 'measure the speed of the core and of the node graph against their goals'),
 }
 

@@ -1,0 +1,95 @@
+"""A bag streamed to the viewer's WebSocket server reaches a real client (websockets,
+foxglove.sdk.v1) as it is stored: the bag's schemas, its bytes, its timestamps (no DDS)."""
+import asyncio
+import threading
+
+import pytest
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+from modelo_omnidireccional.offline import bags
+from modelo_omnidireccional.viewer import bagstream
+from modelo_omnidireccional.viewer.client import collect
+from modelo_omnidireccional.viewer.server import ViewerError, start
+
+T0 = 1_700_000_000 * 10**9
+CHATTER_AT = [0.0, 0.05, 0.10, 0.15, 0.20]   # [s] after T0
+
+
+class Flag:
+    def __init__(self):
+        self.value = False
+
+    def __bool__(self):
+        return self.value
+
+
+def write_bag(path, storage):
+    store = bags.typestore()
+    String_ = store.types['std_msgs/msg/String']
+    TF = store.types['tf2_msgs/msg/TFMessage']
+    with Writer(path, version=8, storage_plugin=storage) as writer:
+        static = writer.add_connection('/tf_static', 'tf2_msgs/msg/TFMessage', typestore=store)
+        chatter = writer.add_connection('/chatter', 'std_msgs/msg/String', typestore=store)
+        writer.write(static, T0, bags.serialize(store, TF(transforms=[]),
+                                                'tf2_msgs/msg/TFMessage'))
+        for i, t in enumerate(CHATTER_AT):
+            writer.write(chatter, T0 + int(t * 1e9),
+                         bags.serialize(store, String_(data=f'msg {i}'), 'std_msgs/msg/String'))
+
+
+def stored(path):
+    reader = Reader(path)
+    reader.open()
+    try:
+        definitions = {c.topic: c.msgdef.data for c in reader.connections}
+        messages = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    finally:
+        reader.close()
+    return definitions, messages
+
+
+@pytest.mark.parametrize('storage', [StoragePlugin.MCAP, StoragePlugin.SQLITE3],
+                         ids=['mcap', 'sqlite3'])
+def test_a_bag_reaches_the_client_as_stored(tmp_path, storage):
+    path = tmp_path / 'bag'
+    write_bag(path, storage)
+    definitions, messages = stored(path)
+    stop, ports, lines = Flag(), [], []
+    ready = threading.Event()
+    thread = threading.Thread(target=bagstream.run, args=(path, '127.0.0.1', 0, stop),
+                              kwargs=dict(rate=4.0, say=lines.append,
+                                          on_ready=lambda p: (ports.append(p), ready.set())))
+    thread.start()
+    try:
+        assert ready.wait(20), lines
+        session = asyncio.run(collect(
+            f'ws://127.0.0.1:{ports[0]}', {'/chatter'}, timeout=20,
+            done=lambda s: s.count('/chatter') >= len(CHATTER_AT)))
+    finally:
+        stop.value = True
+        thread.join(10)
+    assert not thread.is_alive()
+    assert set(session.channels) == {'/chatter', '/tf_static'}
+    assert {'time', 'playbackControl'} <= set(session.info['capabilities'])
+    assert session.info['dataStartTime'] == {'sec': T0 // 10**9, 'nsec': 0}
+    for topic, channel in session.channels.items():
+        assert channel['encoding'] == 'cdr' and channel['schemaEncoding'] == 'ros2msg'
+        assert channel['schema'] == definitions[topic]
+    assert session.channels['/chatter']['schemaName'] == 'std_msgs/msg/String'
+    sent = [(t, raw) for topic, t, raw in messages if topic == '/chatter']
+    got = [(log_time, payload) for log_time, payload, _ in session.messages['/chatter']]
+    assert got == sent
+
+
+def test_a_missing_bag_is_one_clear_error(tmp_path):
+    with pytest.raises(bags.BagError, match='no such bag'):
+        bagstream.run(tmp_path / 'nothing', '127.0.0.1', 0, Flag())
+
+
+def test_a_port_in_use_is_one_clear_error():
+    server, _ = start('first', '127.0.0.1', 0)
+    try:
+        with pytest.raises(ViewerError, match=f'port {server.port} is already in use'):
+            start('second', '127.0.0.1', server.port)
+    finally:
+        server.stop()
