@@ -13,6 +13,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from .experiment import add_run_arguments
     add_run_arguments(parser, 'max')
     parser.add_argument('--seed', type=int, default=0, help="simulator's random seed (0)")
+    from .view import add_view_arguments
+    add_view_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -25,7 +27,9 @@ def main(args: argparse.Namespace) -> int:
     print('omni demo: the simulator, odometry, detector, EKF and follower, each a process over '
           f'DDS; the square with the EKF in the loop, {mode}, {pace}',
           file=sys.stderr, flush=True)
-    m = square.run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, pose_source='ekf')
+    from .view import viewing
+    with viewing(args):
+        m = square.run(out, seed=args.seed, rtf=args.rtf, sync=args.sync, pose_source='ekf')
     lap = f'{m["lap_time_s"]:.1f} s' if m['lap_time_s'] is not None else 'not completed'
     print(f'waypoints reached      {m["waypoints_reached"]} / {m["waypoints_total"]}\n'
           f'lap time               {lap}\n'

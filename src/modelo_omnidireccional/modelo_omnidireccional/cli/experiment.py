@@ -74,6 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '-0.5,-0.5,0)')
     parser.add_argument('--quick', action='store_true',
                         help='a shorter form of the experiment (what the tests run)')
+    from .view import add_view_arguments
+    add_view_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -83,7 +85,9 @@ def main(args: argparse.Namespace) -> int:
     module = importlib.import_module(f'..experiments.{EXPERIMENTS[args.name][0]}', __package__)
     out = Path(args.out or Path('results') / args.name)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = module.main(out, args)
+    from .view import viewing
+    with viewing(args):
+        metrics = module.main(out, args)
     print(json.dumps(summary(metrics), indent=2))
     print(f'omni experiment {args.name}: report {out / "report.md"}', file=sys.stderr)
     return 0

@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-sim', action='store_true',
                         help='do not start the simulator (the course scene or a robot provides '
                              'its topics); nodes then run on wall time')
+    from .view import add_view_arguments
+    add_view_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -43,8 +45,10 @@ def main(args: argparse.Namespace) -> int:
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
                          real_time_factor=args.rtf, params_file=args.params, sync=args.sync)
+    from .view import viewing
     nodes = NodeSet(specs)
-    with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop:
+    with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop, \
+            viewing(args):
         supervise(nodes, stop, lambda text: print(f'omni up: {text}', file=sys.stderr,
                                                   flush=True))
     failures = nodes.failures()

@@ -9,6 +9,7 @@ import io
 import queue
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -228,3 +229,33 @@ def test_the_rerun_viewer_without_its_extra_says_how_to_get_it(viewer):
     stderr = view.finish(STARTUP)
     assert view.proc.returncode == 1
     assert 'make setup-viewer' in stderr and len(stderr.strip().splitlines()) == 1
+
+
+def test_up_with_view_serves_the_system_and_stops_with_it():
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, '-m', 'modelo_omnidireccional.cli', 'up',
+                             '--view', '--view-port', str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    output: list[str] = []
+    reader = threading.Thread(target=lambda: output.extend(proc.stdout), daemon=True)
+    reader.start()
+    try:
+        session = None
+        deadline = time.monotonic() + STARTUP
+        while session is None and time.monotonic() < deadline:
+            try:
+                session = asyncio.run(collect(f'ws://127.0.0.1:{port}', {EKF}, timeout=STARTUP,
+                                              done=lambda s: s.count(EKF) >= WANT))
+            except OSError:         # the viewer is not listening yet
+                time.sleep(0.2)
+        assert session is not None and session.count(EKF) >= WANT, ''.join(output[-30:])
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 0, ''.join(output[-30:])
+        reader.join(5)
+        assert any('[omni_view] omni view: stopped' in line for line in output)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
