@@ -1017,6 +1017,9 @@ def run(settings: Settings | None = None, graph: bool = True,
         say(f'DDS graph on wall time at {WALL_RTF:g}x for {settings.graph_seconds:g} s')
         wall = bench_graph(settings, checks, sync=False, real_time_factor=WALL_RTF)
         results.update(graph_figures(lockstep, wall))
+        from .viewer import bench_viewer
+        say('DDS graph in lock-step with the live viewer and a client attached, and without')
+        results['viewer'] = bench_viewer(settings, checks, bench_graph)
     machine['load_average_end'] = list(os.getloadavg())
     results.update({'checks': checks.results, 'checks_passed': checks.passed,
                     'machine': machine, 'settings': dataclasses.asdict(settings),

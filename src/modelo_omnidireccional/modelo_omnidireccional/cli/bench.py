@@ -106,6 +106,14 @@ def table(results: dict) -> str:
         busiest = sorted(graph['messages_by_topic'].items(), key=lambda kv: -kv[1])[:6]
         rows.append((f'DDS {name}: busiest topics, messages per sim second',
                      ', '.join(f'{t} {n:.0f}' for t, n in busiest), '', ''))
+    viewer = results.get('viewer') or {}
+    if viewer:
+        rows.append(('DDS lock-step: real-time factor without / with the live viewer',
+                     f'{_format(viewer.get("rtf_without"), "", 2)} / '
+                     f'{_format(viewer.get("rtf_with"), "", 2)}', '', ''))
+        rows.append(('live viewer: publication -> client, median / p99',
+                     f'{_format(viewer.get("latency_ms_p50"), "ms", 1)} / '
+                     f'{_format(viewer.get("latency_ms_p99"), "ms", 1)}', '', ''))
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     lines = ['  '.join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip()
              for row in rows]
