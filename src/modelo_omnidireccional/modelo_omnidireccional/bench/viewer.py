@@ -12,7 +12,8 @@
                            same host, same clock. It includes the relay's DDS reception, the
                            WebSocket hop and the client's own reception.
   client_messages_per_s    what the client received from every channel, per wall second.
-  viewer_cpu_percent       the viewer process's CPU time over the run with it, % of one core.
+  viewer_cpu_percent       the viewer process's CPU time over the runs with it, % of one core;
+                           client_cpu_percent the same for the probe (client and publisher).
 
 The probe (publisher and client) is a process of its own, so it shares no interpreter with the
 bench's graph probe.
@@ -116,6 +117,7 @@ def bench_viewer(settings, checks, graph_run: Callable) -> dict:
         'latency_samples': len(latencies),
         'client_messages_per_s': seen.get('messages_per_s'),
         'client_channels': seen.get('channels'),
+        'client_cpu_percent': seen.get('cpu_percent'),
         'viewer_cpu_percent': (100 * (cpu1 - cpu0) / (wall1 - wall0)
                                if cpu0 is not None and cpu1 is not None else None)}
 
@@ -153,14 +155,14 @@ def _probe(url: str) -> dict:
             publisher.publish(scan)
 
     thread = threading.Thread(target=publish, daemon=True)
-    start = time.monotonic()
+    start, cpu = time.monotonic(), time.process_time()
     with StopSignals() as stop:
         thread.start()
         session = asyncio.run(collect(url, None, done=lambda _s: bool(stop),
                                       timeout=3600.0))
     stopped.set()
     thread.join(2)
-    seconds = time.monotonic() - start
+    seconds, cpu = time.monotonic() - start, time.process_time() - cpu
     node.destroy_node()
     rclpy.shutdown(context=context)
     latencies = []
@@ -171,6 +173,7 @@ def _probe(url: str) -> dict:
     latencies = latencies[int(LATENCY_RATE):]
     total = sum(len(m) for m in session.messages.values())
     return {'latencies_ns': latencies, 'messages_per_s': total / seconds,
+            'cpu_percent': 100 * cpu / seconds,
             'channels': len(session.channels)}
 
 

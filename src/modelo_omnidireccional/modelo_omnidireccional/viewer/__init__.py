@@ -8,4 +8,6 @@ lock-step, best-effort subscriptions, and per-client outboxes that drop the olde
 - relay: live DDS topics to channels (rclpy).
 - bagstream: a rosbag2 bag (MCAP or sqlite3) to channels at its own timing (no rclpy).
 - rerun_view: the same scene logged to rerun's locally served web viewer (optional extra).
+- launch: the viewer as a process next to a run (--view); client: a minimal protocol client
+  (the tests' and the bench's).
 """

@@ -66,7 +66,6 @@ class Relay:
         self.refused: set[str] = set()
         self.sim_ns: int | None = None   # latest /clock
         self.throttle = servers.TimeThrottle()
-        self.received = 0
         node.create_subscription(Clock, CLOCK, self._on_clock,
                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self._next_poll = 0.0
@@ -172,7 +171,6 @@ class Relay:
         def on_message(raw: bytes) -> None:
             t = log_time()
             log(raw, log_time=t)
-            self.received += 1
             if cache is not None:
                 cache.append((t, raw))
 
@@ -213,6 +211,7 @@ def run(host: str, port: int, stop, say: Callable[[str], None] = print,
     listener = _Listener()
     server, context = servers.start('omni view', host, port, listener=listener, time=True)
     ros = Context()
+    node = executor = None
     try:
         from rclpy.signals import SignalHandlerOptions
         rclpy.init(context=ros, signal_handler_options=SignalHandlerOptions.NO)
@@ -227,8 +226,10 @@ def run(host: str, port: int, stop, say: Callable[[str], None] = print,
             on_ready(server.port)
         while not stop:
             relay.spin_once(executor)
-        executor.shutdown()
-        node.destroy_node()
     finally:
         server.stop()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown(context=ros)
