@@ -22,6 +22,9 @@ Layers, each importing only those above it in this list (test/core/test_structur
   offline/     the system without DDS: pipeline (the five processors in one process), replay
                (a bag through the nodes' logic), bags (rosbags types, reading, writing),
                recorder (recording and playing over DDS)
+  viewer/      `./omni view`: a Foxglove WebSocket relay of the live topics (schema, server,
+               relay, client), bag streaming (bagstream), rerun's web viewer (rerun_view), and
+               running it beside a run (launch); never part of the lock-step
   experiments/ the course's experiments on the real nodes: runner, one module per experiment,
                timeline, report, plots
   bench/       `./omni bench`: common, pipeline, ekf, detector, scaling, graph, machine, and

@@ -65,8 +65,8 @@ def test_nothing_outside_cli_imports_cli():
 
 # The package's layers, lowest first: each imports only layers before it (and nothing imports
 # nodes/, the executables), as the package docstring says.
-LAYERS = ('core', 'sim', 'nodelogic', 'ros', 'nodes', 'launching', 'offline', 'experiments',
-          'bench', 'cli')
+LAYERS = ('core', 'sim', 'nodelogic', 'ros', 'nodes', 'launching', 'offline', 'viewer',
+          'experiments', 'bench', 'cli')
 
 
 def test_each_layer_imports_only_the_layers_below_it():
