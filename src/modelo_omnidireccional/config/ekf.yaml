@@ -74,6 +74,16 @@ ekf_localizer:
     scan_timing: stamp
     # Odometry and scans kept for late scans [s]
     buffer_duration: 1.0
+    # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
+    #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, x [m/s^2]
+    interpolation_accel_std_x: 1.0
+    # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
+    #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, y [m/s^2]
+    interpolation_accel_std_y: 1.0
+    # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
+    #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, yaw
+    #   [rad/s^2]
+    interpolation_accel_std_yaw: 1.0
     # Lost after this many consecutive scans with >= 2 posts outside the gate and more rejected
     #   than accepted: each one widens the pose covariance by reacquire_std^2; 0: never
     reacquire_after_scans: 3

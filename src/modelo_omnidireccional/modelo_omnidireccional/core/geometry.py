@@ -48,6 +48,22 @@ def exact_step(x: float, y: float, theta: float, dx: float, dy: float, dtheta: f
     return x + c * lx - s * ly, y + s * lx + c * ly, wrap_angle(theta + dtheta)
 
 
+def arc_fraction(delta, fraction: float) -> np.ndarray:
+    """The part of the pose increment delta (dx, dy, dtheta, in the frame where it starts)
+    covered after `fraction` (0..1) of it, when delta was travelled at a constant body twist
+    (a circular arc, or a straight line when dtheta = 0): exp(fraction * log(delta)) on SE(2).
+    arc_fraction(delta, 1) is delta (to rounding) and arc_fraction(delta, 0) is zero."""
+    dx, dy, dth = _floats(delta)
+    f = float(fraction)
+    along, across = arc_terms(dth)
+    norm = along * along + across * across
+    # The arc's body velocity times its duration: V(dth)^-1 (dx, dy).
+    vx, vy = (along * dx + across * dy) / norm, (-across * dx + along * dy) / norm
+    a = f * dth
+    along, across = arc_terms(a)
+    return np.array([f * (along * vx - across * vy), f * (across * vx + along * vy), a])
+
+
 def rotation(theta: float) -> np.ndarray:
     """2x2 rotation matrix R(theta)."""
     c, s = math.cos(theta), math.sin(theta)

@@ -48,7 +48,8 @@ TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_den
                  'initial_covariance_diagonal': 'initial_variance',
                  'initial_scale_std': 'initial_scale_std',
                  'scale_noise_density': 'scale_noise_density',
-                 'reacquire_std': 'reacquire_std'}
+                 'reacquire_std': 'reacquire_std',
+                 'interpolation_accel_std': 'interpolation_accel_std'}
 SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
                  'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
                  'scan_timing', 'buffer_duration', 'reacquire_after_scans')
@@ -108,6 +109,10 @@ PARAMS = [
           'latest state on arrival', choices=SCAN_TIMINGS),
     Param('buffer_duration', float(_D.buffer_duration),
           'Odometry and scans kept for late scans [s]', (0.0, 60.0)),
+    *_triple('interpolation_accel_std', _D.interpolation_accel_std,
+             'Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is '
+             'applied at the interpolated pose with noise a T^2 f (1 - f) / 2 common to its '
+             'detections', ('m/s^2', 'm/s^2', 'rad/s^2'), (0.0, 1000.0)),
     Param('reacquire_after_scans', _D.reacquire_after_scans,
           'Lost after this many consecutive scans with >= 2 posts outside the gate and more '
           'rejected than accepted: each one widens the pose covariance by reacquire_std^2; '
@@ -261,6 +266,9 @@ class EkfProcessor:
         self._stamps: OrderedDict = OrderedDict()
         self._last_tf_stamp = -math.inf
         self.last_scan_result = None
+        # (stamp, updates) of the scans the last input applied for the first time (a scan
+        # stamped after the newest odometry is applied by the odometry that covers it).
+        self.applied_scans: tuple = ()
 
     # --- counters -------------------------------------------------------------------------------
     def _carry(self, localizer: EkfLocalizer) -> None:
@@ -364,6 +372,7 @@ class EkfProcessor:
     def on_odometry(self, msg) -> Step:
         step = Step()
         cfg = self.config
+        self.applied_scans = ()
         if self._wrong_frame(msg, cfg.odom_frame, 'odometry', 'odometry_refused', step):
             return step
         stamp = stamp_to_seconds(msg.header.stamp)
@@ -382,6 +391,9 @@ class EkfProcessor:
         if not result.accepted:
             step.refuse('odometry_rejected', f'odometry refused: {result.reason}')
             return step
+        self.applied_scans = result.scans
+        for _, updates in result.scans:   # scans that waited for this odometry
+            self._refuse_invalid(updates, step)
         if self.last_odom is None or stamp > self.last_odom.stamp:
             self.last_odom = _Odom(stamp, pose, twist, msg.twist)
         self._remember(stamp, msg.header.stamp)
@@ -414,6 +426,7 @@ class EkfProcessor:
         step = Step()
         cfg = self.config
         self.last_scan_result = None   # the localizer's StepResult of this scan, if it had one
+        self.applied_scans = ()
         if self._wrong_frame(msg, cfg.base_frame, 'landmarks', 'scans_refused', step):
             return step
         if self.localizer is None:
@@ -431,17 +444,24 @@ class EkfProcessor:
         stamp = stamp_to_seconds(msg.header.stamp)
         result = self.localizer.on_landmarks(stamp, detections)
         self.last_scan_result = result
+        self.applied_scans = result.scans
         if not result.accepted:
             step.refuse('landmarks_rejected', f'landmarks refused: {result.reason}')
             return step
-        invalid = [u for u in result.updates if u.status == INVALID]
-        if invalid:
-            step.refuse('landmarks_invalid', f'{len(invalid)} of {len(detections)} landmarks '
-                                             f'refused: {invalid[0].reason}')
-        if len(detections):
+        self._refuse_invalid(result.updates, step)
+        if len(detections) and not result.pending:
+            # A scan stamped after the newest odometry waits for it (the estimate is unchanged
+            # until then): the odometry message that covers it publishes its result.
             self._remember(stamp, msg.header.stamp)
             self._publish_estimate(step)
         return step
+
+    @staticmethod
+    def _refuse_invalid(updates, step: Step) -> None:
+        invalid = [u for u in updates if u.status == INVALID]
+        if invalid:
+            step.refuse('landmarks_invalid', f'{len(invalid)} of {len(updates)} landmarks '
+                                             f'refused: {invalid[0].reason}')
 
     def _remember(self, stamp: float, msg_stamp) -> None:
         self._stamps[stamp] = msg_stamp

@@ -308,21 +308,26 @@ class _Estimator:
         step = self.processor.on_odometry(msg)
         if not started and self.processor.localizer is not None:
             self.start_pose = self.processor.localizer.pose
+        # An odometry message applies the scans that were waiting for it (stamped after the
+        # odometry before it, e.g. when an encoder reading was lost).
+        self._record_scans(self.processor.applied_scans)
         return step
 
     def on_landmarks(self, msg):
         step = self.processor.on_landmarks(msg)
-        result = self.processor.last_scan_result
-        if result is not None:
-            stamp = stamp_to_seconds(msg.header.stamp)
-            for update in result.updates:
+        self._record_scans(self.processor.applied_scans)
+        return step
+
+    def _record_scans(self, scans) -> None:
+        """Each scan's landmark updates, at its stamp, once: when it is first applied."""
+        for stamp, updates in scans:
+            for update in updates:
                 if update.status == ACCEPTED:
                     self.update_t.append(stamp)
                     self.nis.append(update.nis)
                     self.update_post.append(update.post)
                 else:
                     self.counts[update.status] = self.counts.get(update.status, 0) + 1
-        return step
 
     def record(self) -> None:
         filt = self.processor.localizer.filter   # the current state, without .pose's copies

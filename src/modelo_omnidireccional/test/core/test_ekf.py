@@ -16,7 +16,7 @@ from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 
-from ..oracles import positive_definite_cholesky
+from ..oracles import integrate_exact, positive_definite_cholesky
 
 START = (-2.0, 2.0, math.pi / 2)   # the scene's start pose (map -> odom)
 THREE_STATES = dict(estimate_odometry_scale=False)   # the filter on (x, y, theta) only
@@ -529,8 +529,10 @@ def test_nan_inputs_are_refused_and_the_state_stays_finite():
         result = localizer.on_odometry(stamp, pose, twist)
         assert not result.accepted and result.reason
     assert not localizer.on_landmarks(nan, [(1.0, 0.0)]).accepted
-    result = localizer.on_landmarks(0.02, [(nan, 0.0), (1.0, nan), (1.0, 0.0)])
-    assert result.accepted and all(u.status == INVALID for u in result.updates[:2])
+    # Stamped at the odometry, so applied now (a scan stamped after it would wait for the next).
+    result = localizer.on_landmarks(0.0, [(nan, 0.0), (1.0, nan), (1.0, 0.0)])
+    assert result.accepted and len(result.updates) == 3
+    assert all(u.status == INVALID for u in result.updates[:2])
     assert np.isfinite(localizer.pose).all() and np.isfinite(localizer.covariance).all()
     counters = localizer.counters
     assert counters.odometry_refused == 4 and counters.scans_refused == 1
@@ -688,23 +690,158 @@ def test_odometry_arriving_after_a_newer_scan_is_inserted_before_it():
     swapped = run(odom_events[:2] + [('scan', scan)] + odom_events[2:])     # 0.17 before 0.15
     np.testing.assert_allclose(swapped.pose, reference.pose, atol=1e-12, rtol=0)
     np.testing.assert_allclose(swapped.covariance, reference.covariance, atol=1e-12, rtol=0)
-    assert swapped.counters.odometry_late == 1
+    # The scan waited for the odometry that covers its stamp: nothing had to be replayed.
+    assert swapped.counters.odometry_late == 0 and swapped.counters.scans_late == 0
 
 
 def test_scan_between_odometry_is_applied_at_its_stamp():
-    """With a constant twist, predicting to the scan stamp then finishing the step gives the
-    same pose as the whole step, and the scan sees the extrapolated pose."""
+    """A scan stamped after the newest odometry waits for the next one, then is applied at
+    the odometry pose interpolated at its stamp: with a constant twist, exactly where the
+    robot was, and the whole step still composes to the odometry's increment."""
     posts = np.array([[0.0, 5.0]])
     localizer = EkfLocalizer(EkfConfig(), START, posts=posts)
     twist = np.array([0.4, 0.0, 0.0])
     localizer.on_odometry(0.0, (0, 0, 0), twist)
     truth_at_scan = compose(START, twist * 0.03)
-    result = localizer.on_landmarks(0.03, [exact_detection(truth_at_scan, posts[0])])
-    assert result.accepted and result.updates[0].accepted
-    assert result.updates[0].nis == pytest.approx(0.0, abs=1e-20)   # predicted exactly there
-    assert localizer.stamp == 0.03
-    localizer.on_odometry(0.05, compose((0, 0, 0), twist * 0.05), twist)
+    waiting = localizer.on_landmarks(0.03, [exact_detection(truth_at_scan, posts[0])])
+    assert waiting.accepted and waiting.pending and waiting.updates == ()
+    assert localizer.stamp == 0.0 and localizer.pending_scans == 1
+    np.testing.assert_array_equal(localizer.pose, START)         # nothing extrapolated
+    result = localizer.on_odometry(0.05, compose((0, 0, 0), twist * 0.05), twist)
+    assert localizer.pending_scans == 0 and [s for s, _ in result.scans] == [0.03]
+    update = result.scans[0][1][0]
+    assert update.accepted and update.nis == pytest.approx(0.0, abs=1e-20)
+    assert localizer.stamp == 0.05
     np.testing.assert_allclose(localizer.pose, compose(START, twist * 0.05), atol=1e-12)
+
+
+def test_scan_between_odometry_sees_the_pose_on_the_arc_while_turning():
+    """Interpolation along the constant-twist arc between the two odometry poses (what the
+    odometry integrates), not a straight line: exact on a turn."""
+    posts = np.array([[0.0, 5.0], [4.0, 1.0]])
+    twist = np.array([0.3, -0.1, 0.8])
+    localizer = EkfLocalizer(EkfConfig(), START, posts=posts)
+    localizer.on_odometry(0.0, (0, 0, 0), twist)
+    truth_at_scan = compose(START, integrate_exact((0, 0, 0), twist * 0.07))
+    assert localizer.on_landmarks(0.07, [exact_detection(truth_at_scan, p)
+                                         for p in posts]).pending
+    result = localizer.on_odometry(0.1, integrate_exact((0, 0, 0), twist * 0.1), twist)
+    assert all(u.accepted and u.nis == pytest.approx(0.0, abs=1e-18)
+               for u in result.scans[0][1])
+
+
+def test_odometry_behind_the_scans_gives_the_in_order_estimate_through_a_start():
+    """The square's error spikes: odometry reaching the filter several messages behind the scans
+    while the robot accelerates. A scan applied at a constant-velocity extrapolation of the
+    last twist saw the robot centimetres from where it was (with nothing in P for it); each
+    scan now waits for the odometry that covers it, so every estimate is the in-order one."""
+    posts = np.array([[0.0, 4.0], [-4.0, 2.0], [-1.0, 0.0], [1.0, 3.0], [3.0, -2.0]])
+    config = EkfConfig()
+    dt, pose, odometry = 0.05, np.zeros(3), []
+    for k in range(1, 41):   # at rest for 0.5 s, then 1.5 m/s^2 up to 0.45 m/s
+        speed = min(max(0.0, (k * dt - 0.5) * 1.5), 0.45)
+        twist = np.array([speed, 0.5 * speed, 0.0])
+        pose = compose(pose, twist * dt)
+        odometry.append((k * dt, pose.copy(), twist))
+    scans = [(odometry[k][0], [exact_detection(compose(START, odometry[k][1]), p)
+                               for p in posts]) for k in range(1, 40, 2)]   # 10 Hz
+
+    def run(delay):
+        """Scans delivered `delay` odometry messages before the odometry of their stamp."""
+        localizer = EkfLocalizer(config, START, posts=posts)
+        localizer.on_odometry(0.0, (0, 0, 0), (0, 0, 0))
+        events = [('odom', o) for o in odometry]
+        for stamp, detections in scans:
+            at = next(i for i, (kind, o) in enumerate(events)
+                      if kind == 'odom' and o[0] == stamp)
+            events.insert(max(0, at - delay), ('scan', (stamp, detections)))
+        estimates = {}
+        for kind, item in events:
+            result = (localizer.on_odometry if kind == 'odom' else localizer.on_landmarks)(*item)
+            if not result.pending:   # what the node publishes
+                estimates[localizer.stamp] = localizer.pose
+        return localizer, estimates
+
+    reference, in_order = run(0)
+    for delay in (1, 4, 8):
+        localizer, estimates = run(delay)
+        assert localizer.counters.scans_applied == len(scans)
+        assert localizer.counters.odometry_late == 0 and localizer.counters.reacquisitions == 0
+        assert set(estimates) == set(in_order)               # never stamped ahead of odometry
+        for stamp, pose in estimates.items():
+            np.testing.assert_allclose(pose, in_order[stamp], atol=1e-9)
+        np.testing.assert_allclose(localizer.covariance, reference.covariance, atol=1e-15)
+
+
+def test_scans_inside_an_odometry_gap_through_a_stop_and_go():
+    """Odometry messages lost for 1 s while the robot slows to a stop and starts again (an
+    overloaded odometry node): the scans inside the gap are applied at the pose interpolated
+    between the messages around it, whose error (the robot did not keep one twist) is noise
+    common to the scan's detections and is not kept in the state; the estimate stays where
+    the robot is and inside its 3-sigma ellipse. Interpolating without that noise leaves
+    the interpolation error in the state (the odometry then continues from the interpolated
+    pose): outside 3 sigma."""
+    posts = np.array([[0.0, 4.0], [-4.0, 2.0], [-1.0, 0.0], [1.0, 3.0], [3.0, -2.0]])
+    dt, pose, path = 0.005, np.zeros(3), {}
+    for k in range(1, 401):
+        t = round(k * dt, 9)
+        speed = min(0.4, max(0.0, (t - 0.2) * 1.5), max(0.0, (0.9 - t) * 1.5)
+                    + max(0.0, (t - 1.2) * 1.5))
+        twist = np.array([speed, 0.5 * speed, 0.3 * speed])
+        pose = compose(pose, twist * dt)
+        path[t] = (pose.copy(), twist)
+    odometry = [t for t in path if round(t / 0.05, 6).is_integer() and not 0.45 < t < 1.45]
+    scans = [t for t in path if round(t / 0.1, 6).is_integer()]
+    events = sorted([(t, 0) for t in odometry] + [(t, 1) for t in scans])
+
+    def worst(config):
+        localizer = EkfLocalizer(config, START, posts=posts)
+        localizer.on_odometry(0.0, (0, 0, 0), (0, 0, 0))
+        error, d2 = 0.0, 0.0
+        for t, kind in events:
+            if kind == 0:
+                localizer.on_odometry(t, *path[t])
+            else:
+                truth = compose(START, path[t][0])
+                localizer.on_landmarks(t, [exact_detection(truth, p) for p in posts])
+            e = localizer.pose[:2] - compose(START, path[localizer.stamp][0])[:2]
+            error = max(error, float(np.hypot(*e)))
+            d2 = max(d2, float(e @ np.linalg.solve(localizer.covariance[:2, :2], e)))
+        return error, d2
+
+    error, d2 = worst(EkfConfig())
+    assert error < 0.003 and d2 < 1.0
+    error, d2 = worst(EkfConfig(interpolation_accel_std=(0.0, 0.0, 0.0)))
+    assert error > 0.008 and d2 > 9.0
+
+
+def test_interpolation_noise_is_marginalised_exactly():
+    """A scan inside an odometry gap carries pose noise common to its detections: none is
+    the plain update at the interpolated pose; overwhelming noise leaves the state as a scan
+    with nothing in it would (the same split prediction, no update)."""
+    posts = np.array([[0.0, 4.0], [-4.0, 2.0], [1.0, 3.0]])
+    twist = (0.4, 0.0, 0.2)
+    truth = compose(compose(START, (0.005, -0.004, 0.003)), (0.028, 0.0, 0.014))
+    seen = [exact_detection(truth, p) for p in posts]
+
+    def run(accel, detections):
+        localizer = EkfLocalizer(EkfConfig(interpolation_accel_std=accel), START, posts=posts)
+        localizer.on_odometry(0.0, (0, 0, 0), (0, 0, 0))
+        localizer.on_odometry(0.05, (0.02, 0.0, 0.01), twist)
+        localizer.on_landmarks(0.07, detections)     # 0.4 of the way to the next message
+        localizer.on_odometry(0.1, (0.04, 0.0, 0.02), twist)
+        return localizer
+
+    empty = run((0.0, 0.0, 0.0), [(math.nan, 0.0)])  # refused: the prediction split only
+    huge = run((1e6, 1e6, 1e6), seen)
+    np.testing.assert_allclose(huge.pose, empty.pose, atol=1e-9)
+    np.testing.assert_allclose(huge.filter.P, empty.filter.P, rtol=1e-6, atol=1e-15)
+    plain = run((0.0, 0.0, 0.0), seen)
+    assert np.linalg.norm(plain.pose[:2] - empty.pose[:2]) > 1e-3     # the scan moved it
+    some = run((1.0, 1.0, 1.0), seen)
+    moved = np.linalg.norm(some.pose[:2] - empty.pose[:2])
+    assert 0.0 < moved < np.linalg.norm(plain.pose[:2] - empty.pose[:2])
+    assert np.trace(some.covariance) > np.trace(plain.covariance)
 
 
 def test_map_can_change_at_run_time():
@@ -712,7 +849,7 @@ def test_map_can_change_at_run_time():
     localizer.on_odometry(0.0, (0, 0, 0), (0, 0, 0))
     assert localizer.on_landmarks(0.0, [(3.0, math.pi / 2)]).updates[0].status == REJECTED
     assert localizer.set_map([[2.0, 0.0], [0.0, 3.0]]).accepted
-    update = localizer.on_landmarks(0.01, [(3.0, math.pi / 2)]).updates[0]
+    update = localizer.on_landmarks(0.0, [(3.0, math.pi / 2)]).updates[0]
     assert update.status == ACCEPTED and update.post == 1
 
 
@@ -933,3 +1070,16 @@ def test_simulation_with_unknown_odometry_scales_is_consistent():
     low, high = chi2.ppf([0.025, 0.975], 6 * runs) / runs
     assert low <= np.mean(final_nees) <= high, (np.mean(final_nees), low, high)
     assert np.mean(ekf_rmse) < 0.1 * np.mean(odometry_rmse), (ekf_rmse, odometry_rmse)
+
+
+@pytest.mark.parametrize('twist', [(0.3, -0.1, 0.8), (0.2, 0.4, 0.0), (0.0, 0.0, -2.5),
+                                   (0.5, 0.0, 1e-9)])
+def test_arc_fraction_is_the_constant_twist_arc(twist):
+    """The part of an increment after a fraction f of it is the exact arc of f times the
+    twist (the oracle's closed form), whatever the turn; f = 1 gives the increment back."""
+    from modelo_omnidireccional.core.geometry import arc_fraction
+    twist = np.array(twist)
+    delta = integrate_exact((0, 0, 0), twist * 0.1)
+    for f in (0.0, 0.25, 0.7, 1.0):
+        np.testing.assert_allclose(arc_fraction(delta, f),
+                                   integrate_exact((0, 0, 0), twist * 0.1 * f), atol=1e-15)

@@ -65,10 +65,12 @@ class Path:
         self.odom = compose(self.odom, self.odom_twist * DT)
         self.stamp = round(self.stamp + DT, 9)
 
-    def scan(self, map_odom=MAP_ODOM, posts=POSTS):
-        """A scan half a period after the current stamp, from the true pose then."""
-        stamp = round(self.stamp + DT / 2, 9)
-        truth = compose(map_odom, compose(self.truth, self.true_twist * DT / 2))
+    def scan(self, map_odom=MAP_ODOM, posts=POSTS, between=False):
+        """A scan at the current stamp (where the simulator and the scene stamp theirs: on an
+        encoder reading), or with between half a period after it, from the true pose then."""
+        ahead = DT / 2 if between else 0.0
+        stamp = round(self.stamp + ahead, 9)
+        truth = compose(map_odom, compose(self.truth, self.true_twist * ahead))
         return stamp, detections_from(truth, posts)
 
 
@@ -224,16 +226,21 @@ def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
     reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
     for k in range(60):
         path.step()
+        # The estimate at this odometry stamp, with the scan before it (now covered) applied.
         probe.odometry(path.stamp, path.odom, path.odom_twist)
         reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
-        if k % 2 == 0:
-            stamp, detections = path.scan()
-            probe.scan(stamp, detections)
-            assert probe.ekf[-1].header.stamp == seconds_to_stamp(stamp)
-            reference.on_landmarks(stamp, detections)
         np.testing.assert_allclose(pose2d_of(probe.ekf[-1].pose.pose), reference.pose, atol=1e-9)
         np.testing.assert_allclose(covariance_3x3(probe.ekf[-1].pose.covariance),
                                    reference.covariance, atol=1e-12)
+        if k % 2 == 0:
+            # Stamped half a period after this odometry: it waits for the next one (never
+            # applied to an extrapolated pose), so nothing is published for it yet.
+            stamp, detections = path.scan(between=True)
+            published = len(probe.ekf)
+            probe.landmarks(stamp, detections)
+            assert ros.spin_until(lambda: node.localizer.pending_scans == 1)
+            assert len(probe.ekf) == published
+            reference.on_landmarks(stamp, detections)
     truth = compose(MAP_ODOM, path.truth)
     odometry_error = np.linalg.norm(compose(MAP_ODOM, path.odom)[:2] - truth[:2])
     ekf_error = np.linalg.norm(node.localizer.pose[:2] - truth[:2])
@@ -336,7 +343,7 @@ def test_landmarks_before_any_map_are_refused(ros):
     assert len(probe.ekf) == 2                           # the refused scans published nothing
     probe.posts(node, POSTS)
     truth = compose(MAP_ODOM, np.zeros(3))
-    probe.scan(T0 + 1.5 * DT, detections_from(truth))
+    probe.scan(T0 + DT, detections_from(truth))
     assert node.counters()['accepted'] == 4
 
 
@@ -384,9 +391,14 @@ def test_rep105_mode_publishes_map_to_odom_consistent_with_the_estimate(ros):
         sent[path.stamp] = wire_pose(path.odom)
         probe.scan(*path.scan(map_odom=np.array(start_pose)))
     assert node.counters()['accepted'] > 0
-    assert ros.spin_until(lambda: len(probe.transforms('odom')) == len(probe.ekf))
+    # One map -> odom per new stamp (a scan at an odometry stamp re-publishes the estimate
+    # on /robot/odometry_ekf, not on /tf).
+    assert ros.spin_until(lambda: len(probe.transforms('odom'))
+                          == len({stamp_to_seconds(m.header.stamp) for m in probe.ekf}))
     assert probe.transforms('base_link_ekf') == []
-    estimates = {stamp_to_seconds(m.header.stamp): pose2d_of(m.pose.pose) for m in probe.ekf}
+    estimates = {}   # the first estimate at each stamp: the one /tf carries
+    for m in probe.ekf:
+        estimates.setdefault(stamp_to_seconds(m.header.stamp), pose2d_of(m.pose.pose))
     checked = 0
     for tf in probe.transforms('odom'):
         t = stamp_to_seconds(tf.header.stamp)

@@ -94,6 +94,14 @@ class EkfConfig:
     # 'arrival': the seed's behaviour, applied on arrival to the latest state.
     scan_timing: str = 'stamp'
     buffer_duration: float = 1.0              # [s] of odometry/scans kept for late scans
+    # A scan stamped inside an odometry gap (a lost or dropped odometry message) is applied
+    # at the pose interpolated between the two messages around it; the robot's unknown
+    # acceleration within the gap makes that pose uncertain by a T^2 f (1 - f) / 2 (gap T,
+    # fraction f), taken as noise common to the scan's detections. 1 sigma [m/s^2, m/s^2,
+    # rad/s^2], body frame: the square's follower accelerates at 0.5-1.1 m/s^2 (p95), its
+    # starts and stops up to the motors' 2.5 m/s^2. Unused where scans fall on odometry
+    # stamps (the simulator; the seed's arrival timing).
+    interpolation_accel_std: tuple = (1.0, 1.0, 1.0)
 
     # --- re-acquisition (Localizer) -----------------------------------------------------------
     # A filter whose pose jumped away from the truth (a kidnapping, a slip nothing predicted)
@@ -119,7 +127,7 @@ class EkfConfig:
                            _check_vector('initial_scale_std', self.initial_scale_std, 3,
                                          positive=True))
         for name in ('step_noise_std', 'noise_density', 'noise_per_distance',
-                     'scale_noise_density'):
+                     'scale_noise_density', 'interpolation_accel_std'):
             object.__setattr__(self, name, _check_vector(name, getattr(self, name), 3))
         object.__setattr__(self, 'initial_covariance_diagonal',
                            _check_vector('initial_covariance_diagonal',
@@ -163,6 +171,7 @@ class EkfConfig:
                       ambiguity_margin=2.0 * math.log(100.0),
                       initial_covariance_diagonal=(0.01, 0.01, 0.01),
                       scan_timing='arrival', buffer_duration=1.0,
+                      interpolation_accel_std=(1.0, 1.0, 1.0),
                       reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05))
         values.update(overrides)
         return cls(**values)

@@ -7,14 +7,28 @@ after it; an event older than the newest one is inserted at its stamp, the filte
 to the state before it and the newer events are replayed. The posterior therefore does not
 depend on arrival order (a late scan gives exactly the in-order result).
 
-Between odometry messages the pose is extrapolated with the latest twist (constant
-velocity): a scan stamped after odometry k is applied at its stamp, and odometry k+1 then
-contributes the rest of its increment (pose increment from the extrapolated odometry pose,
-or twist x remaining time for the velocity model).
+A scan is applied once the odometry covers its stamp, never on an extrapolation: a scan
+stamped between odometry k and k+1 is applied at the odometry pose interpolated between
+the two (the constant-twist arc through both poses, what the odometry itself integrates;
+with the velocity model, twist k+1 over the part of the interval), and odometry k+1 then
+contributes the rest of its increment. A scan stamped after the newest odometry waits in
+the timeline (``pending_scans``) until an odometry at or after its stamp arrives; the
+estimate meanwhile stays at the newest odometry. So the result is the in-order one
+whatever the arrival order, as long as no odometry message is lost, and even then the scan
+sees an interpolation over the gap rather than an extrapolation past it.
+
+Why not extrapolate: when odometry reaches the filter later than the scans (a busy node:
+the EKF node's odometry queue falling 0.1-0.5 s behind its landmark queue at 4x real time),
+a scan applied at a constant-velocity extrapolation of the last odometry twist sees the
+robot where it would be had it kept its velocity; through the follower's starts, stops and
+turns that is centimetres off (0.5 * a * dt^2), with no term in P for it, and the scan
+update then pulls a confident state at the wrong odometry pose. Those extrapolated
+estimates were the error spikes of the square at 4x (4-6 cm, 10-20x the median).
 
 Refused (with a reason, state untouched): non-finite stamps, poses, twists; odometry at a
 stamp already seen or older than the buffer; scans before the first odometry or older than
-the buffer (counted ``scans_dropped``); scans before any map. Detections with NaN or
+the buffer or more than buffer_duration ahead of the newest odometry (counted
+``scans_dropped``); scans before any map. Detections with NaN or
 non-positive range are refused one by one (``invalid``).
 
 With ``scan_timing='arrival'`` (the seed), a scan is applied to the latest state when it
@@ -32,17 +46,22 @@ from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
 from .config import EkfConfig
 from .filter import LandmarkEkf
 from ..errors import ConfigError
-from ..geometry import between, compose, inverse
+from ..geometry import arc_fraction, between, compose, inverse
 
 _ODOMETRY, _SCAN = 0, 1   # order of events with equal stamps: odometry first
 
 
 class StepResult(NamedTuple):
-    """Outcome of one call. updates: one UpdateResult per detection of a scan."""
+    """Outcome of one call. updates: one UpdateResult per detection of the call's own scan
+    (empty while it is pending); pending: the scan waits for odometry at or after its stamp;
+    scans: (stamp, updates) of every scan applied for the first time during this call, the
+    call's own and pending ones an odometry message has just covered, in stamp order."""
     accepted: bool
     reason: str = ''
     late: bool = False
     updates: tuple = ()
+    pending: bool = False
+    scans: tuple = ()
 
 
 class LocalizerCounters(NamedTuple):
@@ -66,14 +85,15 @@ class _Checkpoint(NamedTuple):
     stamp: float
     x: np.ndarray
     P: np.ndarray
-    odom_pose: np.ndarray   # odometry pose (odom) at `stamp`, extrapolated after a scan
+    odom_pose: np.ndarray   # odometry pose (odom) at `stamp`, interpolated after a scan
     twist: np.ndarray       # latest odometry twist (base_link)
     lost: int = 0           # consecutive scans with posts seen but none accepted
+    odom_stamp: float = math.nan   # stamp of the odometry message before (or at) `stamp`
 
 
 class _Event:
     __slots__ = ('key', 'kind', 'pose', 'twist', 'detections', 'covariances',
-                 'after', 'outcome')
+                 'after', 'outcome', 'applied')
 
     def __init__(self, key, kind, pose=None, twist=None, detections=None, covariances=None):
         self.key = key
@@ -82,6 +102,7 @@ class _Event:
         self.detections, self.covariances = detections, covariances
         self.after: Optional[_Checkpoint] = None
         self.outcome: dict = {}     # landmark status -> count, of the last application
+        self.applied = False        # applied at least once (a scan: no longer pending)
 
 
 def _finite_vector(value, length: int):
@@ -133,8 +154,12 @@ class EkfLocalizer:
         self._base_key = None
         self._events: list = []
         self._keys: list = []
+        # events[:_applied] are applied (each has its checkpoint); events[_applied:] are the
+        # pending scans, stamped after the newest odometry.
+        self._applied = 0
         self._now: Optional[_Checkpoint] = None
         self._newest_odometry = -math.inf
+        self._first_applied: list = []   # (stamp, updates) of scans applied for the first time
 
     def reset(self, pose, covariance=None) -> None:
         """Start again from pose (map) at the next odometry message; forgets the buffer,
@@ -162,8 +187,14 @@ class EkfLocalizer:
 
     @property
     def stamp(self) -> Optional[float]:
-        """Stamp [s] of the current estimate (None before the first odometry)."""
+        """Stamp [s] of the current estimate (None before the first odometry): the newest
+        odometry's, or a scan's at that same stamp; never ahead of the odometry."""
         return None if self._now is None else self._now.stamp
+
+    @property
+    def pending_scans(self) -> int:
+        """Scans received but stamped after the newest odometry: applied once it covers them."""
+        return len(self._events) - self._applied
 
     @property
     def pose(self) -> np.ndarray:
@@ -211,7 +242,8 @@ class EkfLocalizer:
             # The first odometry anchors the initial pose in time; nothing to predict yet.
             self._seq += 1
             self._base_key = (t, _ODOMETRY, self._seq)
-            self._base = _Checkpoint(t, self._start[0], self._start[1], pose_array, twist_array)
+            self._base = _Checkpoint(t, self._start[0], self._start[1], pose_array, twist_array,
+                                     odom_stamp=t)
             self._now = self._base
             self._newest_odometry = t
             self._counts['odometry_accepted'] += 1
@@ -224,12 +256,12 @@ class EkfLocalizer:
         if index > 0 and self._keys[index - 1][:2] == (t, _ODOMETRY):
             return self._refuse_odometry(f'odometry stamp {t:.9f} s already received')
         event = _Event(key, _ODOMETRY, pose=pose_array, twist=twist_array)
-        late = self._insert(index, event)
         self._newest_odometry = max(self._newest_odometry, t)
+        late = self._insert(index, event)
         self._counts['odometry_accepted'] += 1
         if late:
             self._counts['odometry_late'] += 1
-        return StepResult(True, late=late)
+        return StepResult(True, late=late, scans=self._take_first_applied())
 
     def on_landmarks(self, stamp, detections, covariances=None) -> StepResult:
         """A scan's detections at header stamp [s]: (M, 2) of (range [m], bearing [rad]) in
@@ -262,7 +294,7 @@ class EkfLocalizer:
             latest = self._now.stamp
             late, t = t < latest, latest
         if t > self._newest_odometry + self.config.buffer_duration:
-            # Constant-velocity extrapolation that far is not a prediction any more.
+            # Odometry that far behind is not coming (or would not be kept for it).
             return self._drop_scan(f'scan stamp {t:.9f} s is more than buffer_duration ahead '
                                    f'of the newest odometry ({self._newest_odometry:.9f} s)')
         key = self._key(t, _SCAN)
@@ -271,13 +303,15 @@ class EkfLocalizer:
                                    f'(starts at {self._base_key[0]:.9f} s)')
         index = bisect.bisect(self._keys, key)
         event = _Event(key, _SCAN, detections=detections, covariances=covariances)
+        self._last_updates = ()
         replayed = self._insert(index, event)
         if not arrival:
             late = replayed
         self._counts['scans_applied'] += 1
         if late:
             self._counts['scans_late'] += 1
-        return StepResult(True, late=late, updates=self._last_updates)
+        return StepResult(True, late=late, updates=self._last_updates,
+                          pending=not event.applied, scans=self._take_first_applied())
 
     # --- timeline -----------------------------------------------------------------------------
 
@@ -298,20 +332,38 @@ class EkfLocalizer:
         return StepResult(False, reason)
 
     def _insert(self, index: int, event: _Event) -> bool:
-        """Insert the event at its place, rewind to the state before it and replay the
-        newer events; returns True when newer events had to be replayed (late)."""
-        late = index < len(self._events)
+        """Insert the event at its place, rewind to the state before it and replay the newer
+        events the odometry covers (scans stamped after the newest odometry stay pending);
+        returns True when applied events newer than it had to be replayed (late)."""
+        late = index < self._applied
         self._events.insert(index, event)
         self._keys.insert(index, event.key)
-        start = self._events[index - 1].after if index > 0 else self._base
-        self.filter.set_state(start.x, start.P)
-        self._now = start
-        for replayed in self._events[index:]:
-            self._process(replayed, new=replayed is event)
+        if index < self._applied:
+            self._applied += 1
+        # Every event stamped at or before the newest odometry can be applied now.
+        end = bisect.bisect_left(self._keys, (self._newest_odometry, _SCAN + 1))
+        start = min(index, self._applied)
+        if start < end:
+            checkpoint = self._events[start - 1].after if start > 0 else self._base
+            self.filter.set_state(checkpoint.x, checkpoint.P)
+            self._now = checkpoint
+            for position in range(start, end):
+                self._process(position)
+            self._applied = end
         self._trim()
         return late
 
-    def _process(self, event: _Event, new: bool) -> None:
+    def _next_odometry(self, position: int) -> _Event:
+        """The first odometry event after events[position] (one exists for a covered scan
+        stamped after the current state)."""
+        for event in self._events[position + 1:]:
+            if event.kind == _ODOMETRY:
+                return event
+        raise AssertionError('a scan was applied that no odometry covers')
+
+    def _process(self, position: int) -> None:
+        event = self._events[position]
+        new = not event.applied
         now, ekf = self._now, self.filter
         dt = event.key[0] - now.stamp
         if event.kind == _ODOMETRY:
@@ -321,21 +373,91 @@ class EkfLocalizer:
                 delta = event.twist * dt
             ekf.predict(delta, dt, count_as_step=True)
             odom_pose, twist = event.pose, event.twist
-            lost = now.lost
+            lost, odom_stamp = now.lost, event.key[0]
         else:
-            odom_pose, twist = now.odom_pose, now.twist
+            odom_pose, twist, odom_stamp = now.odom_pose, now.twist, now.odom_stamp
+            pose_noise = None
             if dt > 0.0:
-                # Constant-velocity extrapolation to the scan stamp; the next odometry
-                # contributes the rest of its increment, from this extrapolated pose.
-                delta = twist * dt
+                # Predict to the scan stamp along the motion the next odometry reports; that
+                # odometry then contributes the rest of its increment, from this pose.
+                following = self._next_odometry(position)
+                if self.config.motion_model == 'pose_increment':
+                    fraction = dt / (following.key[0] - now.stamp)
+                    delta = arc_fraction(between(odom_pose, following.pose), fraction)
+                else:
+                    delta = following.twist * dt
                 ekf.predict(delta, dt, count_as_step=False)
                 odom_pose = compose(odom_pose, delta)
-            updates = ekf.update_scan(event.detections, event.covariances)
+                pose_noise = self._interpolation_variances(odom_stamp, event.key[0],
+                                                           following.key[0])
+            updates = self._update_scan(event, pose_noise)
             self._account(event, updates, new)
             lost = self._lost_after(now.lost, updates, new)
+            if new:
+                self._first_applied.append((event.key[0], tuple(updates)))
         self._now = _Checkpoint(event.key[0], ekf.x.copy(), ekf.P.copy(), odom_pose, twist,
-                                lost)
+                                lost, odom_stamp)
         event.after = self._now
+        event.applied = True
+
+    def _interpolation_variances(self, start: float, stamp: float, end: float):
+        """Body-frame variances (x, y, theta) of the interpolated odometry pose at `stamp`
+        inside the odometry interval [start, end] (None when it has no length): the robot's
+        unknown acceleration a bends its path away from the constant-twist arc by
+        a T^2 f (1 - f) / 2 at the fraction f of an interval of T seconds (exact for a
+        constant acceleration; nothing at the ends, where the odometry is)."""
+        span = end - start
+        if not span > 0.0 or not math.isfinite(span):
+            return None
+        f = min(max((stamp - start) / span, 0.0), 1.0)
+        scale = 0.5 * span * span * f * (1.0 - f)
+        variances = tuple((a * scale) ** 2 for a in self.config.interpolation_accel_std)
+        return variances if any(v > 0.0 for v in variances) else None
+
+    def _update_scan(self, event: _Event, pose_noise) -> list:
+        """The scan's updates. pose_noise: body-frame variances of an error e of the pose the
+        scan is applied at (the interpolation inside an odometry gap), common to all its
+        detections and not to be kept in the state: the odometry after the scan continues
+        from the interpolated pose, so the true path ends where the odometry says whatever e
+        was. The scan then measures u = pose + e: the updates run on u (the pose block of P
+        widened by Cov(e), so gates and gains see it), and e is marginalised afterwards
+        through its regression on (u, scales), exactly for the linearised model:
+            G = Cov(e, z) Cov(z)^-1,  pose = u - G (z_post - z_prior),
+            P = T P_z T^T + [Cov(e) - G Cov(z, e)] on the pose block,  T = [[I - G], [0 I]]."""
+        ekf = self.filter
+        if pose_noise is None:
+            return ekf.update_scan(event.detections, event.covariances)
+        x_prior, P_prior = ekf.x.copy(), ekf.P.copy()
+        c, s = math.cos(x_prior[2]), math.sin(x_prior[2])
+        rotation = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
+        noise = rotation.dot(np.diag(pose_noise)).dot(rotation.T)      # map frame
+        n = ekf.dim
+        widened = P_prior.copy()
+        widened[:3, :3] += noise
+        ekf.set_state(x_prior, widened)
+        updates = ekf.update_scan(event.detections, event.covariances)
+        if not any(u.status == ACCEPTED for u in updates):
+            ekf.set_state(x_prior, P_prior)
+            return updates
+        z_post, P_z = ekf.x.copy(), ekf.P.copy()
+        cross = np.zeros((n, 3))                                        # Cov(z, e)
+        cross[:3, :] = noise
+        gain = np.linalg.solve(widened, cross).T                        # G (3 x n)
+        change = z_post - x_prior
+        change[2] = math.atan2(math.sin(change[2]), math.cos(change[2]))
+        x = z_post.copy()
+        x[:3] -= gain.dot(change)
+        x[2] = math.atan2(math.sin(x[2]), math.cos(x[2]))
+        T = np.eye(n)
+        T[:3, :] -= gain
+        P = T.dot(P_z).dot(T.T)
+        P[:3, :3] += noise - gain.dot(cross)
+        ekf.set_state(x, 0.5 * (P + P.T))
+        return updates
+
+    def _take_first_applied(self) -> tuple:
+        applied, self._first_applied = tuple(self._first_applied), []
+        return applied
 
     def _lost_after(self, lost: int, updates: list, new: bool) -> int:
         """The lost-scan count after a scan's updates; widens the pose covariance once the
@@ -374,13 +496,17 @@ class EkfLocalizer:
                 self._last_nis = applied[-1]
 
     def _trim(self) -> None:
-        """Forget events older than buffer_duration before the newest one."""
-        cutoff = self._keys[-1][0] - self.config.buffer_duration
+        """Forget applied events older than buffer_duration before the newest applied one
+        (the newest applied event and the pending scans are always kept)."""
+        if self._applied == 0:
+            return
+        cutoff = self._keys[self._applied - 1][0] - self.config.buffer_duration
         drop = 0
-        while drop < len(self._events) - 1 and self._keys[drop][0] < cutoff:
+        while drop < self._applied - 1 and self._keys[drop][0] < cutoff:
             drop += 1
         if drop:
             self._base = self._events[drop - 1].after
             self._base_key = self._keys[drop - 1]
             del self._events[:drop]
             del self._keys[:drop]
+            self._applied -= drop
