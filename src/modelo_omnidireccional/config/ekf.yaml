@@ -93,6 +93,10 @@ ekf_localizer:
     reacquire_std_y: 0.1
     # Pose standard deviation added per lost scan, yaw [rad]
     reacquire_std_yaw: 0.05
+    # Start: 'known' from the initial pose (initial_pose_source), 'global' from the scans alone
+    #   against the map of posts (no initial pose needed; nothing is published until a single
+    #   pose is confirmed). Ignored with preset seed (one of: global, known)
+    initialization: known
     # Initial pose: tf = (map -> odom from TF) o (first odometry pose), waiting for map -> odom;
     #   parameter = initial_pose (one of: tf, parameter)
     initial_pose_source: tf

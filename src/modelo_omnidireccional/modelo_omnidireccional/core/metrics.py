@@ -10,7 +10,9 @@ normalised innovation squared y^T S^-1 y (NIS, dimension of the measurement) are
 distributed; the mean of n independent samples of chi^2(d) is chi^2(n d) / n, whose
 two-sided bounds ``averaged_chi2_bounds`` gives. The chi^2 quantile is computed here without
 scipy: the exact regularised incomplete gamma function (series / continued fraction) and
-Newton's method from the Wilson-Hilferty approximation.
+Newton's method from the Wilson-Hilferty approximation. Proportions (success rates of
+repeated trials) get their exact Clopper-Pearson interval from the beta quantile, found by
+bisection on the regularised incomplete beta function (continued fraction), also without scipy.
 """
 from __future__ import annotations
 
@@ -25,11 +27,11 @@ from .geometry import wrap_angle
 from .trajectory import distance_to_square
 
 __all__ = [
-    'StepResponse', 'absolute_trajectory_error', 'averaged_chi2_bounds', 'chi2_bounds',
-    'chi2_cdf', 'chi2_ppf', 'chi2_ppf_wilson_hilferty', 'heading_errors', 'heading_rmse',
-    'lap_time', 'mahalanobis_squared', 'mean_nees', 'nees', 'nis', 'path_errors', 'path_rmse',
-    'pose_errors', 'position_errors', 'position_rmse', 'rmse', 'step_response', 'yaw_errors',
-    'yaw_rmse',
+    'StepResponse', 'absolute_trajectory_error', 'averaged_chi2_bounds', 'beta_ppf',
+    'chi2_bounds', 'chi2_cdf', 'chi2_ppf', 'chi2_ppf_wilson_hilferty', 'clopper_pearson',
+    'heading_errors', 'heading_rmse', 'lap_time', 'mahalanobis_squared', 'mean_nees', 'nees',
+    'nis', 'path_errors', 'path_rmse', 'pose_errors', 'position_errors', 'position_rmse',
+    'regularized_incomplete_beta', 'rmse', 'step_response', 'yaw_errors', 'yaw_rmse',
 ]
 
 
@@ -225,6 +227,91 @@ def averaged_chi2_bounds(count: int, dof: float, probability: float = 0.95
         raise ValueError(f'count must be a whole number >= 1, got {count!r}')
     low, high = chi2_bounds(count * dof, probability)
     return low / count, high / count
+
+
+# --------------------------------------------------------------------------- proportions
+
+def regularized_incomplete_beta(a: float, b: float, x: float) -> float:
+    """I_x(a, b) = B(x; a, b) / B(a, b), the CDF of Beta(a, b) at x, for a, b > 0.
+
+    Lentz's continued fraction (Numerical Recipes 6.4), on x or, by the symmetry
+    I_x(a, b) = 1 - I_{1-x}(b, a), on 1 - x where it converges faster; ~1e-14 relative."""
+    if not (a > 0.0 and b > 0.0 and math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f'a and b must be finite and > 0, got {a!r}, {b!r}')
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    log_front = (math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+                 + a * math.log(x) + b * math.log1p(-x))
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(log_front) * _beta_continued_fraction(a, b, x) / a
+    return 1.0 - math.exp(log_front) * _beta_continued_fraction(b, a, 1.0 - x) / b
+
+
+def _beta_continued_fraction(a: float, b: float, x: float) -> float:
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c = 1.0
+    d = 1.0 - qab * x / qap
+    d = tiny if abs(d) < tiny else d
+    d = 1.0 / d
+    h = d
+    for m in range(1, 10_000):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = tiny if abs(d) < tiny else d
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = tiny if abs(d) < tiny else d
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-15:
+            break
+    return h
+
+
+def beta_ppf(probability: float, a: float, b: float) -> float:
+    """Quantile of Beta(a, b): the x in [0, 1] with I_x(a, b) = probability, by bisection
+    (the CDF is monotone; 200 halvings reach the resolution of a double)."""
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f'probability must be in [0, 1], got {probability!r}')
+    low, high = 0.0, 1.0
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        if middle in (low, high):
+            break
+        if regularized_incomplete_beta(a, b, middle) < probability:
+            low = middle
+        else:
+            high = middle
+    return 0.5 * (low + high)
+
+
+def clopper_pearson(successes: int, trials: int, confidence: float = 0.95
+                    ) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided confidence interval of a binomial proportion:
+    (Beta^-1(alpha/2; k, n - k + 1), Beta^-1(1 - alpha/2; k + 1, n - k)), alpha = 1 -
+    confidence, with 0 and 1 at the ends (k = 0, k = n)."""
+    if isinstance(trials, bool) or int(trials) != trials or trials < 1:
+        raise ValueError(f'trials must be a whole number >= 1, got {trials!r}')
+    if isinstance(successes, bool) or int(successes) != successes \
+            or not 0 <= successes <= trials:
+        raise ValueError(f'successes must be a whole number in [0, trials], got {successes!r}')
+    _check_probability(confidence)
+    k, n = int(successes), int(trials)
+    alpha = 1.0 - confidence
+    low = 0.0 if k == 0 else beta_ppf(0.5 * alpha, k, n - k + 1)
+    high = 1.0 if k == n else beta_ppf(1.0 - 0.5 * alpha, k + 1, n - k)
+    return low, high
 
 
 def _check_probability(probability: float) -> None:

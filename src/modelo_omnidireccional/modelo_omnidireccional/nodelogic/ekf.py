@@ -1,7 +1,15 @@
 """ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf and /tf
 (map -> ekf_frame, or map -> odom), with the initial pose from TF or a parameter, the header
 stamps kept exactly, /tf once per stamp, the filter's restart on new parameters and the
-counters of the node's whole life. Diagnostics (timer-driven, node clock) stay in the node."""
+counters of the node's whole life. Diagnostics (timer-driven, node clock) stay in the node.
+
+The filter runs inside core.ekf.global_localizer.GlobalLocalizer (except with preset 'seed',
+whose filter stays the seed's, exactly): initialization 'known' starts one confirmed
+hypothesis at the initial pose, 'global' finds the pose from the scans alone. Either way the
+scans keep checking the pose: a kidnapping is detected and the pose searched for again, and
+the localizer's state (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST) decides whether the
+estimate is published: not while INITIALIZING, AMBIGUOUS or LOST. /initialpose resets the
+filter to a given pose (trusted, as AMCL does), reinitialize() forces a global search."""
 from __future__ import annotations
 
 import math
@@ -14,12 +22,15 @@ import yaml
 
 from ..core.ekf import (ASSOCIATIONS, INVALID, MOTION_MODELS, PROCESS_NOISE_MODELS, SCAN_TIMINGS,
                         EkfConfig, validate_posts)
+from ..core.ekf.global_localizer import (AMBIGUOUS as STATE_AMBIGUOUS, DEGRADED,
+                                         INITIALIZATIONS, INITIALIZING, LOCALIZED, LOST,
+                                         STATUSES, GlobalLocalizer, GlobalLocalizerConfig)
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose
 from ..sim.config import DEFAULT_INITIAL_POSE
-from .messages import (Step, all_finite, odometry_msg, pose2d_of, stamp_msg, stamp_to_seconds,
-                       tf_msg)
+from .messages import (Step, all_finite, covariance_3x3, odometry_msg, pose2d_of, set_pose,
+                       stamp_msg, stamp_to_seconds, tf_msg)
 from .params import Param
 
 NODE_NAME = 'ekf_localizer'
@@ -27,6 +38,11 @@ EXECUTABLE = 'ekf_node'
 CONFIG_FILE = 'ekf.yaml'   # config/: its defaults, generated from PARAMS
 
 ODOMETRY_EKF, TF = '/robot/odometry_ekf', '/tf'
+HYPOTHESES = '/ekf/hypotheses'   # geometry_msgs/PoseArray of every hypothesis, for viewers
+INITIAL_POSE = '/initialpose'    # geometry_msgs/PoseWithCovarianceStamped (RViz, AMCL's)
+POSE_ARRAY_T, POSE_T = 'geometry_msgs/msg/PoseArray', 'geometry_msgs/msg/Pose'
+# Diagnostic level of each state (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs/DiagnosticStatus).
+STATE_LEVELS = {INITIALIZING: 1, LOCALIZED: 0, DEGRADED: 1, STATE_AMBIGUOUS: 1, LOST: 2}
 COUNTER_KEYS = ('odometry_accepted', 'odometry_refused', 'odometry_late', 'scans_applied',
                 'scans_late', 'scans_dropped', 'scans_refused', 'accepted', 'rejected',
                 'ambiguous', 'invalid', 'reacquisitions')
@@ -121,6 +137,11 @@ PARAMS = [
     *_triple('reacquire_std', _D.reacquire_std,
              'Pose standard deviation added per lost scan', ('m', 'm', 'rad'), (0.0, 100.0)),
 
+    Param('initialization', 'known',
+          "Start: 'known' from the initial pose (initial_pose_source), 'global' from the scans "
+          'alone against the map of posts (no initial pose needed; nothing is published until '
+          'a single pose is confirmed). Ignored with preset seed', read_only=True,
+          choices=INITIALIZATIONS),
     Param('initial_pose_source', 'tf',
           'Initial pose: tf = (map -> odom from TF) o (first odometry pose), waiting for '
           'map -> odom; parameter = initial_pose', read_only=True, choices=INITIAL_POSE_SOURCES),
@@ -153,6 +174,7 @@ FILTER_PARAMS = {'preset', *SCALAR_FIELDS,
 class EkfNodeConfig:
     ekf: EkfConfig
     preset: str
+    initialization: str
     initial_pose_source: str
     initial_pose: tuple
     map_file: str
@@ -198,7 +220,8 @@ def build_config(v: dict) -> EkfNodeConfig:
         raise ConfigError(f"landmark_timeout must be positive, got {v['landmark_timeout']!r}")
     if not (math.isfinite(v['diagnostics_rate']) and v['diagnostics_rate'] > 0.0):
         raise ConfigError(f"diagnostics_rate must be positive, got {v['diagnostics_rate']!r}")
-    return EkfNodeConfig(ekf, v['preset'], v['initial_pose_source'], initial_pose, v['map_file'],
+    return EkfNodeConfig(ekf, v['preset'], v['initialization'], v['initial_pose_source'],
+                         initial_pose, v['map_file'],
                          v['publish_map_to_odom'], diagnostics_rate=v['diagnostics_rate'],
                          landmark_timeout=v['landmark_timeout'], **frames)
 
@@ -248,21 +271,28 @@ class _Odom(NamedTuple):
 class EkfProcessor:
     """`config` is the node's EkfNodeConfig (replace it when parameters change, then call
     restart_filter if the filter's changed); `tf` a TransformTree; `posts` the map until /posts
-    arrives (None: wait for it) and `map_source` where it came from."""
+    arrives (None: wait for it) and `map_source` where it came from. global_layer False: the
+    plain EkfLocalizer, no status and no relocalization (an offline estimator beside the
+    node's; preset seed always is)."""
 
     def __init__(self, config, messages, tf, posts: Optional[np.ndarray] = None,
-                 map_source: str = ''):
+                 map_source: str = '', global_layer: bool = True):
         self.config = config
+        self._global_layer = global_layer
+        # The GlobalLocalizer around the filter(s), when it runs; else self._plain.
+        self.tracker: Optional[GlobalLocalizer] = None
+        self._plain: Optional[EkfLocalizer] = None
         self.messages = messages
         self.tf = tf
         self.posts = posts
         self.map_source = map_source
         self.posts_refused = 0                   # /posts messages refused (empty, NaN, frame)
-        self.localizer: Optional[EkfLocalizer] = None
         self.last_odom: Optional[_Odom] = None   # newest accepted odometry
         # Refusals before the filter exists and the counts of previous filters (restarts).
         self._carried = dict.fromkeys(COUNTER_KEYS + ('odometry_waiting',), 0)
         self._last_nis = None
+        self._followed: Optional[EkfLocalizer] = None   # the filter counted (see _follow)
+        self._baseline: dict = {}
         self._stamps: OrderedDict = OrderedDict()
         self._last_tf_stamp = -math.inf
         self.last_scan_result = None
@@ -270,22 +300,105 @@ class EkfProcessor:
         # stamped after the newest odometry is applied by the odometry that covers it).
         self.applied_scans: tuple = ()
 
+    # --- the filter -----------------------------------------------------------------------------
+    @property
+    def uses_global_layer(self) -> bool:
+        return self._global_layer and self.config.preset != 'seed'
+
+    @property
+    def started(self) -> bool:
+        """The filter exists (from the first usable odometry message on)."""
+        return self.tracker is not None or self._plain is not None
+
+    @property
+    def localizer(self) -> Optional[EkfLocalizer]:
+        """The EkfLocalizer the outputs describe: the plain filter, or the reported
+        hypothesis' (None before the start, or while there is no hypothesis)."""
+        if self.tracker is None:
+            return self._plain
+        h = self.tracker.reported
+        return None if h is None else h.localizer
+
+    @property
+    def state(self) -> str:
+        """INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS or LOST. The plain filter (preset
+        seed) has no search: LOCALIZED once started, INITIALIZING before."""
+        if self.tracker is not None:
+            return self.tracker.status
+        return LOCALIZED if self._plain is not None else INITIALIZING
+
+    @property
+    def publishing(self) -> bool:
+        """Whether the estimate is published now (not while INITIALIZING, AMBIGUOUS, LOST)."""
+        return self.state in (LOCALIZED, DEGRADED) and self.localizer is not None
+
+    @property
+    def waiting_scans(self) -> int:
+        """Scans stamped after the newest odometry, waiting for it."""
+        if self.tracker is not None:
+            return self.tracker.waiting_scans
+        return 0 if self._plain is None else self._plain.pending_scans
+
+    def status_values(self) -> dict:
+        """The localization's state for the diagnostics: state, hypotheses, the windowed NIS
+        (sum over the last N scans, its dof 2 x accepted updates and its 99 % bound), the
+        fraction of detections unassociated over the window, searches run."""
+        values = {'state': self.state}
+        if self.tracker is None:
+            values.update(hypotheses=1 if self._plain is not None else 0, window_nis=0.0,
+                          window_dof=0, window_nis_bound=math.inf,
+                          unassociated_fraction=0.0, searches=0)
+            return values
+        nis, dof, bound, unassociated = self.tracker.window_statistics(self.tracker.reported)
+        values.update(hypotheses=len(self.tracker.bank), window_nis=nis, window_dof=dof,
+                      window_nis_bound=bound, unassociated_fraction=unassociated,
+                      searches=self.tracker.searches)
+        return values
+
+    def _new_tracker(self, pose=None, covariance=None) -> GlobalLocalizer:
+        """A GlobalLocalizer on the current map: known at pose, else global."""
+        initialization = 'global' if pose is None else 'known'
+        return GlobalLocalizer(GlobalLocalizerConfig(initialization=initialization),
+                               self.config.ekf, self.posts, initial_pose=pose,
+                               initial_covariance=covariance)
+
     # --- counters -------------------------------------------------------------------------------
-    def _carry(self, localizer: EkfLocalizer) -> None:
-        counters = localizer.counters
-        for key in COUNTER_KEYS:
-            self._carried[key] += getattr(counters, key)
-        if counters.last_nis is not None:
-            self._last_nis = counters.last_nis
+    def _carry(self, _localizer=None) -> None:
+        """Add the followed filter's counts (since it was followed) to the carried ones, and
+        stop following it (a restart or a reset replaces it)."""
+        if self._followed is None and _localizer is not None:
+            self._followed, self._baseline = _localizer, {}
+        followed = self._followed
+        if followed is not None:
+            counters = followed.counters
+            for key in COUNTER_KEYS:
+                self._carried[key] += getattr(counters, key) - self._baseline.get(key, 0)
+            if counters.last_nis is not None:
+                self._last_nis = counters.last_nis
+        self._followed = None
+
+    def _follow(self) -> None:
+        """Count with the filter the outputs describe. With several hypotheses that one can
+        change: the old one's counts so far are carried, and the new one counts from now (its
+        replay of the buffered odometry when it was born is not new input)."""
+        current = self.localizer
+        if current is self._followed:
+            return
+        fresh = self._followed is None
+        self._carry()
+        self._followed = current
+        self._baseline = {} if fresh or current is None else \
+            {key: getattr(current.counters, key) for key in COUNTER_KEYS}
 
     def counters(self) -> dict:
-        """Counters of the node's whole life: the filter's plus refusals before it started."""
+        """Counters of the node's whole life: the filters' plus refusals before they started."""
+        self._follow()
         values = dict(self._carried)
         last_nis = self._last_nis
-        if self.localizer is not None:
-            counters = self.localizer.counters
+        if self._followed is not None:
+            counters = self._followed.counters
             for key in COUNTER_KEYS:
-                values[key] += getattr(counters, key)
+                values[key] += getattr(counters, key) - self._baseline.get(key, 0)
             if counters.last_nis is not None:
                 last_nis = counters.last_nis
         values['last_nis'] = last_nis
@@ -297,13 +410,16 @@ class EkfProcessor:
         scale estimates when both filters estimate them); the replay buffer is forgotten."""
         step = Step()
         cfg = self.config
-        if self.localizer is None or self.last_odom is None:
+        if self.tracker is not None and self.last_odom is not None \
+                and cfg.ekf != self.tracker.ekf_config:
+            return self._restart_tracker(step)
+        if self._plain is None or self.last_odom is None:
             return step
-        if cfg.ekf == self.localizer.config:
+        if cfg.ekf == self._plain.config:
             step.log('info', f'the filter is unchanged (preset {cfg.preset} fixes those '
                              'parameters)')
             return step
-        old = self.localizer
+        old = self._plain
         correction = old.map_to_odom()
         pose = compose(correction, self.last_odom.pose) if correction is not None else old.pose
         covariance = old.covariance
@@ -319,8 +435,89 @@ class EkfProcessor:
         self._carry(old)
         new.on_odometry(self.last_odom.stamp, self.last_odom.pose, self.last_odom.twist)
         self._carried['odometry_accepted'] -= 1    # the anchor is not a new message
-        self.localizer = new
+        self._plain = new
         step.log('info', 'filter restarted from its current estimate with the new parameters')
+        return step
+
+    def _restart_tracker(self, step: Step) -> Step:
+        """New filter parameters with the global layer: from the published estimate when
+        there is one (known start), else a global search on the next scans."""
+        old = self.tracker
+        pose = covariance = None
+        if self.publishing:
+            pose, covariance = self.localizer.pose, self.localizer.covariance
+        try:
+            new = self._new_tracker(pose, covariance)
+        except ConfigError as error:
+            step.log('error', f'filter not restarted, keeping the previous parameters: {error}')
+            return step
+        if self.localizer is not None:
+            self._carry(self.localizer)
+        new.on_odometry(self.last_odom.stamp, self.last_odom.pose, self.last_odom.twist)
+        self._carried['odometry_accepted'] -= 1
+        self.tracker = new
+        del old
+        step.log('info', 'filter restarted with the new parameters '
+                         + ('from its current estimate' if pose is not None
+                            else '(global search: there was no published estimate)'))
+        return step
+
+    # --- AMCL's conventions ---------------------------------------------------------------------
+    def on_initial_pose(self, msg) -> Step:
+        """geometry_msgs/PoseWithCovarianceStamped in map: start again from that pose, with its
+        (x, y, yaw) covariance (the filter's initial one when it is not positive definite)."""
+        step = Step()
+        cfg = self.config
+        frame = msg.header.frame_id
+        if frame and frame != cfg.map_frame:
+            step.refuse('initialpose_frame', f'{INITIAL_POSE} refused: frame {frame!r}, '
+                                             f'expected {cfg.map_frame!r}')
+            return step
+        pose = pose2d_of(msg.pose.pose)
+        covariance = covariance_3x3(msg.pose.covariance)
+        if not all_finite(pose, covariance):
+            step.refuse('initialpose_non_finite', f'{INITIAL_POSE} refused: pose and covariance '
+                                                  'must be finite')
+            return step
+        covariance = 0.5 * (covariance + covariance.T)
+        if np.any(np.linalg.eigvalsh(covariance) <= 0.0):
+            covariance = None     # RViz sends a fixed diagonal; a zero one means "no idea"
+        try:
+            if self.uses_global_layer:
+                if self.tracker is None:
+                    self.tracker = self._new_tracker(pose, covariance)
+                else:
+                    if self.localizer is not None:
+                        self._carry(self.localizer)
+                    self.tracker.reset(pose, covariance)
+            elif self._plain is not None:
+                self._plain.reset(pose, covariance)
+                if self.last_odom is not None:
+                    self._plain.on_odometry(self.last_odom.stamp, self.last_odom.pose,
+                                            self.last_odom.twist)
+            else:
+                self._plain = EkfLocalizer(cfg.ekf, pose, covariance, self.posts)
+        except ConfigError as error:
+            step.refuse('initialpose_invalid', f'{INITIAL_POSE} refused: {error}')
+            return step
+        self._last_tf_stamp = -math.inf if self.localizer is None else self._last_tf_stamp
+        step.log('info', f'filter reset to {fmt_pose(pose)} from {INITIAL_POSE}')
+        return step
+
+    def reinitialize(self) -> Step:
+        """Forget the pose and find it again from the next scans (a forced global search)."""
+        step = Step()
+        if not self.uses_global_layer:
+            step.refuse('reinitialize_unsupported', 'global localization is not available with '
+                                                    'preset seed: nothing reinitialized')
+            return step
+        if self.tracker is None:
+            self.tracker = self._new_tracker()
+        else:
+            if self.localizer is not None:
+                self._carry(self.localizer)
+            self.tracker.reinitialize()
+        step.log('info', 'global localization reinitialized: searching from the next scans')
         return step
 
     # --- inputs ---------------------------------------------------------------------------------
@@ -347,8 +544,10 @@ class EkfProcessor:
                 and np.array_equal(posts, self.posts):
             self.map_source = '/posts'
             return step
-        if self.localizer is not None:
-            result = self.localizer.set_map(posts)
+        if self.tracker is not None:
+            self.tracker.set_map(posts)
+        if self._plain is not None:
+            result = self._plain.set_map(posts)
             if not result.accepted:      # validated above; kept for safety
                 self.posts_refused += 1
                 step.refuse('posts_rejected', f'/posts refused: {result.reason}; {keeping}',
@@ -379,7 +578,7 @@ class EkfProcessor:
         pose = pose2d_of(msg.pose.pose)
         t = msg.twist.twist
         twist = np.array([t.linear.x, t.linear.y, t.angular.z])
-        if self.localizer is None:
+        if not self.started:
             if not all_finite(pose, twist):
                 self._carried['odometry_refused'] += 1
                 step.refuse('odometry_non_finite',
@@ -387,22 +586,47 @@ class EkfProcessor:
                 return step
             if not self._start(pose, step):
                 return step
-        result = self.localizer.on_odometry(stamp, pose, twist)
+        if self.tracker is not None:
+            before = self.state
+            result = self.tracker.on_odometry(stamp, pose, twist)
+            self._follow()
+            self.applied_scans = tuple((r.stamp, r.updates) for r in
+                                       self.tracker.applied_reports if r.accepted)
+            self._state_change(before, step)
+        else:
+            result = self._plain.on_odometry(stamp, pose, twist)
+            self.applied_scans = result.scans
         if not result.accepted:
             step.refuse('odometry_rejected', f'odometry refused: {result.reason}')
             return step
-        self.applied_scans = result.scans
-        for _, updates in result.scans:   # scans that waited for this odometry
+        for _, updates in self.applied_scans:   # scans that waited for this odometry
             self._refuse_invalid(updates, step)
+        if self.tracker is not None and self.applied_scans:
+            self._publish_hypotheses(step, msg.header.stamp)
         if self.last_odom is None or stamp > self.last_odom.stamp:
             self.last_odom = _Odom(stamp, pose, twist, msg.twist)
         self._remember(stamp, msg.header.stamp)
         self._publish_estimate(step)
         return step
 
+    def _state_change(self, before: str, step: Step) -> None:
+        after = self.state
+        if after != before:
+            # The diagnostics carry the state; the log says when it changes, loudly only when
+            # the pose is lost.
+            level = 'warn' if after == LOST else 'info'
+            step.log(level, f'localization {before} -> {after}'
+                     + ('' if after in (LOCALIZED, DEGRADED) else
+                        ': the estimate is not published until one pose is confirmed'))
+
     def _start(self, odom_pose: np.ndarray, step: Step) -> bool:
         """Create the filter at (map -> odom) o odom_pose, or at initial_pose; False to wait."""
         cfg = self.config
+        if self.uses_global_layer and cfg.initialization == 'global':
+            self.tracker = self._new_tracker()
+            step.log('info', 'global localization: finding the pose from the scans against '
+                             f'the map (nothing published until it is confirmed)')
+            return True
         if cfg.initial_pose_source == 'parameter':
             pose, origin = np.array(cfg.initial_pose), 'parameter initial_pose'
         else:
@@ -417,7 +641,10 @@ class EkfProcessor:
             pose = compose(found.pose, odom_pose)
             origin = (f'{cfg.map_frame} -> {cfg.odom_frame} ({fmt_pose(found.pose)}) o first '
                       f'odometry ({fmt_pose(odom_pose)})')
-        self.localizer = EkfLocalizer(cfg.ekf, pose, posts=self.posts)
+        if self.uses_global_layer:
+            self.tracker = self._new_tracker(pose)
+        else:
+            self._plain = EkfLocalizer(cfg.ekf, pose, posts=self.posts)
         step.log('info', f'filter started at {fmt_pose(self.localizer.pose)} in {cfg.map_frame} '
                          f'from {origin}')
         return True
@@ -429,7 +656,7 @@ class EkfProcessor:
         self.applied_scans = ()
         if self._wrong_frame(msg, cfg.base_frame, 'landmarks', 'scans_refused', step):
             return step
-        if self.localizer is None:
+        if not self.started:
             if self.posts is None:
                 self._carried['scans_refused'] += 1
                 step.refuse('landmarks_no_map',
@@ -442,13 +669,28 @@ class EkfProcessor:
         detections = np.array([[lm.range, lm.bearing] for lm in msg.landmarks],
                               dtype=float).reshape(-1, 2)
         stamp = stamp_to_seconds(msg.header.stamp)
-        result = self.localizer.on_landmarks(stamp, detections)
+        if self.tracker is not None:
+            if self.posts is None:
+                self._carried['scans_refused'] += 1
+                step.refuse('landmarks_no_map',
+                            'landmarks refused: no map of posts yet (/posts or map_file)')
+                return step
+            before = self.state
+            result = self.tracker.on_landmarks(stamp, detections)
+            self._follow()
+            self._state_change(before, step)
+            if result.accepted and not result.pending:
+                self.applied_scans = ((stamp, result.updates),)
+        else:
+            result = self._plain.on_landmarks(stamp, detections)
+            self.applied_scans = result.scans
         self.last_scan_result = result
-        self.applied_scans = result.scans
         if not result.accepted:
             step.refuse('landmarks_rejected', f'landmarks refused: {result.reason}')
             return step
         self._refuse_invalid(result.updates, step)
+        if self.tracker is not None and not result.pending:
+            self._publish_hypotheses(step, msg.header.stamp)
         if len(detections) and not result.pending:
             # A scan stamped after the newest odometry waits for it (the estimate is unchanged
             # until then): the odometry message that covers it publishes its result.
@@ -469,7 +711,23 @@ class EkfProcessor:
             self._stamps.popitem(last=False)
 
     # --- outputs --------------------------------------------------------------------------------
+    def _publish_hypotheses(self, step: Step, stamp) -> None:
+        """Every hypothesis' pose, for viewers (empty while there is none)."""
+        msg = self.messages.new(POSE_ARRAY_T)
+        msg.header.frame_id, msg.header.stamp = self.config.map_frame, stamp
+        items = []
+        for h in self.tracker.hypotheses:
+            pose = self.messages.new(POSE_T)
+            set_pose(pose, h.localizer.filter.x[:3])
+            items.append(pose)
+        msg.poses = items
+        step.publish(HYPOTHESES, msg)
+
     def _publish_estimate(self, step: Step) -> None:
+        # Nothing while INITIALIZING, AMBIGUOUS or LOST: a pose nobody can vouch for is worse
+        # than none (the follower then stops, as on a stale pose).
+        if not self.publishing:
+            return
         cfg, localizer = self.config, self.localizer
         t = localizer.stamp
         stamp = self._stamps.get(t)

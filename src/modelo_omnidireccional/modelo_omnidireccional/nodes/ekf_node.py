@@ -5,13 +5,27 @@ Subscribes  /robot/odometry (nav_msgs/Odometry: pose of base_link in odom, twist
               stamped with the scan's stamp)
             /posts (geometry_msgs/PoseArray in map, transient-local): the map of posts
             /tf, /tf_static (via TransformCache): map -> odom, for the initial pose
+            /initialpose (geometry_msgs/PoseWithCovarianceStamped in map, RViz's "2D Pose
+              Estimate"): reset the filter to that pose, as AMCL does
+Service     ~/reinitialize_global_localization (std_srvs/srv/Empty): forget the pose and find
+              it again from the scans (AMCL's name)
 Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_map_to_odom
             /robot/odometry_ekf (nav_msgs/Odometry in map, child ekf_frame: the estimate, its 3x3
               covariance in the (x, y, yaw) block of the 6x6 pose covariance, twist = the
               latest odometry twist)
             /ekf/diagnostics (diagnostic_msgs/DiagnosticArray, diagnostics_rate on the node
               clock): one status 'ekf_localizer' with the filter's counters and last NIS, and
-              with estimate_odometry_scale the scale estimates scale_x/_y/_yaw and their std
+              with estimate_odometry_scale the scale estimates scale_x/_y/_yaw and their std;
+              always the localization's `state` (INITIALIZING / LOCALIZED / DEGRADED /
+              AMBIGUOUS / LOST, level WARN / OK / WARN / WARN / ERROR), `hypotheses`, the
+              windowed NIS (`window_nis`, `window_dof`, `window_nis_bound`) and
+              `unassociated_fraction` over the window
+            /ekf/hypotheses (geometry_msgs/PoseArray in map): every pose hypothesis, after each
+              scan (several while AMBIGUOUS)
+
+Nothing goes out on /robot/odometry_ekf or /tf while the state is INITIALIZING, AMBIGUOUS or
+LOST (initialization 'global' before the pose is confirmed, a kidnapping being resolved): the
+follower then stops as on a stale pose, and resumes when the pose returns.
 
 The filter is core.localizer.EkfLocalizer (core.ekf.LandmarkEkf): odometry predicts, each scan
 updates at its stamp (rewinding over newer odometry when late). The estimate is published
@@ -47,23 +61,36 @@ source, map_file and diagnostics_rate are read-only.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from robmovil_msgs.msg import LandmarkArray
+from std_srvs.srv import Empty
 from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
-from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, NODE_NAME, ODOMETRY_EKF, PARAMS,
-                             TF, EkfNodeConfig, EkfProcessor, build_config, load_map_file)
+from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, HYPOTHESES, INITIAL_POSE,
+                             NODE_NAME, ODOMETRY_EKF, PARAMS, STATE_LEVELS, TF, EkfNodeConfig,
+                             EkfProcessor, build_config, load_map_file)
 from ..nodelogic.messages import RclpyMessages
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, ParameterError
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
+
+
+# The diagnostics' message for a state worse than the node's other checks.
+STATE_MESSAGES = {
+    'INITIALIZING': 'initializing: searching for the pose (nothing published)',
+    'DEGRADED': 'degraded: few posts, a growing covariance or a high windowed NIS',
+    'AMBIGUOUS': 'ambiguous: {hypotheses} poses fit the scans (nothing published)',
+    'LOST': 'lost: the scans refute the pose, searching (nothing published)',
+}
 
 
 class EkfNode(Node):
@@ -88,16 +115,23 @@ class EkfNode(Node):
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/ekf/diagnostics',
                                                      qos.DEFAULT)
+        self.hypotheses_pub = self.create_publisher(PoseArray, HYPOTHESES, qos.DEFAULT)
         self.emit = StepPublisher(self.get_logger(), {ODOMETRY_EKF: self.odom_pub,
-                                                        TF: self.tf_pub})
+                                                        TF: self.tf_pub,
+                                                        HYPOTHESES: self.hypotheses_pub})
         self.create_subscription(Odometry, '/robot/odometry', self.on_odometry, qos.DEFAULT)
         self.create_subscription(LandmarkArray, '/landmarks', self.on_landmarks, qos.DEFAULT)
         self.create_subscription(PoseArray, '/posts', self.on_posts, qos.LATCHED)
+        self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE, self.on_initial_pose,
+                                 qos.DEFAULT)
+        self.create_service(Empty, '~/reinitialize_global_localization', self.on_reinitialize)
         self.create_timer(1.0 / cfg.diagnostics_rate, self.publish_diagnostics)
 
         log = self.get_logger()
         log.info(f'filter: {self.describe_filter(cfg)}')
-        if cfg.initial_pose_source == 'tf':
+        if cfg.initialization == 'global' and cfg.preset != 'seed':
+            log.info('initialization global: the pose is found from the scans against the map')
+        elif cfg.initial_pose_source == 'tf':
             log.info(f'initial pose: ({cfg.map_frame} -> {cfg.odom_frame} from TF) o (first '
                      'odometry pose); waiting for both')
             if cfg.publish_map_to_odom:
@@ -143,10 +177,17 @@ class EkfNode(Node):
     def on_posts(self, msg: PoseArray) -> None:
         self.emit(self.processor.on_posts(msg))
 
+    def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        self.emit(self.processor.on_initial_pose(msg))
+
+    def on_reinitialize(self, request, response):
+        self.emit(self.processor.reinitialize())
+        return response
+
     def on_odometry(self, msg: Odometry) -> None:
-        waiting = self.processor.localizer is None
+        waiting = not self.processor.started
         step = self.processor.on_odometry(msg)
-        if waiting and self.processor.localizer is not None:
+        if waiting and self.processor.started:
             self.initialised_at = self.get_clock().now()
             # map -> odom was only needed for the start: no more /tf messages to handle.
             self.tf.stop_dynamic()
@@ -171,7 +212,7 @@ class EkfNode(Node):
         reference = self.last_accept_time or self.initialised_at
         if reference is not None:
             since = (now - reference).nanoseconds * 1e-9
-        if self.localizer is None:
+        if not self.processor.started:
             level = DiagnosticStatus.WARN
             message = (f'waiting for the initial pose ({cfg.map_frame} -> {cfg.odom_frame} and '
                        'odometry)' if cfg.initial_pose_source == 'tf'
@@ -182,6 +223,12 @@ class EkfNode(Node):
             level = DiagnosticStatus.WARN
             message = (f'no landmark accepted for {since:.1f} s' if self.last_accept_time
                        else f'no landmark accepted since the start {since:.1f} s ago')
+        localization = self.processor.status_values()
+        state = localization['state']
+        ranks = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
+        if self.processor.started and STATE_LEVELS[state] > ranks.index(level):
+            level = ranks[STATE_LEVELS[state]]
+            message = STATE_MESSAGES[state].format(**localization)
         status.level, status.message = level, message
         values = {key: str(counters[key]) for key in COUNTER_KEYS + ('odometry_waiting',)}
         values['late'] = str(counters['scans_late'])
@@ -192,7 +239,13 @@ class EkfNode(Node):
         values['posts'] = str(0 if self.posts is None else len(self.posts))
         values['map_source'] = self.map_source or 'none'
         values['posts_refused'] = str(self.posts_refused)
-        values['initialised'] = str(self.localizer is not None).lower()
+        values['initialised'] = str(self.processor.started).lower()
+        values['state'] = state
+        for key in ('hypotheses', 'window_dof', 'searches'):
+            values[key] = str(localization[key])
+        for key in ('window_nis', 'window_nis_bound', 'unassociated_fraction'):
+            value = localization[key]   # the bound is infinite while the window is empty
+            values[key] = f'{value:.6g}' if math.isfinite(value) else 'none'
         if self.localizer is not None:
             pose, covariance = self.localizer.pose, self.localizer.covariance
             std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))

@@ -17,7 +17,9 @@ a run here is the lock-step graph's run, to the last bit (test/system/test_locks
 compares them), and the benchmark times the nodes' code.
 
 Several EKFs can run side by side on the same inputs (``extra_estimators``): the primary one
-(named ``'ekf'``) publishes the TF the follower closes its loop on; the others only record,
+(named ``'ekf'``) is ekf_node's processor as the node runs it (with its global localization
+and status; ``ekf_initialization`` 'global' starts it without a pose) and publishes the TF
+the follower closes its loop on; the others are plain EKFs that only record,
 e.g. the seed's filter started at the start pose and at the map origin on the same run.
 ``replay_estimator`` runs one more on a finished Trace's recorded EKF inputs, with the same
 result. Everything is a function of the configuration and the seed (the simulator's random
@@ -36,6 +38,7 @@ from ..core import validation as check
 from ..core.control import FollowerConfig
 from ..core.detector import DetectorConfig
 from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
+from ..core.ekf.global_localizer import INITIALIZATIONS
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose
@@ -114,6 +117,8 @@ class PipelineConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     ekf_initial_pose: Optional[tuple] = None             # map pose; None: the start pose
+    # ekf_node's initialization: 'known' (from the start pose) or 'global' (from the scans).
+    ekf_initialization: str = 'known'
     extra_estimators: tuple = ()                         # (EstimatorSpec, ...)
     # 'follower': WaypointFollower on the square; 'schedule': twist_schedule, open loop.
     control: str = 'follower'
@@ -140,6 +145,9 @@ class PipelineConfig:
             raise ConfigError(f'seed must be a whole number >= 0 or None, got {self.seed!r}')
         object.__setattr__(self, 'ekf_initial_pose',
                            _pose_or_none('ekf_initial_pose', self.ekf_initial_pose))
+        if self.ekf_initialization not in INITIALIZATIONS:
+            raise ConfigError(f'ekf_initialization must be one of {INITIALIZATIONS}, '
+                              f'got {self.ekf_initialization!r}')
         try:
             extras = tuple(self.extra_estimators)
         except TypeError:
@@ -190,6 +198,21 @@ class EstimatorTrace:
     # (N, 3) estimated odometry scales (ground truth / odometry: x, y, yaw) [-] per row; ones
     # when the filter does not estimate them.
     scales: Optional[np.ndarray] = None
+    # The primary (the node's processor) only, else None; per row: the localization's state,
+    # whether the pose is published, the number of hypotheses, the windowed NIS, its dof and
+    # bound, the unassociated fraction. pose/covariance rows are the reported hypothesis'
+    # (NaN while there is none), published or not.
+    status: Optional[np.ndarray] = None
+    published: Optional[np.ndarray] = None
+    hypotheses: Optional[np.ndarray] = None
+    window_nis: Optional[np.ndarray] = None
+    window_dof: Optional[np.ndarray] = None
+    window_nis_bound: Optional[np.ndarray] = None
+    unassociated_fraction: Optional[np.ndarray] = None
+    # (G,) scan stamp [s], wall time [s] and CPU time [s] of each global search.
+    search_t: Optional[np.ndarray] = None
+    search_seconds: Optional[np.ndarray] = None
+    search_cpu_seconds: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -286,25 +309,28 @@ def _as_delivered(msg, msgtype: str):
 class _Estimator:
     """One EKF processor and its recording."""
 
-    def __init__(self, name: str, config: EkfConfig, initial_pose, messages, tf, posts):
+    def __init__(self, name: str, config: EkfConfig, initial_pose, messages, tf, posts,
+                 node: bool = False, initialization: str = 'known'):
         self.name = name
-        changes = {'ekf': config}
+        self.node = node     # the node's processor (global layer, status) or a plain EKF
+        changes = {'ekf': config, 'initialization': initialization}
         if initial_pose is not None:
             changes.update(initial_pose_source='parameter',
                            initial_pose=tuple(float(v) for v in initial_pose))
         self.processor = ekf.EkfProcessor(_node_config(ekf, **changes), messages, tf, posts,
-                                          'the simulator')
+                                          'the simulator', global_layer=node)
         self.poses, self.covariances, self.scales = [], [], []
         self.update_t, self.nis, self.update_post = [], [], []
         self.counts = {REJECTED: 0, AMBIGUOUS: 0, INVALID: 0}
         self.start_pose = np.full(3, np.nan)
+        self.status, self.published, self.hypotheses, self.window = [], [], [], []
 
     @property
     def localizer(self) -> Optional[EkfLocalizer]:
         return self.processor.localizer
 
     def on_odometry(self, msg):
-        started = self.processor.localizer is not None
+        started = self.processor.started
         step = self.processor.on_odometry(msg)
         if not started and self.processor.localizer is not None:
             self.start_pose = self.processor.localizer.pose
@@ -330,12 +356,39 @@ class _Estimator:
                     self.counts[update.status] = self.counts.get(update.status, 0) + 1
 
     def record(self) -> None:
-        filt = self.processor.localizer.filter   # the current state, without .pose's copies
-        self.poses.append(filt.x[:3].copy())
-        self.covariances.append(filt.P[:3, :3].copy())
-        self.scales.append(filt.scales)
+        processor = self.processor
+        localizer = processor.localizer
+        if localizer is None:    # no hypothesis
+            self.poses.append(np.full(3, np.nan))
+            self.covariances.append(np.full((3, 3), np.nan))
+            self.scales.append(np.full(3, np.nan))
+        else:
+            filt = localizer.filter   # the current state, without .pose's copies
+            self.poses.append(filt.x[:3].copy())
+            self.covariances.append(filt.P[:3, :3].copy())
+            self.scales.append(filt.scales)
+        if self.node:
+            self.status.append(processor.state)
+            self.published.append(processor.publishing)
+            values = processor.status_values()
+            self.hypotheses.append(values['hypotheses'])
+            self.window.append((values['window_nis'], values['window_dof'],
+                                values['window_nis_bound'], values['unassociated_fraction']))
 
     def trace(self) -> EstimatorTrace:
+        extra = {}
+        if self.node:
+            window = np.array(self.window, dtype=float).reshape(-1, 4)
+            tracker = self.processor.tracker
+            log = np.array(tracker.search_log if tracker is not None else [],
+                           dtype=float).reshape(-1, 3)
+            extra = dict(
+                status=np.array(self.status, dtype=object),
+                published=np.array(self.published, dtype=bool),
+                hypotheses=np.array(self.hypotheses, dtype=int),
+                window_nis=window[:, 0], window_dof=window[:, 1].astype(int),
+                window_nis_bound=window[:, 2], unassociated_fraction=window[:, 3],
+                search_t=log[:, 0], search_seconds=log[:, 1], search_cpu_seconds=log[:, 2])
         return EstimatorTrace(
             name=self.name, pose=_stack(self.poses, (3,)),
             covariance=_stack(self.covariances, (3, 3)),
@@ -343,7 +396,7 @@ class _Estimator:
             update_post=np.array(self.update_post, dtype=int),
             rejected=self.counts[REJECTED], ambiguous=self.counts[AMBIGUOUS],
             invalid=self.counts[INVALID], initial_pose=self.start_pose.copy(),
-            scales=_stack(self.scales, (3,)))
+            scales=_stack(self.scales, (3,)), **extra)
 
 
 def _stack(rows, shape) -> np.ndarray:
@@ -385,7 +438,8 @@ class Pipeline:
         self.detector = detector.DetectorProcessor(
             _node_config(detector, detector=config.detector), messages, self.tf)
         self._estimators = [_Estimator(PRIMARY, config.ekf, config.ekf_initial_pose, messages,
-                                       self.tf, posts)]
+                                       self.tf, posts, node=True,
+                                       initialization=config.ekf_initialization)]
         self._estimators += [_Estimator(e.name, e.config, e.initial_pose, messages, self.tf,
                                         posts) for e in config.extra_estimators]
         self._primary = self._estimators[0]
@@ -437,11 +491,22 @@ class Pipeline:
         return self._finished or self.sim.step_count >= self._end_step
 
     def localizer(self, name: str = PRIMARY) -> Optional[EkfLocalizer]:
-        """The EkfLocalizer called name (None before the first published odometry)."""
+        """The EkfLocalizer called name (None before the first published odometry; the
+        primary's: the reported hypothesis' filter, None while there is none)."""
         for estimator in self._estimators:
             if estimator.name == name:
                 return estimator.localizer
         raise KeyError(f'no estimator named {name!r}')
+
+    @property
+    def tracker(self):
+        """The primary's GlobalLocalizer (None before the start, or with preset seed)."""
+        return self._primary.processor.tracker
+
+    @property
+    def ekf_processor(self):
+        """The primary EKF's processor (ekf_node's logic)."""
+        return self._primary.processor
 
     def feedback_pose(self) -> Optional[np.ndarray]:
         """The pose (map) the follower reads from TF now, per pose_source; None if none."""
@@ -460,10 +525,18 @@ class Pipeline:
 
     def run(self) -> Trace:
         """Run to the end and return the Trace."""
+        self.run_until(math.inf)
+        return self.trace()
+
+    def run_until(self, t: float) -> None:
+        """Run as run() does until sim time t [s] or the end, whichever comes first: for
+        experiments that act mid-run (a kick placed from the current pose, /initialpose)."""
         sim, advance, instant = self.sim, self.sim.advance, self._instant
         command, control = self._every_command, self._every_control
         truth_tf = self._every_truth_tf if self.config.pose_source == 'truth' else 0
         end_step = self._end_step
+        if math.isfinite(t):
+            end_step = min(end_step, math.ceil(float(t) * self.config.sim.physics_rate - 1e-6))
         while not self._finished and sim.step_count < end_step:
             _, encoders, scan = advance()
             n = sim.step_count
@@ -471,7 +544,6 @@ class Pipeline:
             if encoders is not None or scan is not None or n % command == 0 \
                     or n % control == 0 or (truth_tf and n % truth_tf == 0):
                 instant(encoders, scan)
-        return self.trace()
 
     def _instant(self, encoders, scan) -> None:
         """What the lock-step graph does at the end of a physics step: timers, then the
@@ -498,7 +570,7 @@ class Pipeline:
         if published:
             # EKF rows after the scan of the same instant: the estimate the node holds at t.
             for estimator in self._estimators:
-                if estimator.localizer is not None:
+                if estimator.processor.started:
                     estimator.record()
 
     def _control_tick(self, now_ns: int) -> None:
@@ -640,7 +712,7 @@ def replay_estimator(trace: Trace, config: EkfConfig, initial_pose=None,
         else:
             estimator.on_landmarks(msg)
         last_of_instant = i + 1 == len(inputs) or inputs[i + 1][2] != instant
-        if last_of_instant and estimator.localizer is not None and \
+        if last_of_instant and estimator.processor.started and \
                 any(k == 'odometry' and n == instant for k, _, n in inputs[max(0, i - 2):i + 1]):
             estimator.record()   # as the run recorded: after the instant's odometry and scan
     return estimator.trace()

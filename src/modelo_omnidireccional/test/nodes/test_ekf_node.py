@@ -238,7 +238,7 @@ def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
             stamp, detections = path.scan(between=True)
             published = len(probe.ekf)
             probe.landmarks(stamp, detections)
-            assert ros.spin_until(lambda: node.localizer.pending_scans == 1)
+            assert ros.spin_until(lambda: node.processor.waiting_scans == 1)
             assert len(probe.ekf) == published
             reference.on_landmarks(stamp, detections)
     truth = compose(MAP_ODOM, path.truth)
@@ -280,7 +280,11 @@ def test_diagnostics_count_accepted_and_rejected(ros):
         return values['accepted'] == '1' and values['rejected'] == '1'
     assert ros.spin_until(counted)
     status, values = probe.last_diagnostic()
-    assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.OK
+    # One post accepted and one detection nobody explains, most visible posts unseen: the
+    # localizer says so (DEGRADED, a warning), and keeps publishing.
+    assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.WARN
+    assert values['state'] == 'DEGRADED' and values['hypotheses'] == '1'
+    assert float(values['unassociated_fraction']) == pytest.approx(0.5)
     assert float(values['last_nis']) >= 0.0
     assert values['late'] == values['dropped'] == '0' and values['posts'] == '16'
     # The default filter estimates the odometry scales: their estimate and std, the same as
@@ -370,9 +374,13 @@ def test_posts_change_replaces_the_map_and_an_empty_one_is_refused(ros):
     assert counters['accepted'] == 8 and counters['rejected'] == 0
     path.step()
     probe.odometry(path.stamp, path.odom, path.odom_twist)
-    probe.scan(*path.scan(posts=POSTS))                  # the old layout no longer matches
-    counters = node.counters()
-    assert counters['accepted'] == 8 and counters['rejected'] + counters['ambiguous'] == 4
+    # The old layout no longer matches: every detection is refused, and the scan refutes the
+    # pose (the localizer may then hold its output while it searches, so no estimate is
+    # awaited here).
+    probe.landmarks(*path.scan(posts=POSTS))
+    assert ros.spin_until(lambda: node.counters()['rejected']
+                          + node.counters()['ambiguous'] == 4)
+    assert node.counters()['accepted'] == 8
 
 
 # --- REP 105 ------------------------------------------------------------------------------------

@@ -1,0 +1,424 @@
+"""Localization with global initialization and relocalization, and its status.
+
+``GlobalLocalizer`` takes the EKF node's inputs (stamped odometry, stamped scans of
+detections) like ``EkfLocalizer``, but needs no initial pose: it finds the pose from the
+scans alone (global_search.GlobalSearch), keeps every pose that fits about equally
+well as a hypothesis (hypotheses.HypothesisBank) until motion and new scans separate them,
+and says how far its output can be trusted:
+
+    INITIALIZING  no pose yet (no scan fixed one, or a single hypothesis not yet confirmed)
+    LOCALIZED     one hypothesis, confirmed, consistent with the scans
+    DEGRADED      localized, but few posts in view, a growing covariance, an inconsistent
+                  scan or a windowed NIS above its bound: published, flagged
+    AMBIGUOUS     several hypotheses fit equally well: none is published
+    LOST          was localized, and no hypothesis is confirmed now (a kidnapping): the
+                  search runs on every scan until one is
+
+A pose is published only while LOCALIZED or DEGRADED.
+
+When the search runs (one scan each time; its cost is the search's):
+- no hypothesis yet (or none left);
+- no hypothesis is consistent with the scan (a kidnapping: the tracked filter rejects most
+  detections or misses most posts it expects); the candidates that explain the scan become
+  new hypotheses (a candidate within merge distance of an existing hypothesis restarts that
+  one instead, which recovers small pushes at once), and the old ones are pruned as soon
+  as the new ones predict the scans decisively better;
+- a hypothesis that is not vetted (it came back after being lost, e.g. through the EKF's
+  covariance-widening re-acquisition) explains the scan: the search adds its rivals, so it
+  cannot be confirmed alone on a view that fits several poses.
+While one confirmed hypothesis tracks, no search runs: the cost per scan is the EKF's plus
+the bookkeeping of the status.
+
+Confirmation: a hypothesis alone in the bank, vetted, consistent for confirm_scans scans,
+and having matched at least min_posts_to_confirm posts in one scan (two posts fix a pose but
+test it with one degree of freedom only). It loses its confirmation when inconsistent for
+lost_after_scans scans, or when its position std exceeds lost_position_std.
+
+Diagnostics of the published (else the best) hypothesis over the last window_scans scans:
+the windowed NIS (sum of the accepted updates' NIS, against chi2.ppf(window_nis_probability,
+2 x accepted updates)) and the fraction of detections left unassociated.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..metrics import chi2_ppf, chi2_ppf_wilson_hilferty
+from .config import EkfConfig
+from .global_search import (GlobalSearch, ScannerModel, ScoringConfig, SearchConfig,
+                            SearchResult)
+from .hypotheses import BankConfig, Hypothesis, HypothesisBank
+from .timeline import StepResult
+
+INITIALIZING = 'INITIALIZING'
+LOCALIZED = 'LOCALIZED'
+DEGRADED = 'DEGRADED'
+AMBIGUOUS = 'AMBIGUOUS'
+LOST = 'LOST'
+STATUSES = (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST)
+PUBLISHED_STATUSES = (LOCALIZED, DEGRADED)
+INITIALIZATIONS = ('global', 'known')
+
+
+@dataclass(frozen=True)
+class GlobalLocalizerConfig:
+    """Parameters of GlobalLocalizer; the search's, the scanner's, the scoring's and the
+    bank's in their own classes (units in the comments)."""
+
+    search: SearchConfig = field(default_factory=SearchConfig)
+    scanner: ScannerModel = field(default_factory=ScannerModel)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    bank: BankConfig = field(default_factory=BankConfig)
+    # 'global': start with no hypothesis (pose from the scans); 'known': start with one at
+    # the initial pose given to the localizer, confirmed (the EkfLocalizer's behaviour).
+    initialization: str = 'global'
+    confirm_scans: int = 3              # consecutive consistent scans before publishing [-]
+    min_posts_to_confirm: int = 3       # posts matched in one scan, at least once [-]
+    lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
+    window_scans: int = 10              # N of the windowed NIS and unassociated fraction
+    window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
+    degraded_min_posts: int = 2         # fewer accepted detections in a scan: DEGRADED [-]
+    degraded_position_std: float = 0.05     # [m] largest position std before DEGRADED
+    degraded_yaw_std: float = 0.05          # [rad]
+    lost_position_std: float = 0.5          # [m] beyond it the estimate is not a pose: LOST
+
+    def __post_init__(self):
+        for name, kind in (('search', SearchConfig), ('scanner', ScannerModel),
+                           ('scoring', ScoringConfig), ('bank', BankConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise ConfigError(f'{name} must be a {kind.__name__}, '
+                                  f'got {type(getattr(self, name)).__name__}')
+        if self.initialization not in INITIALIZATIONS:
+            raise ConfigError(f'initialization must be one of {INITIALIZATIONS}, '
+                              f'got {self.initialization!r}')
+        for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
+                             ('lost_after_scans', 1), ('window_scans', 1),
+                             ('degraded_min_posts', 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+                    or value < lowest:
+                raise ConfigError(f'{name} must be a whole number >= {lowest}, got {value!r}')
+            object.__setattr__(self, name, int(value))
+        if not 0.0 < self.window_nis_probability < 1.0:
+            raise ConfigError('window_nis_probability must be in (0, 1), '
+                              f'got {self.window_nis_probability!r}')
+        for name in ('degraded_position_std', 'degraded_yaw_std', 'lost_position_std'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
+            object.__setattr__(self, name, float(value))
+
+
+class LocalizationReport(NamedTuple):
+    """The outcome of one scan (also what the status topic would carry)."""
+    accepted: bool              # the scan was taken (False: refused or dropped, see reason)
+    reason: str
+    status: str
+    published: bool             # status is LOCALIZED or DEGRADED
+    pose: Optional[np.ndarray]  # published pose (x, y, theta) in map, else None
+    covariance: Optional[np.ndarray]   # its 3x3 covariance, else None
+    hypotheses: int
+    window_nis: float           # sum of NIS over the window [-]
+    window_dof: int             # 2 x accepted updates in the window
+    window_nis_bound: float     # chi2.ppf(window_nis_probability, window_dof); inf if dof 0
+    unassociated_fraction: float  # detections not associated over the window [-]
+    searched: bool              # the global search ran on this scan
+    search_seconds: float       # its wall time [s] (0 if it did not run)
+    search_cpu_seconds: float   # its CPU time (the process's) [s]: the cost without preemption
+    candidates: int             # poses it returned
+    updates: tuple = ()         # the EKF's UpdateResults of the reported hypothesis
+    late: bool = False
+    pending: bool = False       # stamped after the newest odometry: applied when it comes
+    stamp: float = math.nan     # the scan's stamp [s]
+
+
+class GlobalLocalizer:
+    """See the module doc. posts: (N, 2) map [m]; initial_pose (x, y, theta) in map at the
+    first odometry, used only with initialization 'known'."""
+
+    def __init__(self, config: GlobalLocalizerConfig, ekf_config: EkfConfig, posts,
+                 initial_pose=None, initial_covariance=None):
+        if not isinstance(config, GlobalLocalizerConfig):
+            raise ConfigError(f'config must be a GlobalLocalizerConfig, '
+                              f'got {type(config).__name__}')
+        self.config = config
+        self.ekf_config = ekf_config
+        self.posts = None
+        self.search: Optional[GlobalSearch] = None     # built with the map
+        self.bank = HypothesisBank(ekf_config, None, config.scanner, config.scoring,
+                                   config.bank, config.window_scans)
+        if posts is not None:
+            self.set_map(posts)
+        # Scans stamped after the newest odometry, applied when odometry covers them (the
+        # filters never apply a scan to an extrapolated pose; see timeline.py).
+        self._waiting: list = []
+        self.applied_reports: tuple = ()     # reports of the waiting scans the last call applied
+        self.ever_localized = False
+        if config.initialization == 'known':
+            if initial_pose is None:
+                raise ConfigError("initialization 'known' needs an initial pose")
+            self.bank.add_known(initial_pose, initial_covariance)
+            self.ever_localized = True
+        self.status = INITIALIZING if not self.ever_localized else LOCALIZED
+        self._nis_bounds: dict = {}
+        self.searches = 0
+        self.search_seconds: list = []      # wall time of every search [s]
+        self.search_log: list = []          # (scan stamp, wall [s], CPU [s]) of every search
+        self.last_search: Optional[SearchResult] = None
+        self.last_report: Optional[LocalizationReport] = None
+
+    def set_map(self, posts) -> None:
+        """Replace the map of posts ((N, 2) in map [m], validated by the caller)."""
+        self.posts = np.asarray(posts, dtype=float)
+        cfg = self.config
+        self.search = GlobalSearch(self.posts, cfg.search, cfg.scanner, cfg.scoring)
+        self.bank.set_map(self.posts)
+
+    def reset(self, pose, covariance=None) -> None:
+        """Start again from a given pose (x, y, theta) in map, trusted (confirmed) as a known
+        start is: what RViz's "2D Pose Estimate" on /initialpose asks of AMCL. The pose is
+        taken at the newest odometry (at the next one before any). The scans still check it:
+        a wrong pose is refuted and searched for as after a kidnapping. Raises ConfigError on
+        an invalid pose or covariance."""
+        self.bank.clear()
+        self._waiting = []
+        h = self.bank.add_known(pose, covariance)
+        self.bank.anchor_at_newest(h)
+        self.ever_localized = True
+        self.status = LOCALIZED
+
+    def reinitialize(self) -> None:
+        """Forget every hypothesis and find the pose from the next scans alone (a forced
+        global search, AMCL's reinitialize_global_localization)."""
+        self.bank.clear()
+        self._waiting = []
+        self.ever_localized = False
+        self.status = INITIALIZING
+
+    @property
+    def has_map(self) -> bool:
+        return self.posts is not None
+
+    @property
+    def waiting_scans(self) -> int:
+        """Scans stamped after the newest odometry, waiting for it."""
+        return len(self._waiting)
+
+    # --- outputs -----------------------------------------------------------------------------
+
+    @property
+    def published(self) -> bool:
+        return self.status in PUBLISHED_STATUSES
+
+    @property
+    def reported(self) -> Optional[Hypothesis]:
+        """The hypothesis the outputs describe: the published one, else the best."""
+        return self.bank.best()
+
+    @property
+    def pose(self) -> Optional[np.ndarray]:
+        """The reported hypothesis' pose (published or not; see ``published``)."""
+        h = self.reported
+        return None if h is None else h.pose
+
+    @property
+    def covariance(self) -> Optional[np.ndarray]:
+        h = self.reported
+        return None if h is None else h.covariance
+
+    @property
+    def scales(self) -> np.ndarray:
+        h = self.reported
+        return np.ones(3) if h is None else h.localizer.scales
+
+    @property
+    def hypotheses(self) -> list:
+        return list(self.bank)
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def on_odometry(self, stamp, pose, twist) -> StepResult:
+        """Odometry at header stamp [s]: pose in odom, twist in base_link (EkfLocalizer's).
+        Between scans the status follows the published covariance (no posts, no scans: it
+        grows): DEGRADED, then LOST."""
+        results = self.bank.on_odometry(stamp, pose, twist)
+        self.applied_reports = ()
+        newest = self.bank.newest_odometry_stamp
+        if self._waiting and newest is not None and self._waiting[0][0] <= newest:
+            ready = [w for w in self._waiting if w[0] <= newest]
+            self._waiting = [w for w in self._waiting if w[0] > newest]
+            self.applied_reports = tuple(self._scan(*w) for w in ready)
+        if self.status in PUBLISHED_STATUSES and len(self.bank) == 1:
+            h = self.bank.hypotheses[0]
+            std = _position_std(h.localizer.filter.P)
+            if std > self.config.lost_position_std:
+                h.confirmed = h.vetted = False
+                h.consistent_run = 0
+                self.status = LOST
+            elif std > self.config.degraded_position_std:
+                self.status = DEGRADED
+        if not results:
+            return StepResult(True)
+        refused = [r for r in results if not r.accepted]
+        return refused[0] if len(refused) == len(results) else results[0]
+
+    def on_landmarks(self, stamp, detections, covariances=None) -> LocalizationReport:
+        """One scan's detections (M, 2) of (range [m], bearing [rad]) in base_link at header
+        stamp [s], optionally with (M, 2, 2) covariances."""
+        try:
+            z = np.asarray(detections, dtype=float).reshape(-1, 2)
+            t = float(stamp)
+        except (TypeError, ValueError):
+            return self._report(False, 'detections must be (M, 2) and the stamp a number')
+        if not math.isfinite(t):
+            return self._report(False, f'scan stamp must be finite, got {stamp!r}')
+        newest = self.bank.newest_odometry_stamp
+        self.applied_reports = ()
+        if newest is None:
+            return self._report(False, 'no odometry yet')
+        if self.posts is None:
+            return self._report(False, 'no map of posts yet')
+        if t > newest + 1e-9 and self.ekf_config.scan_timing == 'stamp':
+            if t > newest + self.ekf_config.buffer_duration:
+                return self._report(False, f'scan stamp {t:.9f} s is more than buffer_duration '
+                                           f'ahead of the newest odometry ({newest:.9f} s)')
+            self._waiting.append((t, z, covariances))
+            self._waiting.sort(key=lambda w: w[0])
+            return self._report(True, '', pending=True)
+        return self._scan(t, z, covariances)
+
+    def _scan(self, t: float, z, covariances) -> LocalizationReport:
+        newest = self.bank.newest_odometry_stamp
+        bank = self.bank
+        bank.on_scan(t, z, covariances)
+        scored = [h for h in bank if h.last is not None]
+        need_search = len(z) >= 2 and (
+            len(bank) == 0
+            or (scored and not any(h.last.consistent for h in scored))
+            or any(h.last.consistent and not h.vetted for h in scored))
+        searched, seconds, cpu, found = False, 0.0, 0.0, 0
+        if need_search:
+            searched = True
+            started, started_cpu = time.perf_counter(), time.process_time()
+            result = self.search.search(z, covariances)
+            seconds = time.perf_counter() - started
+            cpu = time.process_time() - started_cpu
+            self.searches += 1
+            self.search_seconds.append(seconds)
+            self.search_log.append((t, seconds, cpu))
+            self.last_search = result
+            found = len(result.candidates)
+            self._absorb(result, t)
+            for h in scored:
+                if h.last is not None and h.last.consistent:
+                    h.vet()
+        bank.finish_scan()
+        bank.prune()
+        self._update_status()
+        return self._report(True, '', searched, seconds, found, late=t < newest - 1e-9, cpu=cpu,
+                            stamp=t)
+
+    # --- internals ----------------------------------------------------------------------------
+
+    def _absorb(self, result: SearchResult, stamp: float) -> None:
+        """New hypotheses from the search's candidates; a candidate on an existing hypothesis
+        restarts it if the scan contradicted it, and is dropped if the scan agreed."""
+        bank = self.bank
+        for candidate in result.candidates:
+            same = bank.find_same(candidate.pose)
+            if same is None:
+                bank.spawn(candidate, stamp)
+            elif not same.born_now and (same.last is None or not same.last.consistent):
+                bank.relocate(same, candidate, stamp)
+
+    def _update_status(self) -> None:
+        cfg = self.config
+        bank = self.bank
+        for h in bank:
+            if h.confirmed and (h.inconsistent_run >= cfg.lost_after_scans
+                                or _position_std(h.localizer.filter.P) > cfg.lost_position_std):
+                # Lost: it must be vetted and confirmed again before it is published.
+                h.confirmed = False
+                h.vetted = False
+                h.consistent_run = 0
+        if len(bank) == 0:
+            self.status = LOST if self.ever_localized else INITIALIZING
+            return
+        if len(bank) > 1:
+            self.status = AMBIGUOUS
+            return
+        h = bank.hypotheses[0]
+        if not h.confirmed and h.vetted and h.consistent_run >= cfg.confirm_scans \
+                and h.most_posts >= cfg.min_posts_to_confirm:
+            h.confirmed = True
+        if not h.confirmed:
+            self.status = LOST if self.ever_localized else INITIALIZING
+            return
+        self.ever_localized = True
+        bank.remember_scales(h)
+        P = h.localizer.filter.P
+        window = self.window_statistics(h)
+        last = h.last
+        degraded = (
+            (last is not None and (last.accepted < cfg.degraded_min_posts or not last.consistent))
+            or _position_std(P) > cfg.degraded_position_std
+            or math.sqrt(max(P[2, 2], 0.0)) > cfg.degraded_yaw_std
+            or window[0] > window[2])
+        self.status = DEGRADED if degraded else LOCALIZED
+
+    def window_statistics(self, h: Optional[Hypothesis]):
+        """(NIS sum, dof, bound, unassociated fraction) over h's last window_scans scans."""
+        if h is None:
+            return 0.0, 0, math.inf, 0.0
+        nis, accepted, detections = h.window_nis, h.window_accepted, h.window_detections
+        dof = 2 * accepted
+        bound = self._nis_bound(dof)
+        unassociated = 1.0 - accepted / detections if detections else 0.0
+        return nis, dof, bound, unassociated
+
+    def _nis_bound(self, dof: int) -> float:
+        """chi2.ppf(window_nis_probability, dof), once per dof: exact below 30 dof (~1 ms),
+        Wilson-Hilferty above (~1e-3 relative there, and 2 us)."""
+        if dof <= 0:
+            return math.inf
+        bound = self._nis_bounds.get(dof)
+        if bound is None:
+            p = self.config.window_nis_probability
+            bound = chi2_ppf(p, dof) if dof < 30 else chi2_ppf_wilson_hilferty(p, dof)
+            self._nis_bounds[dof] = bound
+        return bound
+
+    def _report(self, accepted: bool, reason: str, searched: bool = False, seconds: float = 0.0,
+                found: int = 0, late: bool = False, cpu: float = 0.0, pending: bool = False,
+                stamp: float = math.nan) -> LocalizationReport:
+        h = self.reported
+        nis, dof, bound, unassociated = self.window_statistics(h)
+        published = self.published and h is not None
+        pose = covariance = None
+        if published:
+            filt = h.localizer.filter
+            pose, covariance = filt.x[:3].copy(), filt.P[:3, :3].copy()
+        report = LocalizationReport(
+            accepted=accepted, reason=reason, status=self.status, published=published,
+            pose=pose, covariance=covariance,
+            hypotheses=len(self.bank), window_nis=nis, window_dof=dof, window_nis_bound=bound,
+            unassociated_fraction=unassociated, searched=searched, search_seconds=seconds,
+            search_cpu_seconds=cpu,
+            candidates=found,
+            updates=() if h is None or h.last is None or pending else h.last.updates,
+            late=late, pending=pending, stamp=stamp)
+        if accepted and not pending:
+            self.last_report = report
+        return report
+
+
+def _position_std(P) -> float:
+    """Largest standard deviation [m] of the position block of a pose covariance."""
+    a, b, d = P[0, 0], P[0, 1], P[1, 1]
+    half_trace = 0.5 * (a + d)
+    return math.sqrt(max(half_trace + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0)), 0.0))

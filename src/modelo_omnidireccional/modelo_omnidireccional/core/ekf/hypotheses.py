@@ -1,0 +1,516 @@
+"""A small bank of pose hypotheses, each its own landmark EKF, for global localization.
+
+Each hypothesis is an EkfLocalizer (the project's filter with its time handling: late scans,
+odometry scales, re-acquisition), advanced with the same odometry and updated with the same
+scans as the others. Where the global search finds several poses that fit a scan about
+equally well (global_search.py), all of them are kept here, and motion and new scans
+separate them: the wrong ones come to predict posts where there are none, or miss posts
+that are there.
+
+Score of hypothesis h on one scan: the log-likelihood ratio of the scan under h's
+prediction against "every detection is clutter" (global_search.scan_log_likelihood,
+the currency of the search):
+
+    l_h = sum over detections its EKF accepted [log(P_D / lambda) + log N(y; 0, S)]
+          + (posts h's pose should see that no detection explains) * log(1 - P_D),
+
+with y and NIS from the EKF's own association (the sequential NIS of one scan add up to the
+joint NIS) and S the joint innovation covariance at the prediction (the Occam factor: a
+widened prior explains anything and pays for it). Rejected and ambiguous detections count
+as clutter.
+
+Comparison: h dominates g when sum(l_h - l_g) over the scans both have lived through exceeds
+ambiguity_log_ratio; dominated hypotheses are pruned. A hypothesis born later is therefore
+judged only on the scans it has seen (no hypothesis wins on age), and two hypotheses that
+predict every scan equally well (an exactly symmetric map) are never separated. While a
+hypothesis is alone its scores are not needed and not computed (the tracking cost stays the
+EKF's); they start with the scan on which a rival appears.
+
+Consistency of h with the scans: a one-sided cumulative sum (CUSUM) of surprises,
+
+    E <- max(0, E + rejected + missed - accepted),
+
+a surprise being a detection h cannot explain (outside every gate) or a post h should see
+that no detection explains; each is an event of probability ~0.1 under h (clutter, an
+unmapped occluder), so a few in a row with nothing to support h refute it. The scan is
+inconsistent with h while E >= surprise_threshold. Many accepted posts absorb a stray
+surprise; a kidnapped filter collects several per scan and is refuted at once; a filter
+that sees nothing of what it expects is refuted within a few scans even with one post in
+view (a per-scan rule such as "more rejected than accepted" never fires there).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..geometry import compose, inverse
+from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
+from .config import EkfConfig
+from .global_search import (Candidate, ScannerModel, ScoringConfig, Visibility,
+                            joint_innovation_log_det, same_pose, scan_log_likelihood)
+from .timeline import EkfLocalizer
+
+
+@dataclass(frozen=True)
+class BankConfig:
+    """Parameters of HypothesisBank (units in the comments)."""
+
+    capacity: int = 32                  # hypotheses kept at most (the best by score) [-]
+    history_scans: int = 200            # scores kept per hypothesis for comparisons [scans]
+    # Surprises (rejected detections + missed visible posts - accepted detections, summed
+    # with a floor at 0) that make the scans inconsistent with a hypothesis [-].
+    surprise_threshold: int = 3
+    # Hypotheses (or a search candidate and a hypothesis) closer than this are one [m, rad].
+    merge_distance: float = 0.1
+    merge_angle: float = 0.05
+    # Added to a new hypothesis' least-squares pose covariance: room for what the search's
+    # noise model misses (variances [m^2, m^2, rad^2]).
+    birth_covariance_floor: tuple = (1e-6, 1e-6, 1e-6)
+
+    def __post_init__(self):
+        for name, lowest in (('capacity', 1), ('history_scans', 1),
+                             ('surprise_threshold', 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+                    or value < lowest:
+                raise ConfigError(f'{name} must be a whole number >= {lowest}, got {value!r}')
+            object.__setattr__(self, name, int(value))
+        for name in ('merge_distance', 'merge_angle'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
+            object.__setattr__(self, name, float(value))
+        floor = tuple(float(v) for v in self.birth_covariance_floor)
+        if len(floor) != 3 or not all(math.isfinite(v) and v >= 0 for v in floor):
+            raise ConfigError('birth_covariance_floor must be 3 finite variances >= 0')
+        object.__setattr__(self, 'birth_covariance_floor', floor)
+
+
+class ScanOutcome(NamedTuple):
+    """What one scan did to one hypothesis."""
+    detections: int
+    accepted: int
+    rejected: int
+    ambiguous: int
+    missed: int                 # visible posts (from the updated pose) no detection explains
+    nis: float                  # sum of the accepted updates' NIS [-]
+    consistent: bool
+    updates: tuple              # the EKF's UpdateResult per detection
+
+
+class _Pending(NamedTuple):
+    """What the score of a scan needs, kept until a rival makes the score matter."""
+    x: np.ndarray               # prior state at the scan (the filter's array)
+    P: np.ndarray               # its covariance
+    posts: list                 # indices of the posts of the accepted detections
+    R: Optional[np.ndarray]     # (K, 2, 2) their measurement covariances; None: the EKF's R
+    outcome: ScanOutcome
+
+
+class Hypothesis:
+    """One pose hypothesis: its filter, its scores and its standing."""
+
+    def __init__(self, ident: int, localizer: EkfLocalizer, config: BankConfig,
+                 vetted: bool, confirmed: bool = False, window_scans: int = 10):
+        self.id = ident
+        self.localizer = localizer
+        self.scores: deque = deque(maxlen=config.history_scans)
+        self.window: deque = deque()      # the last window_scans ScanOutcomes
+        self._window_scans = window_scans
+        # Running sums over the window: NIS, accepted, detections.
+        self.window_nis, self.window_accepted, self.window_detections = 0.0, 0, 0
+        # vetted: born from a global search, or a search ran on a scan it explained, so any
+        # rival the scans allow is in the bank too. confirmed: published when alone.
+        self.vetted = vetted
+        self.confirmed = confirmed
+        self.consistent_run = 0      # consecutive consistent scans since vetted
+        self.inconsistent_run = 0    # consecutive inconsistent scans
+        self.surprise = 0            # the CUSUM of surprises (module doc)
+        self.most_posts = 0          # most detections accepted in one scan since vetted
+        self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
+        self.pending: Optional[_Pending] = None
+        self.born_now = False        # created from the current scan's search
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.localizer.filter.x[:3].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self.localizer.filter.P[:3, :3].copy()
+
+    def add_to_window(self, outcome: ScanOutcome) -> None:
+        self.window.append(outcome)
+        self.window_nis += outcome.nis
+        self.window_accepted += outcome.accepted
+        self.window_detections += outcome.detections
+        if len(self.window) > self._window_scans:
+            old = self.window.popleft()
+            self.window_nis -= old.nis
+            self.window_accepted -= old.accepted
+            self.window_detections -= old.detections
+            if not self.window:
+                self.window_nis = 0.0
+
+    def vet(self) -> None:
+        if not self.vetted:
+            self.vetted = True
+            self.consistent_run = 0
+            self.most_posts = 0
+
+    def __repr__(self) -> str:
+        x, y, th = self.pose.tolist()
+        return (f'Hypothesis({self.id}, ({x:.3f}, {y:.3f}, {th:.3f}), vetted={self.vetted}, '
+                f'confirmed={self.confirmed})')
+
+
+class HypothesisBank:
+    """The hypotheses, the odometry they are advanced with, and their comparison."""
+
+    def __init__(self, ekf_config: EkfConfig, posts, scanner: ScannerModel,
+                 scoring: ScoringConfig, config: BankConfig = BankConfig(),
+                 window_scans: int = 10):
+        if not isinstance(ekf_config, EkfConfig):
+            raise ConfigError(f'ekf_config must be an EkfConfig, got {type(ekf_config).__name__}')
+        if not isinstance(config, BankConfig):
+            raise ConfigError(f'config must be a BankConfig, got {type(config).__name__}')
+        self.ekf_config, self.config = ekf_config, config
+        self.window_scans = int(window_scans)   # scans of each hypothesis' NIS window
+        self.scanner, self.scoring = scanner, scoring
+        self.posts = None
+        self._visibility = None
+        self.hypotheses: list = []
+        self._next_id = 0
+        if posts is not None:
+            self.set_map(posts)
+        # Recent odometry (stamp, pose in odom, twist), to start a new hypothesis at a scan's
+        # stamp and bring it up to the newest odometry.
+        self._odometry: deque = deque()
+        self._R_config = ekf_config.measurement_covariance
+        # The odometry scales a new hypothesis starts with: those of the last confirmed one
+        # (a property of the robot, not of its pose), else the filter's prior.
+        dim = ekf_config.state_dimension
+        self._scale_state = np.ones(dim - 3)
+        self._scale_covariance = ekf_config.initial_covariance[3:, 3:].copy()
+        self._scale_source: Optional[Hypothesis] = None
+
+    def __len__(self) -> int:
+        return len(self.hypotheses)
+
+    def set_map(self, posts) -> None:
+        """Replace the posts ((N, 2) in map [m], validated by the caller) of the bank and of
+        every hypothesis' filter."""
+        self.posts = np.asarray(posts, dtype=float)
+        self._visibility = Visibility(self.scanner, self.posts)
+        for h in self.hypotheses:
+            h.localizer.set_map(self.posts)
+
+    def __iter__(self):
+        return iter(self.hypotheses)
+
+    # --- creation ---------------------------------------------------------------------------
+
+    def add_known(self, pose, covariance=None) -> Hypothesis:
+        """A hypothesis at a given pose (x, y, theta) in map at the first odometry: the
+        known start pose of a non-global initialization. Vetted and confirmed."""
+        localizer = EkfLocalizer(self.ekf_config, pose, covariance, posts=self.posts)
+        hypothesis = Hypothesis(self._take_id(), localizer, self.config, vetted=True,
+                                confirmed=True, window_scans=self.window_scans)
+        self.hypotheses.append(hypothesis)
+        return hypothesis
+
+    def clear(self) -> None:
+        """Forget every hypothesis (the odometry buffer and the learnt scales stay)."""
+        self._forget(list(self.hypotheses))
+        self.hypotheses = []
+
+    def anchor_at_newest(self, hypothesis: Hypothesis) -> None:
+        """Anchor a hypothesis whose filter has seen no odometry at the newest buffered
+        odometry message (its pose is then the pose at that stamp)."""
+        if self._odometry and not hypothesis.localizer.initialized:
+            hypothesis.localizer.on_odometry(*self._odometry[-1])
+
+    def spawn(self, candidate: Candidate, stamp: float) -> Optional[Hypothesis]:
+        """A new (vetted, unconfirmed) hypothesis at a search candidate's pose at the scan
+        stamp [s]; its first score is the candidate's. None when no odometry covers the stamp."""
+        localizer = self._localizer_at(candidate, stamp)
+        if localizer is None:
+            return None
+        hypothesis = Hypothesis(self._take_id(), localizer, self.config, vetted=True,
+                                window_scans=self.window_scans)
+        hypothesis.scores.append(candidate.log_likelihood)
+        # The scan it was found on counts as its first consistent one.
+        hypothesis.consistent_run = 1
+        hypothesis.most_posts = candidate.n_paired
+        hypothesis.born_now = True
+        self.hypotheses.append(hypothesis)
+        return hypothesis
+
+    def relocate(self, hypothesis: Hypothesis, candidate: Candidate, stamp: float) -> bool:
+        """Restart an existing hypothesis at a candidate within merge distance of it (the
+        same hypothesis, nudged: a small push); its standing and history are kept, the
+        scan's score becomes the candidate's."""
+        localizer = self._localizer_at(candidate, stamp, hypothesis)
+        if localizer is None:
+            return False
+        hypothesis.localizer = localizer
+        hypothesis.inconsistent_run = 0
+        hypothesis.surprise = 0
+        hypothesis.last = None
+        # The scan's score is the candidate's (the prediction it replaces failed).
+        hypothesis.pending = None
+        hypothesis.scores.append(candidate.log_likelihood)
+        return True
+
+    def _take_id(self) -> int:
+        self._next_id += 1
+        return self._next_id
+
+    def _localizer_at(self, candidate: Candidate, stamp: float,
+                      source: Optional[Hypothesis] = None) -> Optional[EkfLocalizer]:
+        """An EkfLocalizer whose pose at stamp is the candidate's: anchored at the last
+        odometry at or before the stamp (the pose carried back over the gap with the
+        odometry twist, as the localizer extrapolates) and advanced over the later odometry."""
+        anchor = None
+        for index in range(len(self._odometry) - 1, -1, -1):
+            if self._odometry[index][0] <= stamp + 1e-9:
+                anchor = index
+                break
+        if anchor is None:
+            return None
+        t_anchor, odom_pose, twist = self._odometry[anchor]
+        if source is None:
+            source = self._scale_source
+        if source is not None and source.localizer.filter.dim > 3:
+            scales = source.localizer.filter.x[3:].copy()
+            scale_cov = source.localizer.filter.P[3:, 3:].copy()
+        else:
+            scales, scale_cov = self._scale_state, self._scale_covariance
+        gap = stamp - t_anchor
+        pose = np.asarray(candidate.pose, dtype=float)
+        if gap > 0.0:
+            step = np.asarray(twist, dtype=float) * gap
+            if scales.size:
+                step = step * scales
+            pose = compose(pose, inverse(step))
+        dim = self.ekf_config.state_dimension
+        x = np.concatenate((pose, scales)) if dim > 3 else pose
+        P = np.zeros((dim, dim))
+        P[:3, :3] = candidate.covariance + np.diag(self.config.birth_covariance_floor)
+        if dim > 3:
+            P[3:, 3:] = scale_cov
+        P = 0.5 * (P + P.T)
+        try:
+            localizer = EkfLocalizer(self.ekf_config, x, P, posts=self.posts)
+        except ConfigError:
+            return None
+        localizer.on_odometry(t_anchor, odom_pose, twist)
+        for later in list(self._odometry)[anchor + 1:]:
+            localizer.on_odometry(*later)
+        return localizer
+
+    def remember_scales(self, hypothesis: Hypothesis) -> None:
+        """New hypotheses take this (confirmed) hypothesis' odometry scales: read when one
+        is born, copied when it leaves the bank."""
+        self._scale_source = hypothesis
+
+    def _forget(self, removed: list) -> None:
+        source = self._scale_source
+        if source is not None and source in removed:
+            filt = source.localizer.filter
+            if filt.dim > 3:
+                self._scale_state = filt.x[3:].copy()
+                self._scale_covariance = filt.P[3:, 3:].copy()
+            self._scale_source = None
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def on_odometry(self, stamp, pose, twist) -> list:
+        """Forward odometry to every hypothesis; returns their StepResults."""
+        results = [h.localizer.on_odometry(stamp, pose, twist) for h in self.hypotheses]
+        if results and results[0].accepted:
+            # The filter checked it (finite, 3 numbers each); it keeps the arrays as given.
+            record = (float(stamp), pose, twist)
+        else:
+            try:
+                record = (float(stamp), _finite_3(pose), _finite_3(twist))
+            except (TypeError, ValueError):
+                return results
+        # Only in-order, finite odometry is kept for new hypotheses (a late message is
+        # replayed by the existing filters, not by one started after it).
+        if math.isfinite(record[0]) and record[1] is not None and record[2] is not None \
+                and (not self._odometry or record[0] > self._odometry[-1][0]):
+            self._odometry.append(record)
+            horizon = record[0] - self.ekf_config.buffer_duration
+            while len(self._odometry) > 1 and self._odometry[1][0] <= horizon:
+                self._odometry.popleft()
+        return results
+
+    @property
+    def newest_odometry_stamp(self) -> Optional[float]:
+        return self._odometry[-1][0] if self._odometry else None
+
+    def on_scan(self, stamp, detections, covariances=None) -> None:
+        """Update every hypothesis with the scan; sets each one's ``last`` outcome."""
+        config = self.config
+        use_detector_R = (covariances is not None
+                          and self.ekf_config.measurement_noise == 'detector')
+        for h in self.hypotheses:
+            h.pending = None
+            h.born_now = False
+            filt = h.localizer.filter
+            # The filter replaces x and P by new arrays when it predicts or updates, so
+            # these references stay the prior (copied only if the scan gets scored).
+            prior_x, prior_P = filt.x, filt.P
+            result = h.localizer.on_landmarks(stamp, detections, covariances)
+            if not result.accepted:
+                h.last = None
+                continue
+            updates = result.updates
+            if updates and all(u.status == INVALID for u in updates):
+                # Nothing usable in the scan (every detection NaN or out of range): no
+                # evidence for or against the pose, so it neither refutes nor confirms it.
+                h.last = ScanOutcome(len(updates), 0, 0, 0, 0, 0.0,
+                                     h.surprise < config.surprise_threshold, updates)
+                continue
+            accepted, ambiguous, rejected, nis = [], [], 0, 0.0
+            for u in updates:
+                status = u.status
+                if status == ACCEPTED:
+                    accepted.append(u.post)
+                    nis += u.nis
+                elif status == REJECTED:
+                    rejected += 1
+                elif status == AMBIGUOUS and u.post >= 0:
+                    ambiguous.append(u.post)
+            missed = self._visibility.missed(filt.x, accepted + ambiguous) \
+                if self._visibility is not None else 0
+            n_accepted = len(accepted)
+            h.surprise = max(0, h.surprise + rejected + missed - n_accepted)
+            consistent = h.surprise < config.surprise_threshold
+            outcome = ScanOutcome(len(updates), n_accepted, rejected, len(ambiguous), missed,
+                                  float(nis), consistent, updates)
+            if use_detector_R:
+                rows = [i for i, u in enumerate(updates) if u.status == ACCEPTED]
+                R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
+            else:
+                R = None      # the configured R for every detection (built if scored)
+            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome)
+            h.last = outcome
+            h.add_to_window(outcome)
+            if consistent:
+                h.inconsistent_run = 0
+                if h.vetted:
+                    h.consistent_run += 1
+                    h.most_posts = max(h.most_posts, n_accepted)
+            else:
+                h.inconsistent_run += 1
+                h.consistent_run = 0
+
+    # --- scores and pruning -----------------------------------------------------------------
+
+    def score(self, pending: _Pending) -> float:
+        o = pending.outcome
+        R = pending.R
+        if R is None:
+            R = np.broadcast_to(self._R_config, (len(pending.posts), 2, 2))
+        log_det = joint_innovation_log_det(pending.x[:3], pending.P[:3, :3],
+                                           self.posts[pending.posts], R)
+        return scan_log_likelihood(o.accepted, o.nis, log_det, o.missed, self.scoring,
+                                   self.scanner)
+
+    def finish_scan(self) -> None:
+        """Turn the scan's pending outcomes into scores, if there is anything to compare."""
+        if len(self.hypotheses) < 2:
+            for h in self.hypotheses:
+                h.scores.clear()      # alone: nothing to compare with, nothing to keep
+                h.pending = None
+            return
+        for h in self.hypotheses:
+            if h.pending is not None:
+                h.scores.append(self.score(h.pending))
+                h.pending = None
+
+    def score_differences(self) -> np.ndarray:
+        """D[i, j] = sum over the scans both lived through of (l_i - l_j)."""
+        k = len(self.hypotheses)
+        lengths = np.array([len(h.scores) for h in self.hypotheses])
+        width = int(lengths.max()) if k else 0
+        # tail[i, n]: sum of hypothesis i's last n scores.
+        tail = np.zeros((k, width + 1))
+        for i, h in enumerate(self.hypotheses):
+            if h.scores:
+                tail[i, 1:len(h.scores) + 1] = np.cumsum(np.array(h.scores)[::-1])
+                tail[i, len(h.scores) + 1:] = tail[i, len(h.scores)]
+        common = np.minimum(lengths[:, None], lengths[None, :])
+        rows, columns = np.arange(k)[:, None], np.arange(k)[None, :]
+        return tail[rows, common] - tail[columns, common]
+
+    def prune(self) -> list:
+        """Remove dominated hypotheses, then merge duplicates, then keep the best capacity.
+        Returns the removed ones."""
+        removed = []
+        if len(self.hypotheses) >= 2:
+            D = self.score_differences()
+            dominated = (D > self.scoring.ambiguity_log_ratio).any(axis=0)
+            removed += [h for h, gone in zip(self.hypotheses, dominated) if gone]
+            self.hypotheses = [h for h, gone in zip(self.hypotheses, dominated) if not gone]
+        if len(self.hypotheses) >= 2:
+            removed += self._merge()
+        if len(self.hypotheses) > self.config.capacity:
+            D = self.score_differences()
+            worst_margin = D.min(axis=1)      # how each fares against its strongest rival
+            order = np.argsort(-worst_margin, kind='stable')
+            keep = set(order[:self.config.capacity].tolist())
+            removed += [h for i, h in enumerate(self.hypotheses) if i not in keep]
+            self.hypotheses = [h for i, h in enumerate(self.hypotheses) if i in keep]
+        if removed:
+            self._forget(removed)
+        return removed
+
+    def _merge(self) -> list:
+        """Hypotheses that converged onto one pose: the better (then the older) stays."""
+        D = self.score_differences()
+        cfg = self.config
+        gone = set()
+        k = len(self.hypotheses)
+        poses = [h.pose for h in self.hypotheses]
+        for i in range(k):
+            for j in range(i + 1, k):
+                if i in gone or j in gone:
+                    continue
+                if same_pose(poses[i], poses[j], cfg.merge_distance, cfg.merge_angle):
+                    gone.add(j if D[i, j] >= 0.0 else i)
+        removed = [h for i, h in enumerate(self.hypotheses) if i in gone]
+        self.hypotheses = [h for i, h in enumerate(self.hypotheses) if i not in gone]
+        return removed
+
+    def best(self) -> Optional[Hypothesis]:
+        """The hypothesis that fares best against its strongest rival (None if none)."""
+        if not self.hypotheses:
+            return None
+        if len(self.hypotheses) == 1:
+            return self.hypotheses[0]
+        D = self.score_differences()
+        return self.hypotheses[int(np.argmax(D.min(axis=1)))]
+
+    def find_same(self, pose) -> Optional[Hypothesis]:
+        """The hypothesis within merge distance of pose, if any."""
+        cfg = self.config
+        for h in self.hypotheses:
+            if same_pose(h.pose, pose, cfg.merge_distance, cfg.merge_angle):
+                return h
+        return None
+
+
+def _finite_3(value) -> Optional[np.ndarray]:
+    """A copy of value as 3 finite floats, or None (ValueError if not 3 numbers)."""
+    values = [float(v) for v in value]
+    if len(values) != 3:
+        raise ValueError('need 3 numbers')
+    return np.array(values) if all(map(math.isfinite, values)) else None

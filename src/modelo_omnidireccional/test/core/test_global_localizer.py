@@ -1,0 +1,349 @@
+"""Global localization end to end (core/ekf/hypotheses.py, core/ekf/global_localizer.py): the
+hypothesis bank's comparison and pruning, the status, initialization without a pose,
+ambiguity on a symmetric map, kidnapping, and the pipeline with the simulator."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from modelo_omnidireccional.core.ekf import EkfConfig, measurement_model
+from modelo_omnidireccional.core.errors import ConfigError
+from modelo_omnidireccional.core.geometry import compose, wrap_angle
+from modelo_omnidireccional.core.ekf.global_search import ScannerModel, ScoringConfig
+from modelo_omnidireccional.core.ekf.global_localizer import (
+    AMBIGUOUS, DEGRADED, INITIALIZING, LOCALIZED, LOST, GlobalLocalizer,
+    GlobalLocalizerConfig)
+from modelo_omnidireccional.core.ekf.hypotheses import BankConfig, Hypothesis, HypothesisBank
+from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.core.metrics import chi2_ppf
+from modelo_omnidireccional.offline.pipeline import Pipeline, PipelineConfig
+from modelo_omnidireccional.sim import DEFAULT_POSTS, SimConfig
+
+POSTS = np.array(DEFAULT_POSTS, dtype=float)
+SCANNER = ScannerModel()
+
+
+def symmetric_posts():
+    base = ((3.30, 1.36), (3.65, 2.70), (2.14, 3.62), (0.24, 3.70))
+    rotations = (((1, 0), (0, 1)), ((0, -1), (1, 0)), ((-1, 0), (0, -1)), ((0, 1), (-1, 0)))
+    return np.array([(a * x + b * y, c * x + d * y) for (a, b), (c, d) in rotations
+                     for x, y in base])
+
+
+class Robot:
+    """A robot among posts with exact odometry (no slip) and scans of the posts the scanner
+    model sees, with the EKF's noise R: the localizer's inputs without the simulator."""
+
+    def __init__(self, posts, pose, seed, clutter=0):
+        self.posts = np.asarray(posts, dtype=float)
+        self.truth = np.array(pose, dtype=float)
+        self.odom = np.zeros(3)
+        self.t = 0.0
+        self.rng = np.random.default_rng(seed)
+        self.clutter = clutter
+
+    def move(self, twist, dt=0.05):
+        delta = np.asarray(twist, dtype=float) * dt
+        self.truth = compose(self.truth, delta)
+        self.odom = compose(self.odom, delta)
+        self.t = round(self.t + dt, 9)
+
+    def scan(self):
+        seen = np.flatnonzero(SCANNER.visible(self.truth, self.posts))
+        z = np.array([measurement_model(self.truth, self.posts[j]) for j in seen]).reshape(-1, 2)
+        std = np.sqrt(np.diag(EkfConfig().measurement_covariance))
+        z = z + self.rng.standard_normal(z.shape) * std
+        for _ in range(self.clutter):
+            z = np.vstack((z, [self.rng.uniform(0.5, 2.0), self.rng.uniform(-1.5, 1.5)]))
+        return z
+
+    def run(self, localizer, seconds, twist=(0.0, 0.0, 0.0), on_scan=None):
+        """Odometry at 20 Hz, a scan every second odometry message; on_scan(report, robot)."""
+        reports = []
+        for step in range(int(round(seconds / 0.05))):
+            self.move(twist)
+            localizer.on_odometry(self.t, self.odom, np.asarray(twist, dtype=float))
+            if step % 2 == 1:
+                report = localizer.on_landmarks(self.t, self.scan())
+                reports.append((self.t, report, self.truth.copy()))
+                if on_scan is not None:
+                    on_scan(report, self)
+        return reports
+
+
+def error(report, truth):
+    return math.dist(report.pose[:2], truth[:2])
+
+
+def make(posts=POSTS, **changes):
+    return GlobalLocalizer(GlobalLocalizerConfig(**changes), EkfConfig(), posts)
+
+
+# --- the bank ---------------------------------------------------------------------------------
+
+def bank_with_scores(*scores):
+    bank = HypothesisBank(EkfConfig(), POSTS, SCANNER, ScoringConfig(), BankConfig())
+    for k, history in enumerate(scores):
+        h = Hypothesis(k, EkfLocalizer(EkfConfig(), (k, 0.0, 0.0), posts=POSTS),
+                       BankConfig(), vetted=True)
+        h.scores.extend(history)
+        bank.hypotheses.append(h)
+    return bank
+
+
+def test_score_differences_sum_over_the_scans_both_hypotheses_lived_through():
+    bank = bank_with_scores([1.0, 2.0, 3.0], [10.0], [5.0, 5.0])
+    D = bank.score_differences()
+    expected = np.array([[0.0, 3.0 - 10.0, (2.0 + 3.0) - 10.0],
+                         [10.0 - 3.0, 0.0, 10.0 - 5.0],
+                         [10.0 - 5.0, 5.0 - 10.0, 0.0]])
+    np.testing.assert_allclose(D, expected)
+
+
+def test_pruning_removes_the_dominated_and_never_separates_equal_hypotheses():
+    margin = ScoringConfig().ambiguity_log_ratio
+    bank = bank_with_scores([0.0, 0.0], [0.0, -margin - 0.1], [0.0, -margin + 0.1])
+    removed = bank.prune()
+    assert [h.id for h in removed] == [1]
+    assert [h.id for h in bank] == [0, 2]
+    equal = bank_with_scores([3.0] * 50, [3.0] * 50, [3.0] * 50, [3.0] * 50)
+    assert equal.prune() == [] and len(equal) == 4
+
+
+def test_hypotheses_on_one_pose_are_merged_keeping_the_better():
+    bank = bank_with_scores([0.0], [1.0])
+    bank.hypotheses[1].localizer = EkfLocalizer(EkfConfig(), (0.02, 0.01, 0.0), posts=POSTS)
+    bank.prune()
+    assert [h.id for h in bank] == [1]
+
+
+# --- the localizer ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize('seed', range(4))
+def test_global_initialization_publishes_only_after_confirmation_and_accurately(seed):
+    rng = np.random.default_rng(100 + seed)
+    pose = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-math.pi, math.pi))
+    localizer = make()
+    robot = Robot(POSTS, pose, seed)
+    reports = robot.run(localizer, 1.5)
+    statuses = [r.status for _, r, _ in reports]
+    confirm = localizer.config.confirm_scans
+    assert statuses[:confirm - 1] == [INITIALIZING] * (confirm - 1)
+    assert all(s == LOCALIZED for s in statuses[confirm - 1:])
+    for _, report, truth in reports:
+        assert report.published == (report.pose is not None)
+        if report.published:
+            assert error(report, truth) < 0.01
+            assert abs(wrap_angle(report.pose[2] - truth[2])) < 0.005
+    assert localizer.searches == 1 and reports[-1][1].hypotheses == 1
+
+
+def test_a_symmetric_map_stays_ambiguous_and_publishes_nothing():
+    posts = symmetric_posts()
+    localizer = make(posts)
+    robot = Robot(posts, (1.1, -0.6, 0.4), 3)
+    reports = robot.run(localizer, 6.0, twist=(0.05, 0.0, 0.3))
+    assert all(r.status == AMBIGUOUS and r.hypotheses == 4 and r.pose is None
+               for _, r, _ in reports)
+
+
+def test_two_posts_in_view_are_never_enough_to_publish():
+    """The only candidate is right, but a pose tested with one degree of freedom is not
+    published (min_posts_to_confirm)."""
+    posts = np.array([[3.0, 0.0], [3.0, 1.5], [-3.0, 5.0]])   # the third behind the view
+    localizer = make(posts)
+    robot = Robot(posts, (0.0, 0.0, 0.0), 4)
+    reports = robot.run(localizer, 3.0)
+    assert all(r.status == INITIALIZING and not r.published for _, r, _ in reports)
+    assert reports[-1][1].hypotheses == 1
+    assert math.dist(localizer.pose[:2], (0.0, 0.0)) < 0.02
+
+
+@pytest.mark.parametrize('push, turn, twist', [
+    (1.5, 1.0, (0.0, 0.0, 0.0)), (3.0, 0.0, (0.05, 0.0, 0.3)), (0.0, 3.14, (0.0, 0.0, 0.0)),
+    (0.3, 0.0, (0.05, 0.0, 0.3))])
+def test_a_kidnapping_is_detected_at_once_and_relocalized(push, turn, twist):
+    localizer = make()
+    robot = Robot(POSTS, (-1.0, 0.5, 0.3), 5)
+    robot.run(localizer, 1.0, twist)
+    assert localizer.status == LOCALIZED
+    robot.truth = np.array([robot.truth[0] + push * 0.8, robot.truth[1] + push * 0.6,
+                            wrap_angle(robot.truth[2] + turn)])
+    reports = robot.run(localizer, 2.0, twist)
+    # The first scan after the kick already refutes the tracked pose.
+    first = reports[0][1]
+    assert first.status != LOCALIZED or error(first, reports[0][2]) <= 0.05
+    relocalized = [t for t, r, truth in reports if r.published and error(r, truth) <= 0.05]
+    assert relocalized and relocalized[0] - reports[0][0] <= 0.5
+    assert all(error(r, truth) <= 0.05 for _, r, truth in reports if r.published)
+    assert reports[-1][1].status == LOCALIZED
+
+
+def test_clutter_does_not_unsettle_a_localized_robot():
+    localizer = make()
+    robot = Robot(POSTS, (0.5, -0.5, 2.0), 6, clutter=1)
+    reports = robot.run(localizer, 4.0, twist=(0.05, 0.0, 0.3))
+    assert all(r.status == LOCALIZED for _, r, _ in reports[3:])
+    assert all(error(r, truth) < 0.02 for _, r, truth in reports if r.published)
+
+
+def test_windowed_nis_and_unassociated_fraction():
+    localizer = make(window_scans=5)
+    robot = Robot(POSTS, (0.2, 0.1, -1.0), 7, clutter=1)
+    reports = robot.run(localizer, 2.0)
+    h = localizer.reported
+    outcomes = list(h.window)
+    assert len(outcomes) == 5
+    report = reports[-1][1]
+    accepted = sum(o.accepted for o in outcomes)
+    assert report.window_dof == 2 * accepted
+    assert report.window_nis == pytest.approx(sum(o.nis for o in outcomes))
+    # Exact below 30 dof, Wilson-Hilferty above (within 2e-3 of the exact quantile).
+    assert report.window_nis_bound == pytest.approx(chi2_ppf(0.99, 2 * accepted), rel=2e-3)
+    detections = sum(o.detections for o in outcomes)
+    assert report.unassociated_fraction == pytest.approx(1.0 - accepted / detections)
+    assert report.unassociated_fraction == pytest.approx(5 / detections)   # the clutter
+
+
+def test_known_initialization_tracks_exactly_like_the_ekf_localizer():
+    """One confirmed hypothesis and no search: the same filter on the same inputs."""
+    start = (-2.0, 2.0, math.pi / 2)
+    mine = GlobalLocalizer(GlobalLocalizerConfig(initialization='known'), EkfConfig(), POSTS,
+                           initial_pose=start)
+    reference = EkfLocalizer(EkfConfig(), start, posts=POSTS)
+    a, b = Robot(POSTS, start, 8), Robot(POSTS, start, 8)
+    reports = a.run(mine, 5.0, twist=(0.2, 0.1, 0.2))
+    b.run(reference, 5.0, twist=(0.2, 0.1, 0.2))
+    np.testing.assert_allclose(mine.pose, reference.pose, atol=1e-12)
+    np.testing.assert_allclose(mine.covariance, reference.covariance, atol=1e-15)
+    assert mine.searches == 0 and all(r.status == LOCALIZED for _, r, _ in reports)
+
+
+def test_known_initialization_needs_a_pose_and_configs_are_validated():
+    with pytest.raises(ConfigError, match='initial pose'):
+        GlobalLocalizer(GlobalLocalizerConfig(initialization='known'), EkfConfig(), POSTS)
+    for changes, field in ((dict(initialization='guess'), 'initialization'),
+                           (dict(confirm_scans=0), 'confirm_scans'),
+                           (dict(min_posts_to_confirm=1), 'min_posts_to_confirm'),
+                           (dict(window_nis_probability=1.0), 'window_nis_probability'),
+                           (dict(degraded_position_std=0.0), 'degraded_position_std')):
+        with pytest.raises(ConfigError, match=field):
+            GlobalLocalizerConfig(**changes)
+    with pytest.raises(ConfigError, match='surprise_threshold'):
+        BankConfig(surprise_threshold=0)
+
+
+def test_scans_without_the_expected_posts_refute_the_pose():
+    """A localized robot whose scans stop showing the posts it expects (blinded, or carried
+    off to where it sees nothing it expects) stops publishing within a second."""
+    localizer = make()
+    robot = Robot(POSTS, (0.0, 0.0, 0.0), 9)
+    robot.run(localizer, 1.0)
+    assert localizer.status == LOCALIZED
+    statuses = []
+    for step in range(20):
+        robot.move((0.0, 0.0, 0.0))
+        localizer.on_odometry(robot.t, robot.odom, np.zeros(3))
+        if step % 2 == 1:
+            statuses.append(localizer.on_landmarks(robot.t, np.zeros((0, 2))).status)
+    assert statuses[0] in (LOCALIZED, DEGRADED)
+    assert LOST in statuses[:10] and statuses[-1] == LOST
+
+
+# --- with the simulator -----------------------------------------------------------------------
+
+def run_sim(pose, seed, kick=None, seconds=6.0):
+    sim = dataclasses.replace(SimConfig(), initial_pose=pose)
+    pipeline = Pipeline(PipelineConfig(
+        sim=sim, seed=seed, control='schedule', duration=seconds,
+        twist_schedule=((0.0, 0.0, 0.0, 0.0), (0.5, 0.05, 0.0, 0.3)),
+        ekf_initialization='global'))
+    if kick is not None:
+        pipeline.run_until(kick[0])
+        pipeline.sim.kick(*kick[1:])
+    trace = pipeline.run()
+    e = trace.ekf
+    err = np.hypot(*(e.pose[:, :2] - trace.truth[:, :2]).T)
+    return trace, e, err
+
+
+def false_confidences(trace, e, err, after=0.0):
+    rows = np.flatnonzero(e.published & (trace.t > after))
+    bad = 0
+    for row in rows:
+        d = e.pose[row, :2] - trace.truth[row, :2]
+        if err[row] > 0.2 and d @ np.linalg.solve(e.covariance[row, :2, :2], d) > 9.0:
+            bad += 1
+    return bad
+
+
+@pytest.mark.parametrize('pose, seed', [((2.2, 2.3, 0.1), 1), ((-2.6, -0.4, -2.5), 2),
+                                        ((0.3, 0.2, 1.9), 3)])
+def test_pipeline_localizes_globally_with_the_simulator(pose, seed):
+    trace, e, err = run_sim(pose, seed)
+    published = np.flatnonzero(e.published)
+    assert published.size and trace.t[published[0]] <= 1.0
+    assert err[published].max() <= 0.05
+    assert false_confidences(trace, e, err) == 0
+    assert e.status[-1] == LOCALIZED and e.search_t.size == 1
+
+
+def test_pipeline_recovers_from_a_two_metre_kidnapping():
+    trace, e, err = run_sim((-1.0, -1.0, 0.5), 4, kick=(3.0, 1.6, 1.2, 2.0), seconds=6.0)
+    after = trace.t > 3.0
+    published = np.flatnonzero(after & e.published & (err <= 0.05))
+    assert published.size and trace.t[published[0]] - 3.0 <= 1.0
+    # Only the odometry rows between the kick and the first scan after it (0.1 s) may
+    # carry the old pose; 1 s is allowed.
+    assert false_confidences(trace, e, err, after=3.1 + 1e-9) == 0
+    assert np.all(err[after & e.published & (trace.t > 4.0)] <= 0.05)
+
+
+def test_pipeline_refuses_a_wrong_initialization():
+    with pytest.raises(ConfigError, match='ekf_initialization'):
+        PipelineConfig(ekf_initialization='guess')
+
+
+def test_late_scans_localize_as_well():
+    """Scans delivered 0.1 s after their stamp (after two newer odometry messages): a new
+    hypothesis starts at the scan's stamp and catches up with the buffered odometry."""
+    localizer = make()
+    robot = Robot(POSTS, (1.0, -0.8, 2.5), 10)
+    pending, errors = [], []
+    twist = np.array([0.1, 0.05, 0.3])
+    for step in range(60):
+        robot.move(twist)
+        localizer.on_odometry(robot.t, robot.odom, twist)
+        if step % 2 == 1:
+            pending.append((robot.t, robot.scan()))
+        if len(pending) > 1:
+            stamp, z = pending.pop(0)
+            report = localizer.on_landmarks(stamp, z)
+            assert report.late
+            if report.published:
+                errors.append(error(report, robot.truth))
+    assert localizer.status == LOCALIZED and len(errors) > 20
+    assert max(errors) < 0.02
+
+
+def test_without_scans_the_status_follows_the_growing_covariance():
+    """LiDAR silent while driving: the published covariance grows with the distance driven
+    (here by 10 % of it: the odometry scales are not learnt yet); DEGRADED, still published,
+    once its position std exceeds degraded_position_std, LOST beyond lost_position_std."""
+    localizer = make()
+    robot = Robot(POSTS, (0.0, 0.0, 0.0), 11)
+    robot.run(localizer, 1.0)
+    assert localizer.status == LOCALIZED
+    twist = np.array([0.3, 0.0, 0.0])
+    seen = []
+    for _ in range(400):
+        robot.move(twist)
+        localizer.on_odometry(robot.t, robot.odom, twist)
+        seen.append(localizer.status)
+    runs = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
+    assert runs == [LOCALIZED, DEGRADED, LOST]
+    config = localizer.config
+    assert not localizer.published
+    std = math.sqrt(max(np.linalg.eigvalsh(localizer.covariance[:2, :2])))
+    assert std > config.lost_position_std
