@@ -482,3 +482,109 @@ def test_config_yaml_holds_the_declared_defaults():
     config = EkfConfig()
     assert values['gate_probability'] == config.gate_probability
     assert values['bearing_std'] == config.bearing_std
+
+
+# --- global localization, /initialpose, reinitialize ---------------------------------------------
+
+def visible_detections(pose_map, posts=POSTS):
+    """Exact (range, bearing) in base_link of every post the scanner sees from pose_map (the
+    detector's view: the localizer expects the posts in view, not only the nearest few)."""
+    from modelo_omnidireccional.core.ekf.global_search import ScannerModel
+    seen = np.flatnonzero(ScannerModel().visible(pose_map, posts))
+    d = posts[seen] - pose_map[:2]
+    bearings = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose_map[2])
+    return np.array(np.column_stack([np.hypot(d[:, 0], d[:, 1]), bearings]),
+                    dtype=np.float32).astype(float)
+
+
+def test_global_initialization_then_initialpose_then_reinitialize(ros):
+    """No map -> odom and no initial pose: nothing is published until the scans alone have
+    confirmed one pose, which is then the truth; /ekf/hypotheses shows it. /initialpose
+    resets the estimate to the pose given; the service forgets it (nothing published) until
+    the scans find it again."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from std_srvs.srv import Empty
+    node, probe = start(ros, initialization='global', diagnostics_rate=50.0)
+    probe.posts(node, POSTS)
+    hypotheses = []
+    probe.node.create_subscription(PoseArray, '/ekf/hypotheses', hypotheses.append, qos.DEFAULT)
+    truth = np.array([0.7, -1.1, 2.3])               # the node is never told
+    odom = np.zeros(3)
+    stamp = T0
+
+    def instant(expect_estimate):
+        nonlocal stamp
+        stamp = round(stamp + DT, 9)
+        count = len(probe.ekf)
+        probe.odometry(stamp, odom, expect=False)
+        assert ros.spin_until(lambda: node.processor.last_odom is not None
+                              and node.processor.last_odom.stamp == stamp)
+        scans = len(hypotheses)
+        probe.landmarks(stamp, visible_detections(truth))
+        assert ros.spin_until(lambda: len(hypotheses) > scans)
+        if expect_estimate:
+            assert ros.spin_until(lambda: len(probe.ekf) > count)
+        return node.processor.state
+
+    states = [instant(False) for _ in range(2)]
+    assert states == ['INITIALIZING', 'INITIALIZING'] and probe.ekf == []
+    assert len(hypotheses[-1].poses) == 1 and hypotheses[-1].header.frame_id == 'map'
+    assert instant(True) == 'LOCALIZED'       # the third consistent scan confirms it
+    estimate = pose2d_of(probe.ekf[-1].pose.pose)
+    assert math.dist(estimate[:2], truth[:2]) < 0.005
+    assert abs(wrap_angle(estimate[2] - truth[2])) < 0.005
+    assert ros.spin_until(lambda: probe.diagnostics
+                          and probe.last_diagnostic()[1]['state'] == 'LOCALIZED')
+    status, values = probe.last_diagnostic()
+    assert status.level == DiagnosticStatus.OK and values['hypotheses'] == '1'
+
+    # /initialpose: the estimate becomes the pose given (RViz's covariance: 0.25 m^2, 0.07).
+    given = truth + np.array([0.03, -0.02, 0.01])
+    initial = PoseWithCovarianceStamped()
+    initial.header.frame_id = 'map'
+    initial.pose.pose = pose_msg(given)
+    covariance = np.zeros(36)
+    covariance[[0, 7, 35]] = (0.25, 0.25, 0.0685)
+    initial.pose.covariance = covariance.tolist()
+    publisher = probe.node.create_publisher(PoseWithCovarianceStamped, '/initialpose',
+                                            qos.DEFAULT)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(initial)
+    assert ros.spin_until(lambda: node.localizer is not None
+                          and math.dist(node.localizer.pose[:2], given[:2]) < 1e-9)
+    np.testing.assert_allclose(node.localizer.covariance, np.diag((0.25, 0.25, 0.0685)),
+                               atol=1e-12)
+
+    # The service: searching again, nothing published until the pose is confirmed.
+    client = probe.node.create_client(Empty, '/ekf_localizer/reinitialize_global_localization')
+    assert ros.spin_until(client.service_is_ready)
+    future = client.call_async(Empty.Request())
+    assert ros.spin_until(future.done)
+    assert node.processor.state == 'INITIALIZING'
+    published = len(probe.ekf)
+    assert [instant(False) for _ in range(2)] == ['INITIALIZING', 'INITIALIZING']
+    assert instant(True) == 'LOCALIZED'
+    assert len(probe.ekf) == published + 1       # only the confirming scan's estimate
+    assert math.dist(pose2d_of(probe.ekf[-1].pose.pose)[:2], truth[:2]) < 0.005
+
+
+def test_initialpose_in_another_frame_is_refused_and_the_node_keeps_going(ros):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    node, probe, path = started(ros)
+    before = node.localizer.pose
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = 'odom'
+    msg.pose.pose = pose_msg((1.0, 1.0, 0.0))
+    publisher = probe.node.create_publisher(PoseWithCovarianceStamped, '/initialpose',
+                                            qos.DEFAULT)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(msg)
+    nan = PoseWithCovarianceStamped()
+    nan.header.frame_id = 'map'
+    nan.pose.pose = pose_msg((math.nan, 0.0, 0.0))
+    publisher.publish(nan)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    moved = compose(compose(MAP_ODOM, path.odom), inverse(compose(MAP_ODOM, np.zeros(3))))
+    assert np.linalg.norm(node.localizer.pose[:2] - before[:2]) < \
+        np.linalg.norm(moved[:2]) + 0.01          # the odometry step, no jump to (1, 1)
