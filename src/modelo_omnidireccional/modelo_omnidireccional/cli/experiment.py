@@ -17,6 +17,8 @@ EXPERIMENTS = {
     'ekf': ('ekf', 'constant twists, no controller: odometry vs EKF vs truth, covariance'),
     'square': ('square', 'the whole system on the square, --pose-source odom|ekf'),
     'faults': ('faults', 'the square with the EKF under injected faults, one per scenario'),
+    'relocalization': ('relocalization', 'in process: global localization from random poses, '
+                       'kidnaps, the symmetric world (many seeded trials)'),
 }
 
 
@@ -60,6 +62,28 @@ def _twist(text: str) -> tuple:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'expected a whole number >= 1, got {text!r}')
+    return value
+
+
+def _seed_range(text: str) -> tuple:
+    """A-B (or one seed A): the seeds A..B inclusive."""
+    first, _, last = text.partition('-')
+    try:
+        low, high = int(first), int(last or first)
+    except ValueError:
+        low, high = -1, -1
+    if low < 0 or high < low:
+        raise argparse.ArgumentTypeError(f'expected seeds A-B with 0 <= A <= B, got {text!r}')
+    return tuple(range(low, high + 1))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('name', choices=sorted(EXPERIMENTS), metavar='NAME',
                         help='; '.join(f'{k}: {v[1]}' for k, v in EXPERIMENTS.items()))
@@ -72,6 +96,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--twist', type=_twist, default=None, metavar='VX,VY,WZ',
                         help='ik: the constant command [m/s, m/s, rad/s] (the seed\'s '
                              '-0.5,-0.5,0)')
+    parser.add_argument('--trials', type=_positive_int, default=None, metavar='N',
+                        help='relocalization: global trials (200; kidnap trials scale with it)')
+    parser.add_argument('--seeds', type=_seed_range, default=None, metavar='A-B',
+                        help='faults: run every scenario for each seed A..B (instead of --seed)')
     parser.add_argument('--quick', action='store_true',
                         help='a shorter form of the experiment (what the tests run)')
 
