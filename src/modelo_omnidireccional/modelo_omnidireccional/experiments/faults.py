@@ -7,18 +7,24 @@ Scenarios (the fault starts at FAULT_TIME s of sim time unless said otherwise):
     encoder_glitch   one wheel's counter jumps by 5000 ticks and stays there
     lidar_latency    every scan delivered 100 ms after its stamp, the whole lap
     kidnap           the robot is pushed 0.3 m sideways (the encoders do not see it)
+    kidnap_far       the robot is pushed 2 m (towards the arena's centre) and turned 2 rad
     cmd_silence      no follower: a Twist is published for CMD_SILENCE_AT s, then nothing;
                      the odometry node must stop the wheels within its cmd_timeout
 
 Per scenario: `ate_rmse_m` and `max_error_m` (EKF position against the ground truth over the
-run), `recovered_in_s` (after the fault ends: until the EKF error is back under
-RECOVERED_M and stays there; None for a fault that lasts the whole run), `passed`.
+run), `recovered_in_s` (after the fault ends: until the EKF error is back within the same
+seed's fault-free run's envelope, its largest error from the fault's end on, or within
+RECOVERED_M, whichever is larger, and stays there: the fault's effect, not the filter's
+ordinary error; None for a fault that lasts the whole run), `passed`. The fault-free run of
+the seed is run first (`fault_free`) whenever a scenario needs it. `--seeds A-B` runs every
+scenario for each seed and reports each one per seed.
 A scenario passes when every waypoint is reached (cmd_silence: the robot stops in time), the
 ATE is at most ATE_GOAL_M and, where the fault ends, it recovers within RECOVERY_GOAL_S.
 """
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +65,12 @@ def scenarios() -> dict:
         'lidar_latency': ({'faults': {'lidar_latency': 0.1}}, None, True),
         'kidnap': ({'faults': {'kicks': [{'time': FAULT_TIME, 'dx': 0.0, 'dy': 0.3,
                                           'dyaw_deg': 0.0}]}}, FAULT_TIME, True),
+        # At FAULT_TIME the robot is on the square's bottom side, y = -2.0 (in process: near
+        # x = -1.1 on seeds 0, 1, 5; x = 1.8 with 5 waypoints per side): a 2 m push straight
+        # up lands inside the ring of posts, about 2 m from any of them.
+        'kidnap_far': ({'faults': {'kicks': [{'time': FAULT_TIME, 'dx': 0.0, 'dy': 2.0,
+                                              'dyaw_deg': math.degrees(2.0)}]}},
+                       FAULT_TIME, True),
         'cmd_silence': ({}, None, False),
     }
 
@@ -77,7 +89,34 @@ def main(out: Path, args) -> dict:
     names = list(scenarios())
     if args.quick:
         names = ['kidnap', 'cmd_silence']
+    seeds = getattr(args, 'seeds', None)
+    if seeds:
+        return run_seeds(out, names, seeds, rtf=args.rtf, sync=args.sync)
     return run(out, names, seed=args.seed, rtf=args.rtf, sync=args.sync)
+
+
+def run_seeds(out: Path, names, seeds, *, rtf: float = 0.0, sync: bool = True,
+              waypoints_per_side: int = 20) -> dict:
+    """Every scenario for each seed (out/seed_N/...); which passed, per seed."""
+    by_seed = {}
+    for seed in seeds:
+        by_seed[str(seed)] = run(out / f'seed_{seed}', names, seed=seed, rtf=rtf, sync=sync,
+                                 waypoints_per_side=waypoints_per_side)
+    passed = {name: [seed for seed, m in by_seed.items() if m['scenarios'][name]['passed']]
+              for name in names}
+    metrics = {'seeds': by_seed,
+               'passed_seeds': {name: f'{len(ok)}/{len(by_seed)}' for name, ok in passed.items()},
+               'all_passed': all(m['all_passed'] for m in by_seed.values())}
+    lines = ['| seed | ' + ' | '.join(names) + ' |', '|---|' + '---|' * len(names)]
+    for seed, m in by_seed.items():
+        cells = []
+        for name in names:
+            r = m['scenarios'][name]
+            rec = '' if r['recovered_in_s'] is None else f' ({r["recovered_in_s"]:.1f} s)'
+            cells.append(('pass' if r['passed'] else '**fail**') + rec)
+        lines.append(f'| {seed} | ' + ' | '.join(cells) + ' |')
+    write_report(out, 'Faults on the square, per seed', metrics, [], notes='\n'.join(lines))
+    return metrics
 
 
 def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
@@ -86,8 +125,11 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
     table = scenarios()
     results = {}
     total = 4 * waypoints_per_side
+    envelope = None
+    if any(table[name][1] is not None and table[name][2] for name in names):
+        names = ['fault_free'] + [name for name in names if name != 'fault_free']
     for name in names:
-        changes, fault_end, follower = table[name]
+        changes, fault_end, follower = table.get(name, ({}, None, True))
         world = merged_world(changes)
         world['description'] = f'Default world with the fault scenario {name!r}'
         params = {'omni_sim': {'seed': seed}}
@@ -111,7 +153,10 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
                            twist_schedule=[(0.0, 0.2, 0.0, 0.0), (CMD_SILENCE_AT, None)])
         record = LiveRun(spec).execute()
         results[name] = analyse(out / name, record.t0, fault_end, follower, total,
-                                silence_at=record.t0 + CMD_SILENCE_AT, sync=sync)
+                                silence_at=record.t0 + CMD_SILENCE_AT, sync=sync,
+                                envelope=envelope)
+        if name == 'fault_free':
+            envelope = (results[name]['error_t'], results[name]['error'])
     metrics = {'scenarios': results,
                'goals': {'ate_rmse_m': ATE_GOAL_M, 'recovered_m': RECOVERED_M,
                          'recovered_in_s': RECOVERY_GOAL_S, 'cmd_timeout_s': CMD_TIMEOUT},
@@ -132,13 +177,15 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
         'delivery seen around the event are used)')
     write_report(out, 'Faults on the square (EKF in the loop)', metrics, written, notes=(
         f'Faults at {FAULT_TIME:g} s of sim time. Goals: ATE <= {ATE_GOAL_M} m; where the fault '
-        f'ends, the error back under {RECOVERED_M} m within {RECOVERY_GOAL_S:g} s; cmd_silence: '
+        f'ends, the error back within the fault-free run\'s envelope (or {RECOVERED_M} m, the '
+        f'larger) within {RECOVERY_GOAL_S:g} s; cmd_silence: '
         f'{stop_goal}.\n\n' + '\n'.join(lines)))
     return metrics
 
 
 def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
-            silence_at: float, sync: bool = True) -> dict:
+            silence_at: float, sync: bool = True, envelope=None) -> dict:
+    """envelope: (t, error) of the same seed's fault-free run, for the recovery threshold."""
     data = read_bag(out / 'bag')
     timeline = data.timeline()
     truth, ekf = timeline.ground_truth(), timeline.ekf()
@@ -150,7 +197,14 @@ def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,
     passed = result['ate_rmse_m'] <= ATE_GOAL_M
     if fault_end is not None:
         after = t >= fault_end
-        above = np.flatnonzero(after & (err >= RECOVERED_M))
+        threshold = RECOVERED_M
+        if envelope is not None:
+            base_t, base_err = envelope
+            later = base_err[base_t >= fault_end]
+            if later.size:
+                threshold = max(threshold, float(later.max()))
+        result['recovery_threshold_m'] = threshold
+        above = np.flatnonzero(after & (err > threshold))
         if above.size == 0:
             result['recovered_in_s'] = 0.0
         elif above[-1] + 1 < t.size:

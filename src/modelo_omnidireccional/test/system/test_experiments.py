@@ -152,8 +152,11 @@ def test_square_on_the_ekf_reaches_every_waypoint(tmp_path):
 
 
 def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
-    m = faults.run(tmp_path, ['kidnap', 'cmd_silence'], waypoints_per_side=5)
-    assert set(m['scenarios']) == {'kidnap', 'cmd_silence'}
+    m = faults.run(tmp_path, ['kidnap', 'kidnap_far', 'cmd_silence'], waypoints_per_side=5)
+    # The same seed's fault-free run comes first: its errors are the recovery envelope.
+    assert set(m['scenarios']) == {'fault_free', 'kidnap', 'kidnap_far', 'cmd_silence'}
+    free = m['scenarios']['fault_free']
+    assert free['passed'] and free['recovered_in_s'] is None
     for r in m['scenarios'].values():
         assert {'passed', 'ate_rmse_m', 'max_error_m', 'recovered_in_s'} <= set(r)
     kidnap = m['scenarios']['kidnap']
@@ -161,6 +164,13 @@ def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
     assert 0.2 < kidnap['max_error_m'] < 0.45
     assert kidnap['recovered_in_s'] is not None and kidnap['recovered_in_s'] <= 10.0
     assert kidnap['waypoints_reached'] == 20
+    assert kidnap['recovery_threshold_m'] >= faults.RECOVERED_M
+    # A 2 m push with a 2 rad turn: refuted at the next scans and found again by the global
+    # search, not by widening the covariance over tens of seconds.
+    far = m['scenarios']['kidnap_far']
+    assert far['max_error_m'] > 1.5
+    assert far['recovered_in_s'] is not None and far['recovered_in_s'] <= 2.0
+    assert far['waypoints_reached'] == 20 and far['passed']
     silence = m['scenarios']['cmd_silence']
     # Lock-step, on sim time: the last Twist at t, the timeout passes at t + cmd_timeout, and
     # the first tick of the 20 Hz command timer after it sends the zero: exactly one command
