@@ -1009,6 +1009,9 @@ def run(settings: Settings | None = None, graph: bool = True,
     results.update(bench_detector(trace, settings, checks))
     say('scaling with 16, 64, 256 posts')
     results.update(bench_scaling(trace, settings, checks))
+    say('global localization: search per scan, tracking with the global layer')
+    from .localization import localization_figures
+    results['localization'] = localization_figures()
     if graph:
         domain = os.environ.get('ROS_DOMAIN_ID', '0 (ROS_DOMAIN_ID unset: shared default)')
         say(f'DDS graph in lock-step, as fast as it goes, for {settings.graph_seconds:g} s, '

@@ -93,6 +93,15 @@ def table(results: dict) -> str:
     for key, label, unit, digits in extra:
         if key in results:
             rows.append((f'{label} [{key}]', _format(results[key], unit, digits), '', ''))
+    loc = results.get('localization')
+    if loc:
+        rows.append(('global search per scan, CPU p95 / max, at a 40 us loop [localization]',
+                     f'{_format(loc["search_cpu_ms_p95_at_40us"], "ms", 1)} / '
+                     f'{_format(loc["search_cpu_ms_max_at_40us"], "ms", 1)}', '<= 20 ms',
+                     'met' if loc['search_goal_met'] else 'NOT MET'))
+        rows.append(('tracking with the global layer / plain EKF, per scan / per odometry',
+                     f'{loc["tracking_scan_ratio"]:.2f} / {loc["tracking_odometry_ratio"]:.2f}',
+                     '<= 1.10', 'met' if loc['tracking_goal_met'] else 'NOT MET'))
     for name, graph in (('lock-step', results.get('graph')),
                         ('wall time at 4x', results.get('graph_wall'))):
         if not graph:

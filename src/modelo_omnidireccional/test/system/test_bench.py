@@ -109,3 +109,17 @@ def test_every_profiled_stage_is_seen_in_a_profiled_run():
     profile = bench.profile_pipeline(config)
     for label, seconds, share in profile['stages']:
         assert seconds > 0.0 and 0.0 < share < 1.0, label
+
+
+def test_the_localization_figures_are_there_and_the_search_found_every_pose(report):
+    results, _ = report
+    figures = results['localization']
+    for key in ('search_cpu_ms_median', 'search_cpu_ms_p95', 'search_cpu_ms_max',
+                'tracking_scan_us_ekf', 'tracking_scan_us_global', 'tracking_scan_ratio',
+                'tracking_odometry_ratio', 'loop_reference_us', 'search_cpu_ms_max_at_40us'):
+        assert positive_finite(figures[key]), (key, figures[key])
+    # The search's output is checked, its time only reported: the best candidate of every
+    # first scan is within 5 cm of the true pose.
+    assert figures['search_found_within_5cm'] == figures['search_scans']
+    # One confirmed hypothesis on the square's lap: the global layer never searched.
+    assert figures['tracking_searches'] == 0
