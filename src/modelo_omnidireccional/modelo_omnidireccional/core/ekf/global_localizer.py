@@ -63,6 +63,9 @@ LOST = 'LOST'
 STATUSES = (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST)
 PUBLISHED_STATUSES = (LOCALIZED, DEGRADED)
 INITIALIZATIONS = ('global', 'known')
+# chi2 quantiles of the windowed NIS by (probability, dof), shared by every localizer: a new
+# one (a restart, each trial of an experiment) would otherwise pay ~30 quantiles again.
+_NIS_BOUNDS: dict = {}
 
 
 @dataclass(frozen=True)
@@ -165,7 +168,6 @@ class GlobalLocalizer:
             self.bank.add_known(initial_pose, initial_covariance)
             self.ever_localized = True
         self.status = INITIALIZING if not self.ever_localized else LOCALIZED
-        self._nis_bounds: dict = {}
         self.searches = 0
         self.search_seconds: list = []      # wall time of every search [s]
         self.search_log: list = []          # (scan stamp, wall [s], CPU [s]) of every search
@@ -386,11 +388,11 @@ class GlobalLocalizer:
         Wilson-Hilferty above (~1e-3 relative there, and 2 us)."""
         if dof <= 0:
             return math.inf
-        bound = self._nis_bounds.get(dof)
+        p = self.config.window_nis_probability
+        bound = _NIS_BOUNDS.get((p, dof))
         if bound is None:
-            p = self.config.window_nis_probability
             bound = chi2_ppf(p, dof) if dof < 30 else chi2_ppf_wilson_hilferty(p, dof)
-            self._nis_bounds[dof] = bound
+            _NIS_BOUNDS[(p, dof)] = bound
         return bound
 
     def _report(self, accepted: bool, reason: str, searched: bool = False, seconds: float = 0.0,
