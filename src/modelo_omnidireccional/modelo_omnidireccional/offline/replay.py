@@ -14,7 +14,8 @@ stamped with the log time of the input message that produced it.
     detector  /robot/front_laser/scan; TF      /landmarks; /landmarks/markers
     ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /tf map -> base_link_ekf
               /posts; TF (map -> odom)         (or map -> odom with publish_map_to_odom);
-                                               /ekf/diagnostics is dropped, not re-made
+                                               /ekf/hypotheses; /ekf/diagnostics is dropped,
+                                               not re-made
 
 A replayed node's input that another replayed node produces comes from that node only (the
 recorded copy is dropped): `--nodes odometry,ekf` runs the EKF on the new odometry. Not
@@ -390,7 +391,8 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
     processor = EkfProcessor(config, RosbagsMessages(session.store), session.tf, posts,
                              map_source)
     replayed = _Replayed('ekf', session, {ODOMETRY_EKF: (ODOMETRY_T, qos.DEFAULT),
-                                          TF: (TF_T, qos.TF)})
+                                          TF: (TF_T, qos.TF),
+                                          ekf.HYPOTHESES: (ekf.POSE_ARRAY_T, qos.DEFAULT)})
     replayed.wire(POSTS, processor.on_posts)
     replayed.wire(ODOMETRY, processor.on_odometry)
     replayed.wire(LANDMARKS, processor.on_landmarks)
