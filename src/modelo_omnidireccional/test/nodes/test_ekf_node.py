@@ -65,10 +65,12 @@ class Path:
         self.odom = compose(self.odom, self.odom_twist * DT)
         self.stamp = round(self.stamp + DT, 9)
 
-    def scan(self, map_odom=MAP_ODOM, posts=POSTS):
-        """A scan half a period after the current stamp, from the true pose then."""
-        stamp = round(self.stamp + DT / 2, 9)
-        truth = compose(map_odom, compose(self.truth, self.true_twist * DT / 2))
+    def scan(self, map_odom=MAP_ODOM, posts=POSTS, between=False):
+        """A scan at the current stamp (where the simulator and the scene stamp theirs: on an
+        encoder reading), or with between half a period after it, from the true pose then."""
+        ahead = DT / 2 if between else 0.0
+        stamp = round(self.stamp + ahead, 9)
+        truth = compose(map_odom, compose(self.truth, self.true_twist * ahead))
         return stamp, detections_from(truth, posts)
 
 
@@ -224,16 +226,21 @@ def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
     reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
     for k in range(60):
         path.step()
+        # The estimate at this odometry stamp, with the scan before it (now covered) applied.
         probe.odometry(path.stamp, path.odom, path.odom_twist)
         reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
-        if k % 2 == 0:
-            stamp, detections = path.scan()
-            probe.scan(stamp, detections)
-            assert probe.ekf[-1].header.stamp == seconds_to_stamp(stamp)
-            reference.on_landmarks(stamp, detections)
         np.testing.assert_allclose(pose2d_of(probe.ekf[-1].pose.pose), reference.pose, atol=1e-9)
         np.testing.assert_allclose(covariance_3x3(probe.ekf[-1].pose.covariance),
                                    reference.covariance, atol=1e-12)
+        if k % 2 == 0:
+            # Stamped half a period after this odometry: it waits for the next one (never
+            # applied to an extrapolated pose), so nothing is published for it yet.
+            stamp, detections = path.scan(between=True)
+            published = len(probe.ekf)
+            probe.landmarks(stamp, detections)
+            assert ros.spin_until(lambda: node.processor.waiting_scans == 1)
+            assert len(probe.ekf) == published
+            reference.on_landmarks(stamp, detections)
     truth = compose(MAP_ODOM, path.truth)
     odometry_error = np.linalg.norm(compose(MAP_ODOM, path.odom)[:2] - truth[:2])
     ekf_error = np.linalg.norm(node.localizer.pose[:2] - truth[:2])
@@ -273,7 +280,11 @@ def test_diagnostics_count_accepted_and_rejected(ros):
         return values['accepted'] == '1' and values['rejected'] == '1'
     assert ros.spin_until(counted)
     status, values = probe.last_diagnostic()
-    assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.OK
+    # One post accepted and one detection nobody explains, most visible posts unseen: the
+    # localizer says so (DEGRADED, a warning), and keeps publishing.
+    assert status.name == 'ekf_localizer' and status.level == DiagnosticStatus.WARN
+    assert values['state'] == 'DEGRADED' and values['hypotheses'] == '1'
+    assert float(values['unassociated_fraction']) == pytest.approx(0.5)
     assert float(values['last_nis']) >= 0.0
     assert values['late'] == values['dropped'] == '0' and values['posts'] == '16'
     # The default filter estimates the odometry scales: their estimate and std, the same as
@@ -336,7 +347,7 @@ def test_landmarks_before_any_map_are_refused(ros):
     assert len(probe.ekf) == 2                           # the refused scans published nothing
     probe.posts(node, POSTS)
     truth = compose(MAP_ODOM, np.zeros(3))
-    probe.scan(T0 + 1.5 * DT, detections_from(truth))
+    probe.scan(T0 + DT, detections_from(truth))
     assert node.counters()['accepted'] == 4
 
 
@@ -363,9 +374,13 @@ def test_posts_change_replaces_the_map_and_an_empty_one_is_refused(ros):
     assert counters['accepted'] == 8 and counters['rejected'] == 0
     path.step()
     probe.odometry(path.stamp, path.odom, path.odom_twist)
-    probe.scan(*path.scan(posts=POSTS))                  # the old layout no longer matches
-    counters = node.counters()
-    assert counters['accepted'] == 8 and counters['rejected'] + counters['ambiguous'] == 4
+    # The old layout no longer matches: every detection is refused, and the scan refutes the
+    # pose (the localizer may then hold its output while it searches, so no estimate is
+    # awaited here).
+    probe.landmarks(*path.scan(posts=POSTS))
+    assert ros.spin_until(lambda: node.counters()['rejected']
+                          + node.counters()['ambiguous'] == 4)
+    assert node.counters()['accepted'] == 8
 
 
 # --- REP 105 ------------------------------------------------------------------------------------
@@ -384,9 +399,14 @@ def test_rep105_mode_publishes_map_to_odom_consistent_with_the_estimate(ros):
         sent[path.stamp] = wire_pose(path.odom)
         probe.scan(*path.scan(map_odom=np.array(start_pose)))
     assert node.counters()['accepted'] > 0
-    assert ros.spin_until(lambda: len(probe.transforms('odom')) == len(probe.ekf))
+    # One map -> odom per new stamp (a scan at an odometry stamp re-publishes the estimate
+    # on /robot/odometry_ekf, not on /tf).
+    assert ros.spin_until(lambda: len(probe.transforms('odom'))
+                          == len({stamp_to_seconds(m.header.stamp) for m in probe.ekf}))
     assert probe.transforms('base_link_ekf') == []
-    estimates = {stamp_to_seconds(m.header.stamp): pose2d_of(m.pose.pose) for m in probe.ekf}
+    estimates = {}   # the first estimate at each stamp: the one /tf carries
+    for m in probe.ekf:
+        estimates.setdefault(stamp_to_seconds(m.header.stamp), pose2d_of(m.pose.pose))
     checked = 0
     for tf in probe.transforms('odom'):
         t = stamp_to_seconds(tf.header.stamp)
@@ -462,3 +482,109 @@ def test_config_yaml_holds_the_declared_defaults():
     config = EkfConfig()
     assert values['gate_probability'] == config.gate_probability
     assert values['bearing_std'] == config.bearing_std
+
+
+# --- global localization, /initialpose, reinitialize ---------------------------------------------
+
+def visible_detections(pose_map, posts=POSTS):
+    """Exact (range, bearing) in base_link of every post the scanner sees from pose_map (the
+    detector's view: the localizer expects the posts in view, not only the nearest few)."""
+    from modelo_omnidireccional.core.ekf.global_search import ScannerModel
+    seen = np.flatnonzero(ScannerModel().visible(pose_map, posts))
+    d = posts[seen] - pose_map[:2]
+    bearings = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose_map[2])
+    return np.array(np.column_stack([np.hypot(d[:, 0], d[:, 1]), bearings]),
+                    dtype=np.float32).astype(float)
+
+
+def test_global_initialization_then_initialpose_then_reinitialize(ros):
+    """No map -> odom and no initial pose: nothing is published until the scans alone have
+    confirmed one pose, which is then the truth; /ekf/hypotheses shows it. /initialpose
+    resets the estimate to the pose given; the service forgets it (nothing published) until
+    the scans find it again."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from std_srvs.srv import Empty
+    node, probe = start(ros, initialization='global', diagnostics_rate=50.0)
+    probe.posts(node, POSTS)
+    hypotheses = []
+    probe.node.create_subscription(PoseArray, '/ekf/hypotheses', hypotheses.append, qos.DEFAULT)
+    truth = np.array([0.7, -1.1, 2.3])               # the node is never told
+    odom = np.zeros(3)
+    stamp = T0
+
+    def instant(expect_estimate):
+        nonlocal stamp
+        stamp = round(stamp + DT, 9)
+        count = len(probe.ekf)
+        probe.odometry(stamp, odom, expect=False)
+        assert ros.spin_until(lambda: node.processor.last_odom is not None
+                              and node.processor.last_odom.stamp == stamp)
+        scans = len(hypotheses)
+        probe.landmarks(stamp, visible_detections(truth))
+        assert ros.spin_until(lambda: len(hypotheses) > scans)
+        if expect_estimate:
+            assert ros.spin_until(lambda: len(probe.ekf) > count)
+        return node.processor.state
+
+    states = [instant(False) for _ in range(2)]
+    assert states == ['INITIALIZING', 'INITIALIZING'] and probe.ekf == []
+    assert len(hypotheses[-1].poses) == 1 and hypotheses[-1].header.frame_id == 'map'
+    assert instant(True) == 'LOCALIZED'       # the third consistent scan confirms it
+    estimate = pose2d_of(probe.ekf[-1].pose.pose)
+    assert math.dist(estimate[:2], truth[:2]) < 0.005
+    assert abs(wrap_angle(estimate[2] - truth[2])) < 0.005
+    assert ros.spin_until(lambda: probe.diagnostics
+                          and probe.last_diagnostic()[1]['state'] == 'LOCALIZED')
+    status, values = probe.last_diagnostic()
+    assert status.level == DiagnosticStatus.OK and values['hypotheses'] == '1'
+
+    # /initialpose: the estimate becomes the pose given (RViz's covariance: 0.25 m^2, 0.07).
+    given = truth + np.array([0.03, -0.02, 0.01])
+    initial = PoseWithCovarianceStamped()
+    initial.header.frame_id = 'map'
+    initial.pose.pose = pose_msg(given)
+    covariance = np.zeros(36)
+    covariance[[0, 7, 35]] = (0.25, 0.25, 0.0685)
+    initial.pose.covariance = covariance.tolist()
+    publisher = probe.node.create_publisher(PoseWithCovarianceStamped, '/initialpose',
+                                            qos.DEFAULT)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(initial)
+    assert ros.spin_until(lambda: node.localizer is not None
+                          and math.dist(node.localizer.pose[:2], given[:2]) < 1e-9)
+    np.testing.assert_allclose(node.localizer.covariance, np.diag((0.25, 0.25, 0.0685)),
+                               atol=1e-12)
+
+    # The service: searching again, nothing published until the pose is confirmed.
+    client = probe.node.create_client(Empty, '/ekf_localizer/reinitialize_global_localization')
+    assert ros.spin_until(client.service_is_ready)
+    future = client.call_async(Empty.Request())
+    assert ros.spin_until(future.done)
+    assert node.processor.state == 'INITIALIZING'
+    published = len(probe.ekf)
+    assert [instant(False) for _ in range(2)] == ['INITIALIZING', 'INITIALIZING']
+    assert instant(True) == 'LOCALIZED'
+    assert len(probe.ekf) == published + 1       # only the confirming scan's estimate
+    assert math.dist(pose2d_of(probe.ekf[-1].pose.pose)[:2], truth[:2]) < 0.005
+
+
+def test_initialpose_in_another_frame_is_refused_and_the_node_keeps_going(ros):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    node, probe, path = started(ros)
+    before = node.localizer.pose
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = 'odom'
+    msg.pose.pose = pose_msg((1.0, 1.0, 0.0))
+    publisher = probe.node.create_publisher(PoseWithCovarianceStamped, '/initialpose',
+                                            qos.DEFAULT)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0)
+    publisher.publish(msg)
+    nan = PoseWithCovarianceStamped()
+    nan.header.frame_id = 'map'
+    nan.pose.pose = pose_msg((math.nan, 0.0, 0.0))
+    publisher.publish(nan)
+    path.step()
+    probe.odometry(path.stamp, path.odom, path.odom_twist)
+    moved = compose(compose(MAP_ODOM, path.odom), inverse(compose(MAP_ODOM, np.zeros(3))))
+    assert np.linalg.norm(node.localizer.pose[:2] - before[:2]) < \
+        np.linalg.norm(moved[:2]) + 0.01          # the odometry step, no jump to (1, 1)
