@@ -19,16 +19,15 @@ from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.core.metrics import chi2_ppf
 from modelo_omnidireccional.offline.pipeline import Pipeline, PipelineConfig
 from modelo_omnidireccional.sim import DEFAULT_POSTS, SimConfig
+from modelo_omnidireccional.sim.world import load_world, worlds_directory
 
 POSTS = np.array(DEFAULT_POSTS, dtype=float)
 SCANNER = ScannerModel()
 
 
 def symmetric_posts():
-    base = ((3.30, 1.36), (3.65, 2.70), (2.14, 3.62), (0.24, 3.70))
-    rotations = (((1, 0), (0, 1)), ((0, -1), (1, 0)), ((-1, 0), (0, -1)), ((0, 1), (-1, 0)))
-    return np.array([(a * x + b * y, c * x + d * y) for (a, b), (c, d) in rotations
-                     for x, y in base])
+    """The 16 posts of the shipped worlds/symmetric.yaml: exactly 4-fold symmetric."""
+    return load_world(worlds_directory() / 'symmetric.yaml').world.post_array
 
 
 class Robot:
