@@ -14,6 +14,7 @@ import numpy as np
 from ..core.geometry import wrap_angle
 from ..core.kinematics import MecanumGeometry
 from ..core import validation as chk
+from .landmarks import LandmarkSensorConfig
 from .lidar import LidarConfig
 from .motors import MotorConfig
 from .slip import SlipConfig
@@ -228,6 +229,8 @@ class SimConfig:
     slip: SlipConfig = field(default_factory=SlipConfig)
     encoders: EncoderConfig = field(default_factory=EncoderConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
+    # A range/bearing landmark sensor (disabled: the course scene has only the LiDAR).
+    landmark_sensor: LandmarkSensorConfig = field(default_factory=LandmarkSensorConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     physics_rate: float = 200.0   # [Hz]; a whole multiple of the encoder and LiDAR rates
     seed: int = 0                 # default seed of the random streams
@@ -236,6 +239,7 @@ class SimConfig:
         for name, kind in (('world', World), ('geometry', MecanumGeometry),
                            ('motors', MotorConfig), ('slip', SlipConfig),
                            ('encoders', EncoderConfig), ('lidar', LidarConfig),
+                           ('landmark_sensor', LandmarkSensorConfig),
                            ('faults', FaultConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise chk.FieldError(name, f'must be a {kind.__name__}, '
@@ -249,6 +253,7 @@ class SimConfig:
         chk.set_field(self, 'seed', chk.integer('seed', self.seed, minimum=0))
         _steps_per('encoders.rate', self.physics_rate, self.encoders.rate)
         _steps_per('lidar.rate', self.physics_rate, self.lidar.rate)
+        _steps_per('landmark_sensor.rate', self.physics_rate, self.landmark_sensor.rate)
         check_faults_against_lidar(self.faults, self.lidar)
 
     @property
@@ -263,3 +268,7 @@ class SimConfig:
     @property
     def steps_per_scan(self) -> int:
         return _steps_per('lidar.rate', self.physics_rate, self.lidar.rate)
+
+    @property
+    def steps_per_landmark_scan(self) -> int:
+        return _steps_per('landmark_sensor.rate', self.physics_rate, self.landmark_sensor.rate)

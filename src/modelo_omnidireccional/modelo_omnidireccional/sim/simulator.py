@@ -7,11 +7,14 @@ Per physics step [t_n, t_n+1] (dt = 1 / physics_rate):
   3. kicks due by t_n+1 displace the true pose (the wheels do not see them);
   4. encoder readings (every steps_per_encoder steps) and scans (every steps_per_scan
      steps) are taken at t_n+1, with stamps k / rate exactly; a scan is delivered in the
-     StepOutput of the first step at or after stamp + lidar_latency.
+     StepOutput of the first step at or after stamp + lidar_latency;
+  5. with the landmark sensor enabled (landmarks.py), its scans (every
+     steps_per_landmark_scan steps) are taken at t_n+1 too, stamp k / rate, no latency.
 
 Determinism: everything is a function of (config, seed, command sequence). The random
-numbers come from three independent streams spawned from the seed (slip, range noise,
-scan faults), and each stream draws the same amount every step or scan whatever happens,
+numbers come from four independent streams spawned from the seed (slip, range noise,
+scan faults, the landmark sensor; the first three are those of a simulator without the
+landmark sensor, so adding it changes nothing else), and each stream draws the same amount every step or scan whatever happens,
 so switching a fault on or off never changes the robot's trajectory or the range noise.
 
 Frames: map (world), odom (fixed: map -> odom = the start pose, so the robot starts at
@@ -31,6 +34,7 @@ from ..core.errors import ConfigError
 from ..core.geometry import between, compose, exact_step, wrap_angle
 from ..core import validation as chk
 from .config import FaultConfig, Kick, EncoderGlitch, SimConfig, check_faults_against_lidar
+from .landmarks import LandmarkScan, UNMAPPED, measure as measure_landmarks
 from .lidar import Scan, cast_rays, measured_ranges
 from .motors import WheelMotors
 from .slip import SlipModel
@@ -70,6 +74,7 @@ class StepOutput:
     ground_truth: GroundTruth
     encoders: EncoderReading | None = None
     scan: Scan | None = None
+    landmarks: LandmarkScan | None = None   # the landmark sensor's scan, when one is due
 
 
 @dataclass(frozen=True)
@@ -124,10 +129,14 @@ class Simulator:
             raise ConfigError(f'config must be a SimConfig, got {type(config).__name__}')
         self._config = config
         self._seed = config.seed if seed is None else chk.integer('seed', seed, minimum=0)
-        slip_seed, noise_seed, fault_seed = np.random.SeedSequence(self._seed).spawn(3)
+        # spawn(4)'s first three children are spawn(3)'s: the streams of the other sensors
+        # are those of a simulator without the landmark sensor.
+        slip_seed, noise_seed, fault_seed, landmark_seed = \
+            np.random.SeedSequence(self._seed).spawn(4)
         self._slip_rng = np.random.default_rng(slip_seed)
         self._noise_rng = np.random.default_rng(noise_seed)
         self._fault_rng = np.random.default_rng(fault_seed)
+        self._landmark_rng = np.random.default_rng(landmark_seed)
 
         self._dt = config.dt
         self._physics_rate = config.physics_rate
@@ -147,6 +156,13 @@ class Simulator:
         self._circles = config.world.circles()
         self._segments = config.world.segments()
         self._beam_angles = config.lidar.beam_angles()
+        # The landmark sensor's objects: the posts (truth: their index), then the cylinders
+        # (post-like objects that are not posts: UNMAPPED).
+        posts = config.world.post_array
+        self._landmark_truth = np.concatenate([
+            np.arange(len(posts)), np.full(len(config.world.cylinders), UNMAPPED)]).astype(int)
+        self._steps_per_landmark_scan = config.steps_per_landmark_scan
+        self._landmark_scan: LandmarkScan | None = None
         self._encoder_offsets = np.zeros(4, dtype=np.int64)   # permanent glitches [ticks]
         self._pending_scans: deque[tuple[float, Scan]] = deque()
         self._processed_until = -math.inf     # events up to this time have been handled
@@ -220,6 +236,11 @@ class Simulator:
     @property
     def faults(self) -> FaultConfig:
         return self._faults
+
+    @property
+    def landmarks(self) -> LandmarkScan | None:
+        """The landmark sensor's scan taken at the end of the last step (None if none was)."""
+        return self._landmark_scan
 
     # ---------------------------------------------------------------- run-time inputs
     def set_wheel_commands(self, speeds, stamp: float | None = None) -> CommandResult:
@@ -321,10 +342,11 @@ class Simulator:
         """Advance one physics step and return what it produced."""
         now, encoders, scan = self.advance()
         return StepOutput(time=now, ground_truth=self.ground_truth(), encoders=encoders,
-                          scan=scan)
+                          scan=scan, landmarks=self._landmark_scan)
 
     def advance(self):
-        """step() without the StepOutput: (time [s], EncoderReading or None, Scan or None).
+        """step() without the StepOutput: (time [s], EncoderReading or None, Scan or None);
+        the landmark sensor's scan of the step, if any, is ``landmarks``.
 
         For in-process loops (offline.pipeline) that read the truth (pose, wheel_speeds) only
         on the few steps that need it: building GroundTruth's arrays every step costs more
@@ -358,6 +380,14 @@ class Simulator:
             scan = self._measure_scan(stamp)   # measured even if dropped: keeps RNG aligned
             if not _in_intervals(stamp, self._faults.scan_dropouts):
                 self._pending_scans.append((stamp + self._faults.lidar_latency, scan))
+        self._landmark_scan = None
+        sensor = self._config.landmark_sensor
+        if sensor.enabled and self._steps % self._steps_per_landmark_scan == 0:
+            stamp = (self._steps // self._steps_per_landmark_scan) / sensor.rate
+            # One draw per scan seeds that scan's own generator (landmarks.py).
+            rng = np.random.default_rng(int(self._landmark_rng.integers(2 ** 63)))
+            self._landmark_scan = measure_landmarks(sensor, self._pose, self._circles,
+                                                    self._landmark_truth, stamp, rng)
         scan = None
         # At most one delivery per step, in stamp order (two can only fall due together
         # if the latency was lowered at run time; the later one then waits a step).

@@ -15,12 +15,16 @@ the same units, except angles, which world files give in degrees with a ``_deg``
     encoders: {rate}
     lidar: {enabled, mount_x, mount_y, mount_yaw_deg, angle_min_deg, angle_max_deg,
             num_beams, range_min, range_max, rate, range_noise_std}
+    landmark_sensor: {enabled, mount_x, mount_y, mount_yaw_deg, angle_min_deg, angle_max_deg,
+                      range_min, range_max, rate, range_std, bearing_std_deg,
+                      detection_probability, outlier_probability, false_per_scan, occlusion}
     faults: {scan_dropouts: [[t0, t1]], nan_fraction, spurious_fraction,
              spurious_max_range, lidar_latency, encoder_dropouts: [[t0, t1]],
              encoder_glitches: [{time, wheel, offset, permanent}],
              kicks: [{time, dx, dy, dyaw_deg}]}
     posts: {diameter: 0.1, positions: [[x, y] or [x, y, diameter], ...]}
-    cylinders: [[x, y, diameter], ...]
+    cylinders: [[x, y, diameter], ...]              # not in the map: the landmark sensor
+                                                    # detects them like posts (truth -2)
     walls: [[x1, y1, x2, y2], ...]
 
 Errors are ConfigError("<file>: <key>: <what is wrong>").
@@ -38,6 +42,7 @@ from ..core.kinematics import MecanumGeometry
 from ..core import validation as chk
 from .config import (DEFAULT_POST_DIAMETER, EncoderConfig, EncoderGlitch, FaultConfig, Kick,
                      SimConfig, World)
+from .landmarks import LandmarkSensorConfig
 from .lidar import LidarConfig
 from .motors import MotorConfig
 from .slip import SlipConfig
@@ -51,6 +56,8 @@ _SECTIONS = {
     'slip': (SlipConfig, ()),
     'encoders': (EncoderConfig, ()),
     'lidar': (LidarConfig, ('mount_yaw', 'angle_min', 'angle_max')),
+    'landmark_sensor': (LandmarkSensorConfig,
+                        ('mount_yaw', 'angle_min', 'angle_max', 'bearing_std')),
 }
 _TOP_LEVEL = ('description', 'seed', 'physics_rate', 'initial_pose', *_SECTIONS, 'faults',
               'posts', 'cylinders', 'walls')
