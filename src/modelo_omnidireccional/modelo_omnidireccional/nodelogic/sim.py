@@ -24,6 +24,8 @@ GROUND_TRUTH, TF, TF_STATIC, CLOCK = '/robot/ground_truth', '/tf', '/tf_static',
 ENCODERS_T, SCAN_T = 'robmovil_msgs/msg/MultiEncoderTicks', 'sensor_msgs/msg/LaserScan'
 POSE_ARRAY_T, POSE_T = 'geometry_msgs/msg/PoseArray', 'geometry_msgs/msg/Pose'
 TF_T, CLOCK_T = 'tf2_msgs/msg/TFMessage', 'rosgraph_msgs/msg/Clock'
+LANDMARKS_T, LANDMARK_T = 'robmovil_msgs/msg/LandmarkArray', 'robmovil_msgs/msg/Landmark'
+LANDMARKS = '/landmarks'   # the landmark sensor's detections (as laser_detector_node's)
 
 # The course system's nodes: the ones a lock-step run waits for.
 SYSTEM_NODES = [odometry.NODE_NAME, detector.NODE_NAME, ekf.NODE_NAME, follower.NODE_NAME]
@@ -170,6 +172,20 @@ class SimMessages:
             msg.transforms = list(msg.transforms) + list(
                 tf_msg(self.messages, f['map_frame'], f['odom_frame'], map_to_odom,
                        zero).transforms)
+        return msg
+
+    def landmarks(self, scan):
+        """/landmarks (robmovil_msgs/LandmarkArray in base_link) of the landmark sensor's
+        scan (sim.landmarks.LandmarkScan): what a landmark detector would publish."""
+        msg = self.messages.new(LANDMARKS_T)
+        msg.header.stamp = stamp_msg(self.messages, scan.stamp)
+        msg.header.frame_id = self.config.frames['base_frame']
+        items = []
+        for r, b in zip(scan.ranges.tolist(), scan.bearings.tolist()):
+            landmark = self.messages.new(LANDMARK_T)
+            landmark.range, landmark.bearing = float(r), float(b)
+            items.append(landmark)
+        msg.landmarks = items
         return msg
 
     def posts(self, posts):

@@ -10,6 +10,9 @@ An instant t goes as in the lock-step graph (README, "Lock-step simulation"):
                            commands reach the simulator, and drive the physics from t on
     the encoders of t      odometry -> /robot/odometry and /tf -> every EKF
     the scan of t          detector -> /landmarks -> every EKF
+    the landmarks of t     with the world's landmark sensor (sim/landmarks.py): its
+                           detections as the /landmarks LandmarkArray -> every EKF, with no
+                           detector (a scan of the LiDAR at the same instant goes first)
 and then the physics steps to the next instant. Messages are rosbags objects (offline.bags'
 typestore) built by the processors exactly as the nodes build rclpy ones; the one thing DDS
 changes on the way, the float32 fields of robmovil_msgs/Landmark, is rounded on delivery. So
@@ -22,11 +25,21 @@ and status; ``ekf_initialization`` 'global' starts it without a pose) and publis
 the follower closes its loop on; the others are plain EKFs that only record,
 e.g. the seed's filter started at the start pose and at the map origin on the same run.
 ``replay_estimator`` runs one more on a finished Trace's recorded EKF inputs, with the same
-result. Everything is a function of the configuration and the seed (the simulator's random
+result. ``ekf_params`` configures the primary by ekf_node's parameter names, applied to the
+table's defaults and built by ``nodelogic.ekf.build_config`` as the node builds them; ``map_posts``
+gives every EKF a map other than the simulator's world (a moved, missing or extra post).
+
+Per delivered scan (LiDAR or landmark sensor) the Trace keeps each detection's truth (the
+world post it came from; -1 a false detection or outlier; -2 an object that is not a world
+post: a cylinder) and the primary's outcome for it (status, matched map post). For the
+LiDAR the truth is derived: the detection placed in map with the true pose is the nearest
+world post within ``TRUTH_RADIUS``, else -2 if it lies within TRUTH_RADIUS of a cylinder's
+edge, else -1; the landmark sensor reports its own. Everything is a function of the configuration and the seed (the simulator's random
 streams); there is no other randomness.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -48,13 +61,16 @@ from ..nodelogic import detector, ekf, follower, odometry, sim
 from ..nodelogic.messages import RosbagsMessages, pose2d_of, stamp_to_seconds
 from ..nodelogic.params import defaults
 from ..nodelogic.tf import TransformTree
+from ..nodelogic.params import checked_value
 from ..sim import SimConfig, Simulator, StepOutput
 
 __all__ = ['CONTROLS', 'POSE_SOURCES', 'PRIMARY', 'EstimatorSpec', 'EstimatorTrace',
            'Pipeline', 'PipelineConfig', 'Trace', 'replay_estimator', 'run_pipeline']
 
 POSE_SOURCES = ('ekf', 'odom', 'truth')
-CONTROLS = ('follower', 'schedule')
+CONTROLS = ('follower', 'schedule', 'driver')
+TRUTH_RADIUS = 0.15   # [m] a LiDAR detection within this of a true post is that post's
+NOT_APPLIED = 'not_applied'   # outcome of a detection the primary EKF never applied
 PRIMARY = 'ekf'   # name of the estimator the 'ekf' pose source follows
 
 
@@ -84,6 +100,24 @@ def _schedule(value) -> tuple:
         raise ConfigError('twist_schedule start times must increase strictly, got '
                           f'{[row[0] for row in rows]}')
     return rows
+
+
+def _ekf_params(value) -> dict:
+    """ekf_node parameter overrides, each name in its table and each value as the node would
+    take it (nodelogic.params.checked_value); ConfigError naming the parameter otherwise."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'ekf_params must be a mapping of ekf_node parameter names to values, '
+                          f'got {value!r}')
+    table = {p.name: p for p in ekf.PARAMS}
+    out = {}
+    for name, item in value.items():
+        if name not in table:
+            raise ConfigError(f'ekf_params: {name!r} is not an ekf_node parameter')
+        try:
+            out[name] = checked_value(table[name], item)
+        except ConfigError as error:
+            raise ConfigError(f'ekf_params: {error}') from None
+    return out
 
 
 @dataclass(frozen=True)
@@ -120,8 +154,11 @@ class PipelineConfig:
     # ekf_node's initialization: 'known' (from the start pose) or 'global' (from the scans).
     ekf_initialization: str = 'known'
     extra_estimators: tuple = ()                         # (EstimatorSpec, ...)
-    # 'follower': WaypointFollower on the square; 'schedule': twist_schedule, open loop.
+    # 'follower': WaypointFollower on the square; 'schedule': twist_schedule, open loop;
+    # 'driver': driver(t [s], true pose in map) -> (vx, vy, wz) at each control tick (an
+    # experiment's closed loop on ground truth; the pipeline runs its own deep copy).
     control: str = 'follower'
+    driver: object = None
     square: SquareConfig = field(default_factory=SquareConfig)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     # Rows (t_start [s], vx [m/s], vy [m/s], wz [rad/s]) in base_link; each holds until the
@@ -132,6 +169,12 @@ class PipelineConfig:
     max_wheel_speed: float = MOTOR_SPEED_LIMIT   # [rad/s] omni_odometry_node's limit
     duration: float = 200.0           # [s] of sim time at most
     stop_when_done: bool = True       # end the run at the tick the follower finishes the lap
+    # ekf_node parameter overrides by their ROS names (config/ekf.yaml), for the primary EKF,
+    # applied to the table's defaults and built as the node builds them; with any given,
+    # ``ekf`` must stay the default (one way to configure the filter at a time).
+    ekf_params: Mapping[str, object] = field(default_factory=dict)
+    # The map of posts every EKF is given (P, 2) [m]; None: the simulator's world posts.
+    map_posts: Optional[tuple] = None
 
     def __post_init__(self):
         for name, kind in (('sim', SimConfig), ('odometry', OdometryConfig),
@@ -174,6 +217,24 @@ class PipelineConfig:
         _positive('duration', self.duration, 's')
         if not isinstance(self.stop_when_done, bool):
             raise ConfigError(f'stop_when_done must be true or false, got {self.stop_when_done!r}')
+        if self.control == 'driver' and not callable(self.driver):
+            raise ConfigError(f'driver must be callable (t, pose) -> (vx, vy, wz) with control '
+                              f'driver, got {self.driver!r}')
+        object.__setattr__(self, 'ekf_params', _ekf_params(self.ekf_params))
+        if self.ekf_params and self.ekf != EkfConfig():
+            raise ConfigError('ekf_params and ekf both configure the primary EKF: give one')
+        initialization = self.ekf_params.get('initialization')
+        if initialization is not None and self.ekf_initialization != 'known' \
+                and initialization != self.ekf_initialization:
+            raise ConfigError(f"ekf_params initialization {initialization!r} contradicts "
+                              f"ekf_initialization {self.ekf_initialization!r}")
+        if self.map_posts is not None:
+            from ..core.ekf import validate_posts
+            try:
+                posts = validate_posts(self.map_posts)
+            except ConfigError as error:
+                raise ConfigError(f'map_posts: {error}') from None
+            object.__setattr__(self, 'map_posts', tuple(map(tuple, posts.tolist())))
 
     @property
     def steps_per_control(self) -> int:
@@ -253,6 +314,12 @@ class Trace:
     control: str
     ekf_inputs: tuple = ()     # ('odometry' | 'landmarks', message, physics step of the
     #                            instant) in the order the EKFs took them (for replay_estimator)
+    # Per scan (S entries), one value per detection, in the order of ``landmarks``:
+    landmark_truth: tuple = ()   # int: world post index, -1 false/outlier, -2 not a post
+    landmark_status: tuple = ()  # str: the primary's accepted/rejected/ambiguous/invalid,
+    #                              or NOT_APPLIED (dropped, waiting for a start, ...)
+    landmark_post: tuple = ()    # int: the map post the primary matched (-1: none)
+    map_posts: Optional[np.ndarray] = None   # (P', 2) the map the EKFs were given [m]
 
     @property
     def ekf(self) -> EstimatorTrace:
@@ -310,15 +377,27 @@ class _Estimator:
     """One EKF processor and its recording."""
 
     def __init__(self, name: str, config: EkfConfig, initial_pose, messages, tf, posts,
-                 node: bool = False, initialization: str = 'known'):
+                 node: bool = False, initialization: str = 'known', params=None):
         self.name = name
         self.node = node     # the node's processor (global layer, status) or a plain EKF
-        changes = {'ekf': config, 'initialization': initialization}
+        changes = {'initialization': initialization}
         if initial_pose is not None:
             changes.update(initial_pose_source='parameter',
                            initial_pose=tuple(float(v) for v in initial_pose))
-        self.processor = ekf.EkfProcessor(_node_config(ekf, **changes), messages, tf, posts,
+        if params:
+            # ekf_node's parameters as a user gives them: the table's defaults, the overrides,
+            # build_config (the node's own path from values to configuration).
+            values = defaults(ekf.PARAMS)
+            values.update(params)
+            if 'initialization' in params:
+                changes['initialization'] = params['initialization']
+            node_config = dataclasses.replace(ekf.build_config(values), **changes)
+        else:
+            node_config = _node_config(ekf, ekf=config, **changes)
+        self.processor = ekf.EkfProcessor(node_config, messages, tf, posts,
                                           'the simulator', global_layer=node)
+        # stamp [ns] -> the updates of the scan applied at it (first application)
+        self.outcomes: dict = {}
         self.poses, self.covariances, self.scales = [], [], []
         self.update_t, self.nis, self.update_post = [], [], []
         self.counts = {REJECTED: 0, AMBIGUOUS: 0, INVALID: 0}
@@ -347,6 +426,7 @@ class _Estimator:
     def _record_scans(self, scans) -> None:
         """Each scan's landmark updates, at its stamp, once: when it is first applied."""
         for stamp, updates in scans:
+            self.outcomes.setdefault(round(float(stamp) * 1e9), tuple(updates))   # [ns]
             for update in updates:
                 if update.status == ACCEPTED:
                     self.update_t.append(stamp)
@@ -431,7 +511,8 @@ class Pipeline:
         self._sim_messages = sim.SimMessages(_node_config(sim), messages)
         self.tf.store(self._sim_messages.static_transforms(self.sim.laser_pose,
                                                            self.sim.map_to_odom), True)
-        posts = self.sim.posts
+        posts = self.sim.posts if config.map_posts is None else np.array(config.map_posts)
+        self._map_posts = np.array(posts, dtype=float).reshape(-1, 2)
         self._odometry_config = _node_config(odometry, odometry=config.odometry,
                                              max_wheel_speed=float(config.max_wheel_speed))
         self.odometry = odometry.OdometryProcessor(self._odometry_config, messages)
@@ -441,7 +522,8 @@ class Pipeline:
             markers_wanted=lambda: False)
         self._estimators = [_Estimator(PRIMARY, config.ekf, config.ekf_initial_pose, messages,
                                        self.tf, posts, node=True,
-                                       initialization=config.ekf_initialization)]
+                                       initialization=config.ekf_initialization,
+                                       params=config.ekf_params)]
         self._estimators += [_Estimator(e.name, e.config, e.initial_pose, messages, self.tf,
                                         posts) for e in config.extra_estimators]
         self._primary = self._estimators[0]
@@ -459,6 +541,10 @@ class Pipeline:
         self._every_control = config.steps_per_control
         self._every_truth_tf = _every(20.0, physics)
         self._schedule = config.twist_schedule
+        self._driver = copy.deepcopy(config.driver) if config.control == 'driver' else None
+        world = config.sim.world
+        self._truth_posts = world.post_array
+        self._truth_cylinders = np.array(world.cylinders, dtype=float).reshape(-1, 3)
         self._end_step = math.ceil(config.duration * physics - 1e-6)
         self._finished = False
         # The Twist in force and the wheel commands it gave (for the trace).
@@ -475,6 +561,7 @@ class Pipeline:
         self._reached = []
         self._scan_t, self._scan_delivered, self._scan_truth = [], [], []
         self._scan_count, self._landmarks = [], []
+        self._landmark_truth = []
         self.follower_processor.start(0)
 
     # ------------------------------------------------------------------ state
@@ -543,8 +630,8 @@ class Pipeline:
             _, encoders, scan = advance()
             n = sim.step_count
             # Only the steps at which something happens are instants (one in ten).
-            if encoders is not None or scan is not None or n % command == 0 \
-                    or n % control == 0 or (truth_tf and n % truth_tf == 0):
+            if encoders is not None or scan is not None or sim.landmarks is not None \
+                    or n % command == 0 or n % control == 0 or (truth_tf and n % truth_tf == 0):
                 instant(encoders, scan)
 
     def _instant(self, encoders, scan) -> None:
@@ -569,6 +656,8 @@ class Pipeline:
             published = self._on_encoders(encoders, command, wheel_command, scale, reached)
         if scan is not None:
             self._on_scan(scan)
+        if sim.landmarks is not None:
+            self._on_landmark_scan(sim.landmarks)
         if published:
             # EKF rows after the scan of the same instant: the estimate the node holds at t.
             for estimator in self._estimators:
@@ -580,6 +669,10 @@ class Pipeline:
             twist = self.messages.new(_TWIST_T)
             twist.linear.x, twist.linear.y, twist.angular.z = _scheduled(self._schedule,
                                                                          now_ns * 1e-9)
+        elif self.config.control == 'driver':
+            twist = self.messages.new(_TWIST_T)
+            vx, vy, wz = self._driver(now_ns * 1e-9, self.sim.pose)
+            twist.linear.x, twist.linear.y, twist.angular.z = float(vx), float(vy), float(wz)
         else:
             step = self.follower_processor.on_control(now_ns)
             twist = next(msg for topic, msg in step.outputs if topic == follower.CMD_VEL)
@@ -649,13 +742,49 @@ class Pipeline:
             _as_delivered(landmark, 'robmovil_msgs/msg/Landmark')
         values = np.array([(lm.range, lm.bearing) for lm in landmarks.landmarks],
                           dtype=float).reshape(-1, 2)
-        self._scan_t.append(scan.stamp)
+        self._record_landmarks(scan.stamp, values, self._lidar_truth(values))
+        self.ekf_inputs.append(('landmarks', landmarks, self.sim.step_count))
+        self._deliver_ekf('on_landmarks', landmarks)
+
+    def _on_landmark_scan(self, scan) -> None:
+        """The landmark sensor's scan, as the /landmarks message, straight to the EKFs."""
+        landmarks = self._sim_messages.landmarks(scan)
+        for landmark in landmarks.landmarks:
+            _as_delivered(landmark, 'robmovil_msgs/msg/Landmark')
+        values = np.array([(lm.range, lm.bearing) for lm in landmarks.landmarks],
+                          dtype=float).reshape(-1, 2)
+        self._record_landmarks(scan.stamp, values, np.array(scan.truth, dtype=int))
+        self.ekf_inputs.append(('landmarks', landmarks, self.sim.step_count))
+        self._deliver_ekf('on_landmarks', landmarks)
+
+    def _record_landmarks(self, stamp: float, values, truth) -> None:
+        self._scan_t.append(stamp)
         self._scan_delivered.append(self.sim.time)
         self._scan_truth.append(self.sim.pose)
         self._scan_count.append(len(values))
         self._landmarks.append(values)
-        self.ekf_inputs.append(('landmarks', landmarks, self.sim.step_count))
-        self._deliver_ekf('on_landmarks', landmarks)
+        self._landmark_truth.append(truth)
+
+    def _lidar_truth(self, values) -> np.ndarray:
+        """Truth indices of LiDAR detections (module doc), placed with the true pose now."""
+        truth = np.full(len(values), -1, dtype=int)
+        if not len(values):
+            return truth
+        x, y, yaw = self.sim.pose.tolist()
+        px = x + values[:, 0] * np.cos(yaw + values[:, 1])
+        py = y + values[:, 0] * np.sin(yaw + values[:, 1])
+        posts, cylinders = self._truth_posts, self._truth_cylinders
+        if len(posts):
+            d = np.hypot(px[:, None] - posts[None, :, 0], py[:, None] - posts[None, :, 1])
+            nearest = d.argmin(axis=1)
+            close = d[np.arange(len(values)), nearest] <= TRUTH_RADIUS
+            truth[close] = nearest[close]
+        if len(cylinders):
+            edge = np.hypot(px[:, None] - cylinders[None, :, 0],
+                            py[:, None] - cylinders[None, :, 1]) - 0.5 * cylinders[None, :, 2]
+            unmapped = (truth == -1) & (np.abs(edge).min(axis=1) <= TRUTH_RADIUS)
+            truth[unmapped] = -2
+        return truth
 
     # ------------------------------------------------------------------ output
     def trace(self) -> Trace:
@@ -679,7 +808,25 @@ class Pipeline:
             total_waypoints=follower_.total, started_at=follower_.started_at,
             finished_at=follower_.finished_at, reached_at=tuple(follower_.reached_at),
             duration=self.sim.time, pose_source=self.config.pose_source,
-            control=self.config.control, ekf_inputs=tuple(self.ekf_inputs))
+            control=self.config.control, ekf_inputs=tuple(self.ekf_inputs),
+            landmark_truth=tuple(np.array(t, dtype=int) for t in self._landmark_truth),
+            **self._outcomes(), map_posts=self._map_posts.copy())
+
+    def _outcomes(self) -> dict:
+        """The primary EKF's outcome of every detection, by scan (the updates of a scan are
+        one per detection, in detection order)."""
+        outcomes = self._primary.outcomes
+        statuses, posts = [], []
+        for stamp, values in zip(self._scan_t, self._landmarks):
+            updates = outcomes.get(round(float(stamp) * 1e9))
+            if updates is None or len(updates) != len(values):
+                statuses.append(np.array([NOT_APPLIED] * len(values), dtype=object))
+                posts.append(np.full(len(values), -1, dtype=int))
+            else:
+                statuses.append(np.array([u.status for u in updates], dtype=object))
+                posts.append(np.array([u.post if u.status == ACCEPTED else -1
+                                       for u in updates], dtype=int))
+        return dict(landmark_status=tuple(statuses), landmark_post=tuple(posts))
 
 
 def _scheduled(rows, t: float) -> tuple:
