@@ -19,6 +19,9 @@ EXPERIMENTS = {
     'faults': ('faults', 'the square with the EKF under injected faults, one per scenario'),
     'relocalization': ('relocalization', 'in process: global localization from random poses, '
                        'kidnaps, the symmetric world (many seeded trials)'),
+    'robustness': ('robustness', 'in process: the localizer per sensor (LiDAR, 360 LiDAR, '
+                   'camera-like landmarks), layout, motion and map error, over seeds, against '
+                   'a known-correspondence oracle; global starts'),
 }
 
 
@@ -97,9 +100,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ik: the constant command [m/s, m/s, rad/s] (the seed\'s '
                              '-0.5,-0.5,0)')
     parser.add_argument('--trials', type=_positive_int, default=None, metavar='N',
-                        help='relocalization: global trials (200; kidnap trials scale with it)')
+                        help='relocalization: global trials (200; kidnap trials scale with it); '
+                             'robustness: global-start trials per layout and sensor (10)')
     parser.add_argument('--seeds', type=_seed_range, default=None, metavar='A-B',
-                        help='faults: run every scenario for each seed A..B (instead of --seed)')
+                        help='faults, robustness: run every scenario or cell for each seed A..B '
+                             '(instead of --seed)')
     parser.add_argument('--quick', action='store_true',
                         help='a shorter form of the experiment (what the tests run)')
     from .view import add_view_arguments
