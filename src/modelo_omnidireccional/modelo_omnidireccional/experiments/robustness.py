@@ -73,7 +73,7 @@ from . import plots
 from .oracle import run_oracle
 from .relocalization import GENTLE, Arena
 from .report import write_report
-from .wander import Wander
+from .wander import Wander, blind_stretches, room_of
 
 SENSORS = ('lidar', 'lidar360', 'camera')
 LAYOUTS = ('default', 'clusters', 'sparse')
@@ -98,6 +98,8 @@ FIGURES = ('published_fraction', 'rmse_m', 'oracle_rmse_m', 'rmse_ratio', 'insid
            'off_poses', 'unmapped_associations', 'false_associations',
            'wrong_post_associations', 'lost_transitions', 'ambiguous_transitions',
            'odometry_final_error_m')
+WANDER_FIGURES = ('longest_blind_s', 'blind_stretches_30s', 'max_command_speed',
+                  'max_command_vy')
 
 CAMERA = LandmarkSensorConfig(
     enabled=True, mount_x=0.2, mount_y=0.0, mount_yaw=0.0, angle_min=-0.6, angle_max=0.6,
@@ -294,6 +296,20 @@ def run_cell(job) -> dict:
                            f'trace {len(trace.t)}')
     result = analyse(trace, oracle_pose, world_to_map)
     result.update(cell=name, seed=seed)
+    if motion == 'wander':
+        # What the wander promises, measured on the truth: vy = 0, at most 0.3 m/s, in the
+        # room, stretches with no landmark in view of the forward sensor.
+        x0, x1, y0, y1 = room_of(config.sim.world)
+        truth = trace.truth
+        stretches = blind_stretches(trace.t, truth, CAMERA, config.sim.world.circles())
+        result.update(
+            max_command_vy=float(np.max(np.abs(trace.command[:, 1]))),
+            max_command_speed=float(np.max(np.hypot(trace.command[:, 0],
+                                                    trace.command[:, 1]))),
+            inside_room=bool(np.all((truth[:, 0] > x0) & (truth[:, 0] < x1)
+                                    & (truth[:, 1] > y0) & (truth[:, 1] < y1))),
+            longest_blind_s=max(stretches, default=0.0),
+            blind_stretches_30s=sum(s >= 30.0 for s in stretches))
     if keep_path:
         every = max(1, len(trace.t) // 2000)
         ekf_pose = np.where(trace.ekf.published[:, None], trace.ekf.pose, np.nan)
@@ -366,6 +382,9 @@ def _meets(value, op: str, goal: float) -> bool:
 
 def summarize_cell(runs: list) -> dict:
     figures = {k: _stats([r[k] for r in runs]) for k in FIGURES}
+    if runs and 'longest_blind_s' in runs[0]:
+        figures.update({k: _stats([r[k] for r in runs]) for k in WANDER_FIGURES})
+        figures['inside_room'] = all(r['inside_room'] for r in runs)
     goals = {}
     for key, op, goal in GOALS:
         goals[key] = all(_meets(r[key], op, goal) for r in runs)
@@ -474,8 +493,9 @@ def _write(out: Path, metrics: dict, written: list) -> None:
              'Each figure: min / median / max over the seeds. A goal is met when it holds on '
              'every seed. Definitions: the module doc of experiments/robustness.py.', '',
              '| cell | published | RMSE [m] | oracle [m] | ratio | inside 99 % | off | '
-             'unmapped acc. | false acc. | wrong post | LOST | AMBIG. | result |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'unmapped acc. | false acc. | wrong post | LOST | AMBIG. | odometry end error [m] | '
+             'longest blind [s] | result |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for name, cell in metrics['cells'].items():
         f = cell['figures']
         failed = [k for k, ok in cell['goals'].items() if not ok]
@@ -485,7 +505,9 @@ def _write(out: Path, metrics: dict, written: list) -> None:
             _fmt(f['oracle_rmse_m']), _fmt(f['rmse_ratio']), _fmt(f['inside_99']),
             _fmt(f['off_poses']), _fmt(f['unmapped_associations']),
             _fmt(f['false_associations']), _fmt(f['wrong_post_associations']),
-            _fmt(f['lost_transitions']), _fmt(f['ambiguous_transitions']), result]) + ' |')
+            _fmt(f['lost_transitions']), _fmt(f['ambiguous_transitions']),
+            _fmt(f['odometry_final_error_m']),
+            _fmt(f['longest_blind_s']) if 'longest_blind_s' in f else '-', result]) + ' |')
     lines += ['', 'Goals: published >= 0.95, ratio <= 1.25, inside 99 % >= 0.95, off = 0, '
               'unmapped acc. = 0 (false acc., wrong post, LOST, AMBIG.: reported, no goal).', '']
     if metrics['global_start']:

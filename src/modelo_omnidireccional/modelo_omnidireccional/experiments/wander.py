@@ -59,6 +59,22 @@ def blind(sensor: LandmarkSensorConfig, pose, circles) -> bool:
     return not visible(sensor, pose, circles).any()
 
 
+def blind_stretches(t, poses, sensor: LandmarkSensorConfig, circles) -> list:
+    """Lengths [s] of the stretches of rows (t [s], poses in map) in which no landmark of
+    circles is in view of the sensor."""
+    seen = [visible(sensor, p, circles).any() for p in poses]
+    out, start = [], None
+    for i, s in enumerate(seen):
+        if not s and start is None:
+            start = i
+        if s and start is not None:
+            out.append(float(t[i] - t[start]))
+            start = None
+    if start is not None:
+        out.append(float(t[-1] - t[start]))
+    return out
+
+
 class Wander:
     """The driver: ``wander(t [s], true pose in map) -> (vx [m/s], 0, wz [rad/s])``."""
 

@@ -1,0 +1,210 @@
+"""The robustness experiment: its wander, its oracle, its quick form, and a few of its cells
+on a few seeds held to the experiment's own goals (experiments/robustness.py GOALS).
+
+The localizer is being rebuilt; the goals today's localizer misses are marked xfail(strict):
+each names the figure it misses, and flips to a failure (so the mark must go) the day it
+meets it. No goal is loosened here."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from modelo_omnidireccional.core.ekf import EkfConfig
+from modelo_omnidireccional.core.ekf.models import measurement_jacobian, measurement_model
+from modelo_omnidireccional.experiments import robustness
+from modelo_omnidireccional.experiments.oracle import KnownCorrespondenceEkf
+from modelo_omnidireccional.experiments.wander import blind_stretches, room_of
+from modelo_omnidireccional.offline.pipeline import Pipeline
+from modelo_omnidireccional.sim.landmarks import visible
+
+
+# --- the wander -------------------------------------------------------------------------------
+def test_the_wander_drives_like_a_differential_robot_in_the_room_with_blind_stretches():
+    config, _ = robustness.pipeline_config('camera', 'default', 'wander', seed=2, quick=True)
+    trace = Pipeline(config).run()
+    assert trace.duration == pytest.approx(robustness.WANDER_QUICK)
+    command = trace.command
+    assert np.all(command[:, 1] == 0.0)                                   # vy = 0
+    assert np.max(np.hypot(command[:, 0], command[:, 1])) <= 0.3 + 1e-12   # [m/s]
+    assert np.max(np.abs(command[:, 0])) > 0.25                            # it does drive
+    x0, x1, y0, y1 = room_of(config.sim.world)
+    truth = trace.truth
+    assert np.all((truth[:, 0] > x0) & (truth[:, 0] < x1) & (truth[:, 1] > y0)
+                  & (truth[:, 1] < y1))
+    # No landmark in view of the forward sensor for 30 s or more (counted here row by row).
+    circles = config.sim.world.circles()
+    seen = np.array([visible(robustness.CAMERA, p, circles).any() for p in truth])
+    longest = run = 0
+    for s in seen:
+        run = 0 if s else run + 1
+        longest = max(longest, run)
+    assert longest * 0.05 >= 30.0          # rows every 0.05 s (20 Hz odometry)
+    assert max(blind_stretches(trace.t, truth, robustness.CAMERA, circles)) == \
+        pytest.approx(longest * 0.05, abs=0.051)
+    # The slip makes the odometry drift (0.5 m in 150 s; metres over the full 15 minutes).
+    assert np.hypot(*(trace.odom_map[-1, :2] - truth[-1, :2])) > 0.5
+
+
+def test_the_wander_is_a_function_of_its_seed():
+    def commands(seed):
+        config, _ = robustness.pipeline_config('camera', 'sparse', 'wander', seed=seed,
+                                               quick=True)
+        from dataclasses import replace
+        return Pipeline(replace(config, duration=40.0)).run().command
+    assert np.array_equal(commands(4), commands(4))
+    assert not np.array_equal(commands(4), commands(5))
+
+
+# --- the oracle -------------------------------------------------------------------------------
+def test_the_oracle_is_a_plain_ekf_with_the_true_posts():
+    """Closed form: a robot standing still, per-step process noise, two detections of known
+    posts: x, P after the textbook EKF (F = I for a zero increment, Q added once, K = P H^T
+    S^-1, Joseph form) equal the oracle's."""
+    config = EkfConfig(estimate_odometry_scale=False, process_noise='per_step',
+                       step_noise_std=(0.02, 0.03, 0.01), range_std=0.1, bearing_std=0.02)
+    posts = np.array([[2.0, 1.0], [-1.0, 3.0]])
+    x = np.array([0.1, -0.2, 0.3])
+    oracle = KnownCorrespondenceEkf(config, x, posts, world_to_map=[0, 1])
+    oracle.on_odometry(0.0, (0.0, 0.0, 0.0))
+    oracle.on_odometry(0.05, (0.0, 0.0, 0.0))
+    z = [np.array([2.1, 0.1]), np.array([3.0, 1.7])]
+    oracle.on_detections(np.array(z), [0, 1])
+    P = config.initial_covariance[:3, :3] + np.diag(np.square(config.step_noise_std))
+    R = np.diag([0.1 ** 2, 0.02 ** 2])
+    for zi, post in zip(z, posts):
+        H = measurement_jacobian(x, post)
+        y = zi - measurement_model(x, post)
+        y[1] = math.atan2(math.sin(y[1]), math.cos(y[1]))
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        x = x + K @ y
+        A = np.eye(3) - K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+    assert oracle.updates == 2
+    assert np.allclose(oracle.pose, x, atol=1e-12, rtol=0)
+    assert np.allclose(oracle.covariance, P, atol=1e-12, rtol=0)
+
+
+def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
+    config = EkfConfig(estimate_odometry_scale=False)
+    oracle = KnownCorrespondenceEkf(config, (0.0, 0.0, 0.0), [[2.0, 0.0], [0.0, 2.0]],
+                                    world_to_map=[0, -1])
+    oracle.on_odometry(0.0, (0.0, 0.0, 0.0))
+    before = oracle.pose, oracle.covariance
+    oracle.on_detections(np.array([[1.0, 0.5], [2.5, 0.2], [2.0, 1.6]]), [-1, -2, 1])
+    assert oracle.updates == 0
+    assert np.array_equal(oracle.pose, before[0]) and np.array_equal(oracle.covariance,
+                                                                     before[1])
+    oracle.on_detections(np.array([[2.0, 0.0]]), [0])
+    assert oracle.updates == 1
+
+
+# --- a few cells, held to the goals -----------------------------------------------------------
+SEEDS = (0, 1)
+LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
+               'lidar/moved_post/square')
+CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander')
+
+
+_CACHE: dict = {}
+
+
+def cell_runs(name):
+    """The cell's runs on SEEDS (quick form), computed once per session, in parallel."""
+    if name not in _CACHE:
+        table = {n: (s, l, m) for n, s, l, m in robustness.cells()}
+        jobs = [(name, *table[name], seed, True, False) for seed in SEEDS]
+        _CACHE[name] = robustness.map_jobs(robustness.run_cell, jobs)
+    return _CACHE[name]
+
+
+def _meets(runs, key):
+    _, op, goal = next(g for g in robustness.GOALS if g[0] == key)
+    values = [r[key] for r in runs]
+    ok = [v is not None and math.isfinite(v) and (v >= goal if op == '>=' else v <= goal)
+          for v in values]
+    return all(ok), values
+
+
+# Today's localizer on these cells (seeds 0 and 1): what it misses, by figure.
+TODAY_MISSES = {
+    ('camera/default/square', 'published_fraction'):
+        'today: published 0.000 and 0.001 of the rows (goal >= 0.95): LOST from the first '
+        'camera scans on',
+    ('camera/default/square', 'rmse_ratio'):
+        'today: no published pose on seed 0, so no RMSE (goal ratio <= 1.25)',
+    ('camera/default/square', 'inside_99'):
+        'today: no published pose on seed 0, so no consistency figure (goal >= 0.95)',
+    ('camera/clusters/wander', 'published_fraction'):
+        'today: published 0.023 and 0.045 of the rows (goal >= 0.95)',
+    ('camera/clusters/wander', 'rmse_ratio'):
+        'today: RMSE 8.5x and 87x the oracle\'s (goal <= 1.25)',
+    ('camera/clusters/wander', 'inside_99'):
+        'today: truth inside the 99 % ellipse in 0.26 and 0.04 of the published rows '
+        '(goal >= 0.95)',
+    ('camera/clusters/wander', 'off_poses'):
+        'today: 6 and 40 published poses off by more than max(0.3 m, 3 sigma) (goal 0)',
+}
+
+
+def _case(cell, goal):
+    reason = TODAY_MISSES.get((cell, goal))
+    marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+    return pytest.param(cell, goal, marks=marks, id=f'{cell}:{goal}')
+
+
+@pytest.mark.parametrize('cell, goal', [_case(c, g[0]) for c in LIDAR_CELLS + CAMERA_CELLS
+                                        for g in robustness.GOALS])
+def test_cells_meet_the_goals(cell, goal):
+    ok, values = _meets(cell_runs(cell), goal)
+    assert ok, f'{cell} {goal}: {values} on seeds {SEEDS}'
+
+
+GLOBAL_MISSES = {
+    ('camera/default', 'localized_fraction'):
+        'today: 0 of 2 global starts localized within 60 s (goal >= 95 %)',
+    ('camera/default', 'false_confidence'):
+        'today: 26 published rows off by more than max(0.3 m, 3 sigma) (goal 0)',
+}
+_GLOBAL: dict = {}
+
+
+@pytest.mark.parametrize('cell, goal', [
+    pytest.param(c, g, marks=[pytest.mark.xfail(strict=True, reason=GLOBAL_MISSES[c, g])]
+                 if (c, g) in GLOBAL_MISSES else [], id=f'{c}:{g}')
+    for c in ('lidar/default', 'camera/default') for g, _, _ in robustness.GLOBAL_GOALS])
+def test_global_start_localizes_without_false_confidence(cell, goal):
+    if cell not in _GLOBAL:
+        sensor, layout = cell.split('/')
+        jobs = [(cell, sensor, layout, robustness.GLOBAL_SEEDS + i) for i in range(2)]
+        _GLOBAL[cell] = robustness.summarize_global(robustness.map_jobs(robustness.run_global,
+                                                                        jobs))
+    summary = _GLOBAL[cell]
+    assert summary['goals'][goal], summary
+
+
+# --- the quick form ---------------------------------------------------------------------------
+def test_the_quick_form_reports_every_cell(tmp_path):
+    m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True)
+    names = {name for name, *_ in robustness.cells()}
+    assert set(m['cells']) == names and len(names) == 24
+    assert set(m['global_start']) == {f'{s}/{l}' for s in robustness.SENSORS
+                                      for l in robustness.LAYOUTS}
+    for name, cell in m['cells'].items():
+        assert set(cell['goals']) == {g[0] for g in robustness.GOALS}
+        assert set(robustness.FIGURES) <= set(cell['figures']) and cell['seeds'] == [0]
+        if name.endswith('/wander'):
+            # Every layout's wander: vy = 0, <= 0.3 m/s, in the room, a 30 s blind stretch.
+            f = cell['figures']
+            assert f['max_command_vy']['max'] == 0.0
+            assert f['max_command_speed']['max'] <= 0.3 + 1e-12
+            assert f['inside_room'] is True
+            assert f['longest_blind_s']['min'] >= 30.0
+    stored = json.loads((tmp_path / 'metrics.json').read_text())
+    assert set(stored['cells']) == names
+    report = (tmp_path / 'report.md').read_text()
+    for name in names | set(m['global_start']):
+        assert f'`{name}`' in report
+    assert report.count('**FAIL**') == len(m['failing'])
+    assert (tmp_path / 'cells.png').is_file() and (tmp_path / 'wander_path.png').is_file()
