@@ -4,6 +4,8 @@ Subscribes  /robot/{front_left,front_right,rear_left,rear_right}_wheel/cmd_vel (
             /lockstep/ack (robmovil_msgs/LockstepAck), with sync
 Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
             /robot/front_laser/scan (sensor_msgs/LaserScan, frame front_laser, 10 Hz)
+            /landmarks (robmovil_msgs/LandmarkArray in base_link), only when the world has a
+            landmark sensor (sim/landmarks.py): its detections, at its rate
             /posts (geometry_msgs/PoseArray in map, transient-local)
             /robot/ground_truth (nav_msgs/Odometry in map, child base_link_gt, 50 Hz)
             /tf: odom -> base_link_gt;  /tf_static: map -> odom, base_link -> front_laser
@@ -33,7 +35,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from robmovil_msgs.msg import LockstepAck, MultiEncoderTicks
+from robmovil_msgs.msg import LandmarkArray, LockstepAck, MultiEncoderTicks
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float64
@@ -43,8 +45,8 @@ from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
 from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator
 from ..nodelogic.messages import RclpyMessages
-from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, NODE_NAME, PARAMS, POSTS, SCAN, TF,
-                             TF_STATIC, SimMessages, SimNodeConfig, build_config)
+from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, LANDMARKS, NODE_NAME, PARAMS, POSTS,
+                             SCAN, TF, TF_STATIC, SimMessages, SimNodeConfig, build_config)
 from ..ros import qos
 from ..ros.lockstep import ACK_QOS, LockstepParticipant
 from ..ros.node_main import run
@@ -79,6 +81,11 @@ class OmniSimNode(Node):
         self.clock_pub = self.create_publisher(Clock, CLOCK, qos.DEFAULT)
         self.encoder_pub = self.create_publisher(MultiEncoderTicks, ENCODERS, qos.DEFAULT)
         self.scan_pub = self.create_publisher(LaserScan, SCAN, qos.DEFAULT)
+        # The world's landmark sensor, when it has one: its detections straight on /landmarks
+        # (what a landmark detector publishes), after the scan of the same instant.
+        self.landmarks_pub = None
+        if sim_config.landmark_sensor.enabled:
+            self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)
         self.truth_pub = self.create_publisher(Odometry, GROUND_TRUTH, qos.DEFAULT)
         self.posts_pub = self.create_publisher(PoseArray, POSTS, qos.LATCHED)
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
@@ -289,7 +296,8 @@ class OmniSimNode(Node):
             step = sim.step_count
             if step % self.truth_every == 0 or step % self.truth_tf_every == 0:
                 truth += self.truth_messages(step, sim.ground_truth())
-            if encoders is not None or scan is not None or step >= limit:
+            if encoders is not None or scan is not None or sim.landmarks is not None \
+                    or step >= limit:
                 break
         self._clock_ns = round(sim.step_count * self.ns_per_step)
         self._truth = truth
@@ -298,6 +306,8 @@ class OmniSimNode(Node):
             self._batches.append([(self.encoder_pub, self.encoder_msg(encoders))])
         if scan is not None:
             self._batches.append([(self.scan_pub, self.scan_msg(scan))])
+        if sim.landmarks is not None and self.landmarks_pub is not None:
+            self._batches.append([(self.landmarks_pub, self.build.landmarks(sim.landmarks))])
 
     def _on_watchdog(self) -> None:
         """Wall-time checks of a lock-step run: nodes that do not answer, lost clocks."""
@@ -360,6 +370,8 @@ class OmniSimNode(Node):
             self.encoder_pub.publish(self.encoder_msg(out.encoders))
         if out.scan is not None:
             self.scan_pub.publish(self.scan_msg(out.scan))
+        if out.landmarks is not None and self.landmarks_pub is not None:
+            self.landmarks_pub.publish(self.build.landmarks(out.landmarks))
         for publisher, msg in self.truth_messages(round(out.time / self.sim.dt),
                                                   out.ground_truth):
             publisher.publish(msg)

@@ -142,3 +142,30 @@ def test_wheel_commands_move_ground_truth_along_the_commanded_axis(ros, twist):
     else:
         assert wrap_angle(moved[2]) > 0.6      # about 0.5 rad/s (x 1.10 slip) for ~1.8 s
         assert np.hypot(moved[0], moved[1]) < 0.05
+
+
+def test_a_world_with_a_landmark_sensor_publishes_its_detections_on_landmarks(ros, tmp_path):
+    from robmovil_msgs.msg import LandmarkArray
+    world = tmp_path / 'camera.yaml'
+    # Standing at the centre facing posts 10-13 of the default ring; no LiDAR.
+    world.write_text('initial_pose: {x: 0.0, y: 0.0, yaw_deg: -128.9}\n'
+                     'lidar: {enabled: false}\n'
+                     'landmark_sensor: {enabled: true, detection_probability: 1.0, '
+                     'outlier_probability: 0.0, false_per_scan: 0.0, rate: 10.0}\n')
+    node, probe = start(ros, world=str(world))
+    landmarks = []
+    probe.node.create_subscription(LandmarkArray, '/landmarks', landmarks.append, DEEP)
+    assert ros.spin_until(lambda: len(landmarks) >= 12)
+    assert all(m.header.frame_id == 'base_link' for m in landmarks)
+    stamps = np.array([stamp_to_seconds(m.header.stamp) for m in landmarks])
+    np.testing.assert_allclose(np.diff(stamps), 0.1, atol=1e-9)          # 10 Hz, exact stamps
+    assert all(len(m.landmarks) == 4 for m in landmarks)                 # posts 10-13
+    ranges = np.array([lm.range for m in landmarks for lm in m.landmarks])
+    assert np.all((ranges > 2.5) & (ranges < 5.0))
+    assert probe.scans == []                                             # the LiDAR is off
+
+
+def test_the_course_world_has_no_landmarks_publisher(ros):
+    node, probe = start(ros)
+    assert ros.spin_until(probe.matched)
+    assert probe.node.get_publishers_info_by_topic('/landmarks') == []
