@@ -58,7 +58,7 @@ def test_config_defaults_and_seed_preset():
     assert not seed.estimate_odometry_scale and seed.state_dimension == 3
     default = EkfConfig()
     assert (default.process_noise, default.association, default.gate_probability) == (
-        'per_second', 'mahalanobis', 0.99)
+        'per_second', 'joint', 0.99)
     assert default.estimate_odometry_scale and default.state_dimension == 6
 
 
@@ -419,9 +419,17 @@ def test_two_equally_compatible_posts_are_ambiguous():
 
 def test_a_post_matched_twice_in_one_scan_is_ambiguous():
     detections = [(2.0, 0.0), (2.01, 0.01), (2.5, math.pi / 2)]
-    ekf = LandmarkEkf(EkfConfig(**SEED_R), (0.0, 0.0, 0.0), posts=[[2.0, 0.0], [0.0, 2.5]])
+    posts = [[2.0, 0.0], [0.0, 2.5]]
+    ekf = LandmarkEkf(EkfConfig(association='mahalanobis', **SEED_R), (0.0, 0.0, 0.0),
+                      posts=posts)
     results = ekf.update_scan(detections)
     assert [r.status for r in results] == [ACCEPTED, AMBIGUOUS, ACCEPTED]
+    assert [r.post for r in results] == [0, 0, 1]
+    # Joint association: one post makes one detection, so the second one near post 0 is
+    # clutter; the better fit (the first) is the post.
+    joint = LandmarkEkf(EkfConfig(**SEED_R), (0.0, 0.0, 0.0), posts=posts)
+    results = joint.update_scan(detections)
+    assert [r.status for r in results] == [ACCEPTED, REJECTED, ACCEPTED]
     assert [r.post for r in results] == [0, 0, 1]
     # The seed (L1) applies every detection on its own.
     seed = LandmarkEkf(EkfConfig.seed(), (0.0, 0.0, 0.0), posts=[[2.0, 0.0], [0.0, 2.5]])
@@ -825,7 +833,11 @@ def test_interpolation_noise_is_marginalised_exactly():
     seen = [exact_detection(truth, p) for p in posts]
 
     def run(accel, detections):
-        localizer = EkfLocalizer(EkfConfig(interpolation_accel_std=accel), START, posts=posts)
+        # Nearest-neighbour association: the test isolates the marginalisation. (Joint
+        # association weighs each post against clutter; with a pose this uncertain the scan
+        # is partly clutter, and its update is a mixture, not the update this compares.)
+        localizer = EkfLocalizer(EkfConfig(interpolation_accel_std=accel,
+                                           association='mahalanobis'), START, posts=posts)
         localizer.on_odometry(0.0, (0, 0, 0), (0, 0, 0))
         localizer.on_odometry(0.05, (0.02, 0.0, 0.01), twist)
         localizer.on_landmarks(0.07, detections)     # 0.4 of the way to the next message

@@ -15,7 +15,7 @@ from .models import body_to_map_noise
 
 MOTION_MODELS = ('pose_increment', 'velocity')
 PROCESS_NOISE_MODELS = ('per_second', 'per_step')
-ASSOCIATIONS = ('mahalanobis', 'l1')
+ASSOCIATIONS = ('joint', 'mahalanobis', 'l1')
 MEASUREMENT_NOISE_SOURCES = ('config', 'detector')
 SCAN_TIMINGS = ('stamp', 'arrival')
 
@@ -79,8 +79,17 @@ class EkfConfig:
     bearing_std: float = 0.002                # [rad]
 
     # --- data association ---------------------------------------------------------------------
-    association: str = 'mahalanobis'          # 'mahalanobis' (chi^2-gated NN) or 'l1' (seed)
+    # 'joint' (default): the scan's detections associated jointly, with clutter, a detection
+    # that fits several close posts informing the pose by as much as the ambiguity allows
+    # (joint.py); 'mahalanobis': chi^2-gated nearest neighbour, ambiguous detections dropped;
+    # 'l1': the seed's ungated min |d range| + |d bearing|.
+    association: str = 'joint'
     gate_probability: float = 0.99            # gate = chi2.ppf(p, 2) = -2 ln(1 - p)
+    # The sensor's detection model, for 'joint': probability that a post in view is detected
+    # [-], and the density of false detections (clutter, outliers, objects not in the map)
+    # over range x bearing [1 / (m rad)]: 0.1 per scan over the course LiDAR's 5.2 m x 240 deg.
+    detection_probability: float = 0.9
+    clutter_density: float = 0.1 / (5.2 * math.radians(240.0))
     # A detection is ambiguous unless every other post's squared Mahalanobis distance exceeds
     # the nearest one's by this margin. 2 ln 100 = 9.21: the runner-up is >= 100 times less
     # likely (equal S); any margin >= the gate also makes "two posts in the gate" ambiguous.
@@ -138,6 +147,11 @@ class EkfConfig:
                                                           high_open=False))
         object.__setattr__(self, 'gate_probability',
                            _check_scalar('gate_probability', self.gate_probability, 0.0, 1.0))
+        object.__setattr__(self, 'detection_probability',
+                           _check_scalar('detection_probability', self.detection_probability,
+                                         0.0, 1.0))
+        object.__setattr__(self, 'clutter_density',
+                           _check_scalar('clutter_density', self.clutter_density, 0.0))
         object.__setattr__(self, 'ambiguity_margin',
                            _check_scalar('ambiguity_margin', self.ambiguity_margin, 0.0,
                                          low_open=False))
@@ -168,6 +182,7 @@ class EkfConfig:
                       scale_noise_density=(0.001, 0.001, 0.001),
                       measurement_noise='config', range_std=0.1, bearing_std=math.radians(5.0),
                       association='l1', gate_probability=0.99,
+                      detection_probability=0.9, clutter_density=0.1 / (5.2 * math.radians(240.0)),
                       ambiguity_margin=2.0 * math.log(100.0),
                       initial_covariance_diagonal=(0.01, 0.01, 0.01),
                       scan_timing='arrival', buffer_duration=1.0,

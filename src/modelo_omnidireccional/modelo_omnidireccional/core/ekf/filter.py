@@ -10,7 +10,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import wrap_angle
-from .association import ACCEPTED, AMBIGUOUS, INVALID, Association, associate
+from . import joint
+from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, Association, associate
 from .config import EkfConfig
 from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms, motion_terms,
                      range_bearing, velocity_increment)
@@ -204,6 +205,8 @@ class LandmarkEkf:
         self.K = np.zeros((n, 2))
         self.y = np.zeros(2)
         self.nis: Optional[float] = None
+        self.scan_informed = False      # the last update_scan changed the state
+        self.scan_densities = None      # {detection: density under the prior} of that scan
 
     def set_state(self, x, P) -> None:
         """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
@@ -444,6 +447,189 @@ class LandmarkEkf:
         return self._apply(terms, association.post)
 
     def update_scan(self, detections, covariances=None) -> list:
+        """The updates of one scan's detections (M, 2) of (range [m], bearing [rad]) in
+        base_link, with optional (M, 2, 2) covariances: jointly with association 'joint'
+        (joint.py), else sequentially (update_scan_sequential). Returns M UpdateResults in
+        the detections' order; ``scan_informed`` says whether the state changed,
+        ``scan_densities`` holds each valid detection's density under the prior (the
+        sum over the posts in its gate of P_D N(y; 0, S), 0 when none) for the evidence a
+        hypothesis collects (hypotheses.py)."""
+        if self.config.association == 'joint':
+            return self._update_scan_joint(detections, covariances)
+        results = self.update_scan_sequential(detections, covariances)
+        self.scan_informed = any(r.status == ACCEPTED for r in results)
+        self.scan_densities = None
+        return results
+
+    def _update_scan_joint(self, detections, covariances=None) -> list:
+        """Joint association of the scan and its (mixture-collapsed) updates; joint.py."""
+        if isinstance(detections, np.ndarray) and detections.dtype.kind == 'f':
+            detections = detections.tolist()
+        m = len(detections)
+        results: list = [None] * m
+        z = np.zeros((m, 2))
+        R_rows = np.zeros((m, 2, 2))
+        valid = []
+        for i, zi in enumerate(detections):
+            problem = self._valid_measurement(zi)
+            R = None
+            if not problem:
+                if self.posts is None:
+                    problem = 'no map of posts yet'
+                else:
+                    R, problem = self._measurement_noise(None if covariances is None
+                                                         else covariances[i])
+            if problem:
+                results[i] = UpdateResult(INVALID, problem)
+                continue
+            z[i] = (float(zi[0]), float(zi[1]))
+            R_rows[i] = R
+            valid.append(i)
+        self.scan_informed = False
+        self.scan_densities = {}
+        config = self.config
+        p_d, lam = config.detection_probability, config.clutter_density
+        log_pair_prior = math.log(p_d) - math.log(lam) - math.log1p(-p_d)
+        used: set = set()
+        remaining = valid
+        first = True
+        while remaining:
+            rows = np.array(remaining)
+            found = joint.candidates(self.x, self.P[:3, :3], self.posts, z[rows], R_rows[rows],
+                                     self._gate, used)
+            options = dict(zip(remaining, found))
+            if first:
+                # Each detection's density under the prior: the evidence for the pose.
+                for i, opts in options.items():
+                    self.scan_densities[i] = p_d * sum(math.exp(k.log_likelihood)
+                                                       for k in opts)
+                first = False
+            for i, opts in options.items():
+                if not opts:
+                    results[i] = UpdateResult(REJECTED, 'no post inside the gate')
+            groups = joint.clusters([options.get(i, []) for i in range(m)])
+            if not groups:
+                break
+            easy = [g[0] for g in groups if len(g) == 1 and len(options[g[0]]) == 1]
+            if easy:
+                for i in easy:
+                    results[i] = self._update_single(z[i], R_rows[i], options[i][0].post,
+                                                     log_pair_prior)
+                    if results[i].status == ACCEPTED:
+                        used.add(results[i].post)
+            else:
+                group = min(groups, key=lambda g: (len(g), sum(len(options[i]) for i in g)))
+                for i, result in self._update_cluster(group, options, R_rows,
+                                                      log_pair_prior).items():
+                    results[i] = result
+                    if result.status == ACCEPTED:
+                        used.add(result.post)
+            remaining = [i for i in remaining if results[i] is None]
+        return results
+
+    def _update_single(self, z, R, post: int, log_pair_prior: float) -> UpdateResult:
+        """One detection, one post in its gate, no rival: the post or clutter, at the current
+        state (the sequential EKF update when the post's odds are overwhelming)."""
+        x0, x1, th = self.x[:3].tolist()
+        px, py = self.posts[post].tolist()
+        dx, dy = px - x0, py - x1
+        if dx * dx + dy * dy <= MIN_POST_DISTANCE ** 2:
+            return UpdateResult(INVALID, 'post is at the estimated position', post)
+        expected_range, expected_bearing = range_bearing(dx, dy, th)
+        y_range = float(z[0]) - expected_range
+        y_bearing = wrap_angle(float(z[1]) - expected_bearing)
+        d2, terms = innovation_terms(self.P[:3, :3].tolist(), R.tolist(), dx, dy, y_range,
+                                     y_bearing)
+        if not d2 <= self._gate:
+            return UpdateResult(REJECTED, f'outside the gate: d2 {d2:.3g} > {self._gate:.3g}',
+                                post)
+        s00, s01, s11 = terms[6:9]
+        log_pair = log_pair_prior - joint.LOG_TWO_PI - 0.5 * (
+            d2 + math.log(s00 * s11 - s01 * s01))
+        # P(post | detection) against clutter: 1 / (1 + exp(-log_pair)).
+        weight = 1.0 / (1.0 + math.exp(-log_pair)) if log_pair > -700.0 else 0.0
+        if weight >= joint.DOMINANT:
+            result = self._apply(terms + (R,), post)
+            if result.accepted:
+                self.scan_informed = True
+            return result
+        if weight < joint.NEGLIGIBLE:
+            return UpdateResult(REJECTED, f'more likely clutter (post {post} at {weight:.2g})',
+                                post)
+        x_prior, P_prior = self.x, self.P
+        result = self._apply(terms + (R,), post)
+        if not result.accepted:
+            return result
+        shift, P_post = self.x - x_prior, self.P
+        shift[2] = wrap_angle(shift[2])
+        mean, P = joint.collapse((weight, 1.0 - weight), P_prior, ((shift, P_post), None))
+        x = x_prior + mean
+        x[2] = wrap_angle(x[2])
+        if not positive_definite(P):
+            self.x, self.P = x_prior, P_prior
+            return UpdateResult(INVALID, 'update would make the covariance non-PD', post)
+        self.x, self.P = x, P
+        self.scan_informed = True
+        if weight >= 0.5:
+            return result
+        return UpdateResult(REJECTED, f'more likely clutter (post {post} at {weight:.2f})', post)
+
+    def _update_cluster(self, group: list, options: dict, R_rows, log_pair_prior: float) -> dict:
+        """A cluster of detections that share posts: every joint event, weighted, applied as
+        the moment-matched mixture of the events' updates (joint.py)."""
+        events = joint.enumerate_events(group, options)
+        if events is None:
+            return {i: UpdateResult(AMBIGUOUS, f'{len(group)} detections and '
+                                    f'{sum(len(options[i]) for i in group)} posts: too many '
+                                    'joint associations', options[i][0].post) for i in group}
+        x_prior, P_prior = self.x, self.P
+        terms = [joint.event_terms(e, options, x_prior, P_prior, R_rows, log_pair_prior)
+                 for e in events]
+        logs = [t[0] for t in terms]
+        top = max(logs)
+        raw = [math.exp(v - top) for v in logs]
+        total = sum(raw)
+        weights = [w / total for w in raw]
+        best = int(np.argmax(weights))
+        marginal: dict = {i: {} for i in group}
+        for w, event in zip(weights, events):
+            for i, n in event:
+                post = -1 if n < 0 else options[i][n].post
+                marginal[i][post] = marginal[i].get(post, 0.0) + w
+        kept = [k for k, w in enumerate(weights) if w >= joint.NEGLIGIBLE]
+        weights_kept = [weights[k] for k in kept]
+        total = sum(weights_kept)
+        weights_kept = [w / total for w in weights_kept]
+        updates = [terms[k][2] for k in kept]
+        if weights[best] >= joint.DOMINANT:
+            mean, P = (np.zeros(self.dim), P_prior) if terms[best][2] is None else                 terms[best][2][:2]
+        else:
+            mean, P = joint.collapse(weights_kept, P_prior, updates)
+        x = x_prior + mean
+        x[2] = wrap_angle(x[2])
+        if not (math.isfinite(x.sum()) and positive_definite(P)):
+            return {i: UpdateResult(INVALID, 'update would make the covariance non-PD')
+                    for i in group}
+        self.x, self.P = x, P
+        if any(u is not None for u in updates):
+            self.scan_informed = True
+        out = {}
+        for i in group:
+            post, share = max(marginal[i].items(), key=lambda item: item[1])
+            if post < 0:
+                runner = max((v, p) for p, v in marginal[i].items() if p >= 0) \
+                    if len(marginal[i]) > 1 else (0.0, -1)
+                out[i] = UpdateResult(REJECTED, f'more likely clutter ({share:.2f})', runner[1])
+                continue
+            cand = next(k for k in options[i] if k.post == post)
+            if share >= 0.5:
+                out[i] = UpdateResult(ACCEPTED, '', post, cand.d2, np.array(cand.y))
+            else:
+                out[i] = UpdateResult(AMBIGUOUS, f'post {post} at {share:.2f}, the rest on '
+                                      'other posts or clutter', post)
+        return out
+
+    def update_scan_sequential(self, detections, covariances=None) -> list:
         """Sequential updates for the detections of one scan, each on the state left by the
         previous one (the seed's order). detections: (M, 2) of (range [m], bearing [rad]);
         covariances: optional (M, 2, 2) per-detection R. A post matched twice in one scan is

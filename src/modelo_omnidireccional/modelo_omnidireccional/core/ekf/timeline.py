@@ -436,7 +436,7 @@ class EkfLocalizer:
         widened[:3, :3] += noise
         ekf.set_state(x_prior, widened)
         updates = ekf.update_scan(event.detections, event.covariances)
-        if not any(u.status == ACCEPTED for u in updates):
+        if not ekf.scan_informed:
             ekf.set_state(x_prior, P_prior)
             return updates
         z_post, P_z = ekf.x.copy(), ekf.P.copy()
