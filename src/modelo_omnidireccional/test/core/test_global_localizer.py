@@ -226,11 +226,16 @@ def test_known_initialization_needs_a_pose_and_configs_are_validated():
                            (dict(confirm_scans=0), 'confirm_scans'),
                            (dict(min_posts_to_confirm=1), 'min_posts_to_confirm'),
                            (dict(window_nis_probability=1.0), 'window_nis_probability'),
-                           (dict(degraded_position_std=0.0), 'degraded_position_std')):
+                           (dict(confirm_views=0), 'confirm_views'),
+                           (dict(degraded_position_sigmas=0.0), 'degraded_position_sigmas'),
+                           (dict(lost_position_std=-1.0), 'lost_position_std')):
         with pytest.raises(ConfigError, match=field):
             GlobalLocalizerConfig(**changes)
-    with pytest.raises(ConfigError, match='surprise_threshold'):
-        BankConfig(surprise_threshold=0)
+    for changes, field in ((dict(inconsistency_log_ratio=0.0), 'inconsistency_log_ratio'),
+                           (dict(visibility_sigmas=-1.0), 'visibility_sigmas'),
+                           (dict(view_distance=math.nan), 'view_distance')):
+        with pytest.raises(ConfigError, match=field):
+            BankConfig(**changes)
 
 
 def test_scans_without_the_expected_posts_refute_the_pose():
@@ -329,20 +334,27 @@ def test_late_scans_localize_as_well():
 def test_without_scans_the_status_follows_the_growing_covariance():
     """LiDAR silent while driving: the published covariance grows with the distance driven
     (here by 10 % of it: the odometry scales are not learnt yet); DEGRADED, still published,
-    once its position std exceeds degraded_position_std, LOST beyond lost_position_std."""
-    localizer = make()
-    robot = Robot(POSTS, (0.0, 0.0, 0.0), 11)
-    robot.run(localizer, 1.0)
-    assert localizer.status == LOCALIZED
-    twist = np.array([0.3, 0.0, 0.0])
-    seen = []
-    for _ in range(400):
-        robot.move(twist)
-        localizer.on_odometry(robot.t, robot.odom, twist)
-        seen.append(localizer.status)
-    runs = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
+    once its position std exceeds degraded_position_sigmas x range_std, and never LOST on the
+    covariance alone: only evidence refutes a pose. With lost_position_std set, LOST beyond it."""
+    def drive(config):
+        localizer = GlobalLocalizer(config, EkfConfig(), POSTS)
+        robot = Robot(POSTS, (0.0, 0.0, 0.0), 11)
+        robot.run(localizer, 1.0)
+        assert localizer.status == LOCALIZED
+        twist = np.array([0.3, 0.0, 0.0])
+        seen = []
+        for _ in range(400):
+            robot.move(twist)
+            localizer.on_odometry(robot.t, robot.odom, twist)
+            seen.append(localizer.status)
+        runs = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
+        std = math.sqrt(max(np.linalg.eigvalsh(localizer.covariance[:2, :2])))
+        return localizer, runs, std
+
+    localizer, runs, std = drive(GlobalLocalizerConfig())
+    assert runs == [LOCALIZED, DEGRADED]
+    assert localizer.published and std > 0.5      # metres of honest uncertainty, published
+    assert std > localizer.degraded_position_std
+    localizer, runs, std = drive(GlobalLocalizerConfig(lost_position_std=0.5))
     assert runs == [LOCALIZED, DEGRADED, LOST]
-    config = localizer.config
-    assert not localizer.published
-    std = math.sqrt(max(np.linalg.eigvalsh(localizer.covariance[:2, :2])))
-    assert std > config.lost_position_std
+    assert not localizer.published and std > 0.5

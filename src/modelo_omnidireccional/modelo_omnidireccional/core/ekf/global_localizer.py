@@ -81,14 +81,23 @@ class GlobalLocalizerConfig:
     # the initial pose given to the localizer, confirmed (the EkfLocalizer's behaviour).
     initialization: str = 'global'
     confirm_scans: int = 3              # consecutive consistent scans before publishing [-]
-    min_posts_to_confirm: int = 3       # posts matched in one scan, at least once [-]
+    min_posts_to_confirm: int = 3       # posts matched in one scan, at least once [-],
+    # or posts matched from this many viewpoints (hypotheses.BankConfig.view_distance /
+    # view_angle apart) while the robot moves: one or two landmarks at a time [-]
+    confirm_views: int = 3
     lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
     window_scans: int = 10              # N of the windowed NIS and unassociated fraction
     window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
     degraded_min_posts: int = 2         # fewer accepted detections in a scan: DEGRADED [-]
-    degraded_position_std: float = 0.05     # [m] largest position std before DEGRADED
-    degraded_yaw_std: float = 0.05          # [rad]
-    lost_position_std: float = 0.5          # [m] beyond it the estimate is not a pose: LOST
+    # DEGRADED beyond this many times the sensor's noise: the largest position std against
+    # the EKF's range_std, the yaw std against its bearing_std (the course LiDAR's 5 mm and
+    # 2 mrad: 5 cm and 0.05 rad) [-].
+    degraded_position_sigmas: float = 10.0
+    degraded_yaw_sigmas: float = 25.0
+    # LOST when the largest position std exceeds this [m]; 0: never on the covariance alone
+    # (a long stretch without landmarks makes the estimate uncertain, DEGRADED, not LOST:
+    # only the scans' evidence against the pose makes it LOST).
+    lost_position_std: float = 0.0
 
     def __post_init__(self):
         for name, kind in (('search', SearchConfig), ('scanner', ScannerModel),
@@ -100,6 +109,7 @@ class GlobalLocalizerConfig:
             raise ConfigError(f'initialization must be one of {INITIALIZATIONS}, '
                               f'got {self.initialization!r}')
         for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
+                             ('confirm_views', 1),
                              ('lost_after_scans', 1), ('window_scans', 1),
                              ('degraded_min_posts', 0)):
             value = getattr(self, name)
@@ -110,10 +120,13 @@ class GlobalLocalizerConfig:
         if not 0.0 < self.window_nis_probability < 1.0:
             raise ConfigError('window_nis_probability must be in (0, 1), '
                               f'got {self.window_nis_probability!r}')
-        for name in ('degraded_position_std', 'degraded_yaw_std', 'lost_position_std'):
+        for name in ('degraded_position_sigmas', 'degraded_yaw_sigmas', 'lost_position_std'):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
+            zero_ok = name == 'lost_position_std'
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and (value > 0 or (zero_ok and value == 0))):
+                raise ConfigError(f'{name} must be finite and > 0{" (or 0)" if zero_ok else ""}'
+                                  f', got {value!r}')
             object.__setattr__(self, name, float(value))
 
 
@@ -258,11 +271,11 @@ class GlobalLocalizer:
         if self.status in PUBLISHED_STATUSES and len(self.bank) == 1:
             h = self.bank.hypotheses[0]
             std = _position_std(h.localizer.filter.P)
-            if std > self.config.lost_position_std:
+            if self._lost_by_covariance(std):
                 h.confirmed = h.vetted = False
                 h.consistent_run = 0
                 self.status = LOST
-            elif std > self.config.degraded_position_std:
+            elif std > self.degraded_position_std:
                 self.status = DEGRADED
         if not results:
             return StepResult(True)
@@ -343,7 +356,7 @@ class GlobalLocalizer:
         bank = self.bank
         for h in bank:
             if h.confirmed and (h.inconsistent_run >= cfg.lost_after_scans
-                                or _position_std(h.localizer.filter.P) > cfg.lost_position_std):
+                                or self._lost_by_covariance(_position_std(h.localizer.filter.P))):
                 # Lost: it must be vetted and confirmed again before it is published.
                 h.confirmed = False
                 h.vetted = False
@@ -356,7 +369,7 @@ class GlobalLocalizer:
             return
         h = bank.hypotheses[0]
         if not h.confirmed and h.vetted and h.consistent_run >= cfg.confirm_scans \
-                and h.most_posts >= cfg.min_posts_to_confirm:
+                and (h.most_posts >= cfg.min_posts_to_confirm or h.views >= cfg.confirm_views):
             h.confirmed = True
         if not h.confirmed:
             self.status = LOST if self.ever_localized else INITIALIZING
@@ -368,10 +381,25 @@ class GlobalLocalizer:
         last = h.last
         degraded = (
             (last is not None and (last.accepted < cfg.degraded_min_posts or not last.consistent))
-            or _position_std(P) > cfg.degraded_position_std
-            or math.sqrt(max(P[2, 2], 0.0)) > cfg.degraded_yaw_std
+            or _position_std(P) > self.degraded_position_std
+            or math.sqrt(max(P[2, 2], 0.0)) > self.degraded_yaw_std
             or window[0] > window[2])
         self.status = DEGRADED if degraded else LOCALIZED
+
+    @property
+    def degraded_position_std(self) -> float:
+        """[m] position std beyond which a published pose is DEGRADED: degraded_position_sigmas
+        times the sensor's range noise."""
+        return self.config.degraded_position_sigmas * self.ekf_config.range_std
+
+    @property
+    def degraded_yaw_std(self) -> float:
+        """[rad] likewise for the heading, against the bearing noise."""
+        return self.config.degraded_yaw_sigmas * self.ekf_config.bearing_std
+
+    def _lost_by_covariance(self, std: float) -> bool:
+        limit = self.config.lost_position_std
+        return limit > 0.0 and std > limit
 
     def window_statistics(self, h: Optional[Hypothesis]):
         """(NIS sum, dof, bound, unassociated fraction) over h's last window_scans scans."""

@@ -174,7 +174,8 @@ class Visibility:
         centre = 0.5 * (scanner.angle_min + scanner.angle_max)
         half = 0.5 * scanner.field_of_view - scanner.fov_margin
         self._centre = centre
-        self._cos_half = math.cos(min(max(half, 0.0), math.pi))
+        self._half = min(max(half, 0.0), math.pi)
+        self._cos_half = math.cos(self._half)
         self._range = (scanner.visible_range_min, scanner.visible_range_max)
         self._reach_margin = scanner.occlusion_margin_beams * scanner.angle_increment
 
@@ -199,8 +200,26 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
-    def missed(self, pose, seen) -> int:
+    def missed(self, pose, seen, covariance=None, sigmas: float = 0.0) -> int:
+        """How many posts in view from pose are not among seen (and not hidden behind a
+        nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
+        counts only if it is in view by `sigmas` standard deviations of its predicted range
+        and bearing (range std ~ the position std, bearing std ~ sqrt(var theta + position
+        variance / distance^2)): posts an uncertain pose cannot be sure to see are not held
+        against it."""
         in_view, relative, distance = self._in_view(pose)
+        if covariance is not None and sigmas > 0.0 and in_view.any():
+            P = covariance
+            position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
+            yaw_var = max(float(P[2][2]), 0.0)
+            d = np.maximum(distance, 1e-9)
+            bearing_std = np.sqrt(yaw_var + position_var / (d * d))
+            range_margin = sigmas * math.sqrt(position_var)
+            low, high = self._range
+            half = self._half
+            angle = np.abs(np.angle(relative))
+            in_view &= ((angle <= half - sigmas * bearing_std)
+                        & (distance >= low + range_margin) & (distance <= high - range_margin))
         flags = in_view.tolist()
         total = sum(flags)
         if total == 0:

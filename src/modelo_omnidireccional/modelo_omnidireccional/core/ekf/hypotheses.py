@@ -26,17 +26,27 @@ predict every scan equally well (an exactly symmetric map) are never separated. 
 hypothesis is alone its scores are not needed and not computed (the tracking cost stays the
 EKF's); they start with the scan on which a rival appears.
 
-Consistency of h with the scans: a one-sided cumulative sum (CUSUM) of surprises,
+Consistency of h with the scans: a one-sided cumulative sum (CUSUM, Page's test) of the
+evidence against h. The evidence of one scan is the log-likelihood ratio of the scan under h
+against "h is wrong" (the robot is elsewhere: what it detects is unrelated to what h
+predicts, spread over the sensor's window, and what h predicts it should see it does not):
 
-    E <- max(0, E + rejected + missed - accepted),
+    e = sum over detections log((d_k + lambda) / lambda_w) + (posts h should see that no
+        detection explains) * log(1 - P_D),
 
-a surprise being a detection h cannot explain (outside every gate) or a post h should see
-that no detection explains; each is an event of probability ~0.1 under h (clutter, an
-unmapped occluder), so a few in a row with nothing to support h refute it. The scan is
-inconsistent with h while E >= surprise_threshold. Many accepted posts absorb a stray
-surprise; a kidnapped filter collects several per scan and is refuted at once; a filter
-that sees nothing of what it expects is refuted within a few scans even with one post in
-view (a per-scan rule such as "more rejected than accepted" never fires there).
+d_k the detection's density under h (the sum over the posts in its gate of P_D N(y; 0, S),
+from the joint association), lambda the clutter density, lambda_w = (detections in the scan)
+/ (the sensor's range x bearing window). A post counts as one h should see only where it is
+in view with a margin of ``visibility_sigmas`` standard deviations of its predicted range
+and bearing, so a pose made uncertain by a long stretch without landmarks does not count
+against itself posts it cannot be sure of. Then
+
+    E <- max(0, E - e),   inconsistent while E >= inconsistency_log_ratio.
+
+Every term scales with the sensor (P_D, the noise in S, the clutter) and with h's own
+uncertainty (S): a kidnapped filter collects tens per scan and is refuted at once; a
+filter that sees one landmark in three scans (P_D 0.7) drifts back to 0 between misses;
+only a run of evidence worth more than the threshold refutes a pose.
 """
 from __future__ import annotations
 
@@ -62,9 +72,16 @@ class BankConfig:
 
     capacity: int = 32                  # hypotheses kept at most (the best by score) [-]
     history_scans: int = 200            # scores kept per hypothesis for comparisons [scans]
-    # Surprises (rejected detections + missed visible posts - accepted detections, summed
-    # with a floor at 0) that make the scans inconsistent with a hypothesis [-].
-    surprise_threshold: int = 3
+    # Evidence against a hypothesis (the CUSUM of the module doc) that makes the scans
+    # inconsistent with it: ln(1e6) [-].
+    inconsistency_log_ratio: float = math.log(1e6)
+    # A post counts as one the sensor should see only where it is in view by this many
+    # standard deviations of its predicted range and bearing [-].
+    visibility_sigmas: float = 2.0
+    # Two scans test a pose from different viewpoints when the pose moved by this much
+    # between them (multi-view confirmation, global_localizer.py) [m, rad].
+    view_distance: float = 0.2
+    view_angle: float = 0.2
     # Hypotheses (or a search candidate and a hypothesis) closer than this are one [m, rad].
     merge_distance: float = 0.1
     merge_angle: float = 0.05
@@ -73,18 +90,22 @@ class BankConfig:
     birth_covariance_floor: tuple = (1e-6, 1e-6, 1e-6)
 
     def __post_init__(self):
-        for name, lowest in (('capacity', 1), ('history_scans', 1),
-                             ('surprise_threshold', 1)):
+        for name, lowest in (('capacity', 1), ('history_scans', 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
                     or value < lowest:
                 raise ConfigError(f'{name} must be a whole number >= {lowest}, got {value!r}')
             object.__setattr__(self, name, int(value))
-        for name in ('merge_distance', 'merge_angle'):
+        for name in ('merge_distance', 'merge_angle', 'inconsistency_log_ratio',
+                     'view_distance', 'view_angle'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
+        value = self.visibility_sigmas
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ConfigError(f'visibility_sigmas must be finite and >= 0, got {value!r}')
+        object.__setattr__(self, 'visibility_sigmas', float(value))
         floor = tuple(float(v) for v in self.birth_covariance_floor)
         if len(floor) != 3 or not all(math.isfinite(v) and v >= 0 for v in floor):
             raise ConfigError('birth_covariance_floor must be 3 finite variances >= 0')
@@ -130,7 +151,9 @@ class Hypothesis:
         self.confirmed = confirmed
         self.consistent_run = 0      # consecutive consistent scans since vetted
         self.inconsistent_run = 0    # consecutive inconsistent scans
-        self.surprise = 0            # the CUSUM of surprises (module doc)
+        self.doubt = 0.0             # the CUSUM of evidence against it (module doc)
+        self.views = 0               # viewpoints with posts matched since vetted
+        self.view_pose = None        # pose of the last of them
         self.most_posts = 0          # most detections accepted in one scan since vetted
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
@@ -162,6 +185,8 @@ class Hypothesis:
             self.vetted = True
             self.consistent_run = 0
             self.most_posts = 0
+            self.views = 0
+            self.view_pose = None
 
     def __repr__(self) -> str:
         x, y, th = self.pose.tolist()
@@ -260,7 +285,7 @@ class HypothesisBank:
             return False
         hypothesis.localizer = localizer
         hypothesis.inconsistent_run = 0
-        hypothesis.surprise = 0
+        hypothesis.doubt = 0.0
         hypothesis.last = None
         # The scan's score is the candidate's (the prediction it replaces failed).
         hypothesis.pending = None
@@ -376,7 +401,7 @@ class HypothesisBank:
                 # Nothing usable in the scan (every detection NaN or out of range): no
                 # evidence for or against the pose, so it neither refutes nor confirms it.
                 h.last = ScanOutcome(len(updates), 0, 0, 0, 0, 0.0,
-                                     h.surprise < config.surprise_threshold, updates)
+                                     h.doubt < config.inconsistency_log_ratio, updates)
                 continue
             accepted, ambiguous, rejected, nis = [], [], 0, 0.0
             for u in updates:
@@ -388,11 +413,12 @@ class HypothesisBank:
                     rejected += 1
                 elif status == AMBIGUOUS and u.post >= 0:
                     ambiguous.append(u.post)
-            missed = self._visibility.missed(filt.x, accepted + ambiguous) \
+            missed = self._visibility.missed(filt.x, accepted + ambiguous, filt.P,
+                                             config.visibility_sigmas) \
                 if self._visibility is not None else 0
             n_accepted = len(accepted)
-            h.surprise = max(0, h.surprise + rejected + missed - n_accepted)
-            consistent = h.surprise < config.surprise_threshold
+            h.doubt = max(0.0, h.doubt - self._evidence(result.densities, updates, missed))
+            consistent = h.doubt < config.inconsistency_log_ratio
             outcome = ScanOutcome(len(updates), n_accepted, rejected, len(ambiguous), missed,
                                   float(nis), consistent, updates)
             if use_detector_R:
@@ -408,9 +434,42 @@ class HypothesisBank:
                 if h.vetted:
                     h.consistent_run += 1
                     h.most_posts = max(h.most_posts, n_accepted)
+                    if n_accepted and self._new_view(h, filt.x):
+                        h.views += 1
+                        h.view_pose = filt.x[:3].copy()
             else:
                 h.inconsistent_run += 1
                 h.consistent_run = 0
+
+    def _evidence(self, densities, updates, missed: int) -> float:
+        """The scan's log-likelihood ratio under the hypothesis against "it is wrong" (the
+        module doc). densities: {detection: density under the prior} from the joint
+        association; without them (another association) an accepted detection counts with
+        the density of a perfect fit at the configured R, a rejected one as clutter."""
+        scanner, scoring = self.scanner, self.scoring
+        volume = scanner.visible_range_max * scanner.field_of_view
+        lam = scoring.clutter_density(scanner)
+        p_d = scoring.detection_probability
+        valid = [i for i, u in enumerate(updates) if u.status != INVALID]
+        if densities is None:
+            R = self._R_config
+            perfect = p_d / (2.0 * math.pi * math.sqrt(R[0, 0] * R[1, 1]))
+            densities = {i: (perfect * math.exp(-0.5 * updates[i].nis)
+                             if updates[i].status == ACCEPTED else 0.0) for i in valid}
+        m = len(valid)
+        wrong = max(m, 1) / volume
+        total = sum(math.log((densities.get(i, 0.0) + lam) / wrong) for i in valid)
+        return total + missed * math.log1p(-p_d)
+
+    def _new_view(self, h: Hypothesis, x) -> bool:
+        """The hypothesis' pose moved far enough since its last counted view for this scan
+        to test it from another viewpoint."""
+        if h.view_pose is None:
+            return True
+        cfg = self.config
+        dx, dy = float(x[0] - h.view_pose[0]), float(x[1] - h.view_pose[1])
+        dth = abs(math.remainder(float(x[2] - h.view_pose[2]), 2.0 * math.pi))
+        return math.hypot(dx, dy) >= cfg.view_distance or dth >= cfg.view_angle
 
     # --- scores and pruning -----------------------------------------------------------------
 

@@ -62,6 +62,9 @@ class StepResult(NamedTuple):
     updates: tuple = ()
     pending: bool = False
     scans: tuple = ()
+    # The call's own scan, when applied with joint association: each valid detection's
+    # density under the prior ({index: density}, LandmarkEkf.scan_densities), else None.
+    densities: Optional[dict] = None
 
 
 class LocalizerCounters(NamedTuple):
@@ -143,6 +146,7 @@ class EkfLocalizer:
                             reacquisitions=0)
         self._last_nis: Optional[float] = None
         self._last_updates: tuple = ()
+        self._last_densities: Optional[dict] = None
         self._seq = 0
         self._clear(self.filter.x, self.filter.P)
 
@@ -304,6 +308,7 @@ class EkfLocalizer:
         index = bisect.bisect(self._keys, key)
         event = _Event(key, _SCAN, detections=detections, covariances=covariances)
         self._last_updates = ()
+        self._last_densities = None
         replayed = self._insert(index, event)
         if not arrival:
             late = replayed
@@ -311,6 +316,7 @@ class EkfLocalizer:
         if late:
             self._counts['scans_late'] += 1
         return StepResult(True, late=late, updates=self._last_updates,
+                          densities=self._last_densities,
                           pending=not event.applied, scans=self._take_first_applied())
 
     # --- timeline -----------------------------------------------------------------------------
@@ -491,6 +497,7 @@ class EkfLocalizer:
         event.outcome = outcome
         if new:
             self._last_updates = tuple(updates)
+            self._last_densities = self.filter.scan_densities
             applied = [u.nis for u in updates if u.status == ACCEPTED]
             if applied:
                 self._last_nis = applied[-1]
