@@ -55,8 +55,8 @@ ekf_localizer:
     # Landmark bearing noise, 1 sigma [rad]
     bearing_std: 0.002
     # Data association: chi^2-gated nearest neighbour (mahalanobis) or the seed's ungated min |d
-    #   range| + |d bearing| (l1) (one of: mahalanobis, l1)
-    association: mahalanobis
+    #   range| + |d bearing| (l1) (one of: joint, mahalanobis, l1)
+    association: joint
     # Mahalanobis gate: a detection is accepted inside the chi^2 (2 DoF) quantile of this
     #   probability, in (0, 1)
     gate_probability: 0.99
@@ -93,6 +93,108 @@ ekf_localizer:
     reacquire_std_y: 0.1
     # Pose standard deviation added per lost scan, yaw [rad]
     reacquire_std_yaw: 0.05
+    # Sensor position in base_link, x [m]
+    sensor_mount_x: 0.2736
+    # Sensor position in base_link, y [m]
+    sensor_mount_y: 0.0
+    # Sensor heading in base_link [rad]
+    sensor_mount_yaw: 0.0
+    # Field of view of the landmark sensor, first bearing in the sensor frame [rad]
+    sensor_angle_min: -2.0943951023931953
+    # Field of view of the landmark sensor, last bearing in the sensor frame [rad]
+    sensor_angle_max: 2.0943951023931953
+    # Nearest range at which the sensor reports a landmark [m]
+    sensor_range_min: 0.1
+    # Farthest range at which the sensor reports a landmark reliably [m] (the course LiDAR: 5.2
+    #   m of its 5.6 m)
+    sensor_range_max: 5.2
+    # A landmark counts as in view only this far inside the field of view [rad]
+    sensor_fov_margin: 0.08726646259971647
+    # A landmark is hidden when a nearer one comes within this angle of it [rad]
+    sensor_occlusion_margin: 0.01842576336416301
+    # Radius of the landmarks, for occlusion [m]
+    landmark_radius: 0.05
+    # Probability that the sensor reports a landmark in view [-]
+    detection_probability: 0.9
+    # Expected false detections per scan (clutter, outliers, objects not in the map) over the
+    #   field of view and range [-]
+    clutter_per_scan: 0.1
+    # Consecutive consistent scans before a hypothesis alone is published [-]
+    confirm_scans: 3
+    # Posts matched in one scan that confirm a pose [-]
+    min_posts_to_confirm: 3
+    # Or: viewpoints (view_distance / view_angle apart) with posts matched that confirm a pose
+    #   while the robot moves [-]
+    confirm_views: 3
+    # Consecutive inconsistent scans after which a confirmed pose is LOST [-]
+    lost_after_scans: 3
+    # Scans of the windowed NIS in the diagnostics [-]
+    window_scans: 10
+    # Upper bound (chi^2 quantile) of the windowed NIS: above it, DEGRADED [-]
+    window_nis_probability: 0.99
+    # Fewer posts matched in a scan: DEGRADED [-]
+    degraded_min_posts: 2
+    # DEGRADED when the largest position std exceeds this many range_std [-]
+    degraded_position_sigmas: 10.0
+    # DEGRADED when the yaw std exceeds this many bearing_std [-]
+    degraded_yaw_sigmas: 25.0
+    # LOST when the largest position std exceeds this [m]; 0: never on the covariance alone,
+    #   only on the evidence of the scans
+    lost_position_std: 0.0
+    # Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes it
+    #   inconsistent [-]
+    inconsistency_log_ratio: 13.815510557964274
+    # A landmark counts as expected only where in view by this many std of its predicted range
+    #   and bearing [-]
+    visibility_sigmas: 2.0
+    # Distance between two viewpoints of the multi-view confirmation [m]
+    view_distance: 0.2
+    # Turn between two viewpoints of the multi-view confirmation [rad]
+    view_angle: 0.2
+    # Pose hypotheses kept at most [-]
+    hypotheses_capacity: 32
+    # Scan scores kept per hypothesis for comparisons [-]
+    hypotheses_history_scans: 200
+    # Hypotheses closer than this are one [m]
+    hypotheses_merge_distance: 0.1
+    # Hypotheses closer than this in heading are one [rad]
+    hypotheses_merge_angle: 0.05
+    # Poses whose log-likelihoods differ by less than this fit equally well: all are kept, the
+    #   state AMBIGUOUS [-]
+    ambiguity_log_ratio: 6.907755278982137
+    # Global search: a detection pair matches a map pair within this many std of its distance
+    #   [-]
+    search_pair_tolerance_sigmas: 4.0
+    # Global search: plus this margin (map error) [m]
+    search_pair_tolerance_margin: 0.01
+    # Global search: detection pairs closer than this are not used [m]
+    search_min_pair_baseline: 0.3
+    # Global search: pairing radius of a raw candidate [m]
+    search_pairing_radius: 0.05
+    # Global search: plus this many std of the detection and the heading lever [-]
+    search_pairing_sigmas: 4.0
+    # Global search: pairings within this many pairs of the best are refined [-]
+    search_inlier_slack: 1
+    # Global search: refinements per scan at most [-]
+    search_max_refinements: 64
+    # Global search: candidate poses per scan at most [-]
+    search_max_raw_candidates: 20000
+    # Global search: Gauss-Newton iterations per refinement [-]
+    search_refine_iterations: 6
+    # Global search: individual chi^2 gate probability [-]
+    search_individual_probability: 0.999
+    # Global search: joint compatibility test probability [-]
+    search_joint_probability: 0.999
+    # Global search: fewest paired detections of a candidate [-]
+    search_min_pairings: 2
+    # Global search: candidates closer than this are one [m]
+    search_merge_distance: 0.1
+    # Global search: candidates closer than this in heading are one [rad]
+    search_merge_angle: 0.05
+    # Global search: candidates returned at most [-]
+    search_max_candidates: 32
+    # Global search: the robot is within the posts' bounding box grown by this [m]
+    search_region_margin: 1.0
     # Start: 'known' from the initial pose (initial_pose_source), 'global' from the scans alone
     #   against the map of posts (no initial pose needed; nothing is published until a single
     #   pose is confirmed). Ignored with preset seed (one of: global, known)

@@ -12,6 +12,7 @@ estimate is published: not while INITIALIZING, AMBIGUOUS or LOST. /initialpose r
 filter to a given pose (trusted, as AMCL does), reinitialize() forces a global search."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, fields
@@ -76,6 +77,177 @@ def _triple(prefix: str, values, description: str, units: tuple, value_range) ->
             for axis, value, unit in zip(AXES, values, units)]
 
 
+_L = GlobalLocalizerConfig()
+_SCANNER, _SCORING, _BANK, _SEARCH = _L.scanner, _L.scoring, _L.bank, _L.search
+
+# The sensor model (what the sensor should see, how often it misses, how much clutter):
+# used by the joint association, the evidence against a pose and the global search. Defaults:
+# the course LiDAR with the circle-fit detector.
+SENSOR_PARAMS = [
+    Param('sensor_mount_x', _SCANNER.laser_x, 'Sensor position in base_link, x [m]',
+          (-100.0, 100.0), read_only=True),
+    Param('sensor_mount_y', _SCANNER.laser_y, 'Sensor position in base_link, y [m]',
+          (-100.0, 100.0), read_only=True),
+    Param('sensor_mount_yaw', _SCANNER.laser_yaw, 'Sensor heading in base_link [rad]',
+          (-math.pi, math.pi), read_only=True),
+    Param('sensor_angle_min', _SCANNER.angle_min,
+          'Field of view of the landmark sensor, first bearing in the sensor frame [rad]',
+          (-math.pi, math.pi), read_only=True),
+    Param('sensor_angle_max', _SCANNER.angle_max,
+          'Field of view of the landmark sensor, last bearing in the sensor frame [rad]',
+          (-math.pi, math.pi), read_only=True),
+    Param('sensor_range_min', _SCANNER.visible_range_min,
+          'Nearest range at which the sensor reports a landmark [m]', (0.0, 1000.0),
+          read_only=True),
+    Param('sensor_range_max', _SCANNER.visible_range_max,
+          'Farthest range at which the sensor reports a landmark reliably [m] (the course '
+          'LiDAR: 5.2 m of its 5.6 m)', (1e-3, 1000.0), read_only=True),
+    Param('sensor_fov_margin', _SCANNER.fov_margin,
+          'A landmark counts as in view only this far inside the field of view [rad]',
+          (0.0, math.pi), read_only=True),
+    Param('sensor_occlusion_margin', _SCANNER.occlusion_margin_beams * _SCANNER.angle_increment,
+          'A landmark is hidden when a nearer one comes within this angle of it [rad]',
+          (0.0, math.pi), read_only=True),
+    Param('landmark_radius', _SCANNER.post_radius,
+          'Radius of the landmarks, for occlusion [m]', (0.0, 100.0), read_only=True),
+    Param('detection_probability', _SCORING.detection_probability,
+          'Probability that the sensor reports a landmark in view [-]', (1e-6, 1.0 - 1e-6),
+          read_only=True),
+    Param('clutter_per_scan', _SCORING.false_detections_per_scan,
+          'Expected false detections per scan (clutter, outliers, objects not in the map) '
+          'over the field of view and range [-]', (1e-9, 1e6), read_only=True),
+]
+
+# The localizer around the filter: evidence, status, hypotheses (core.ekf.global_localizer,
+# hypotheses). (parameter, section of GlobalLocalizerConfig or '' for its own fields, field)
+_LOCALIZER_FIELDS = [
+    ('confirm_scans', '', 'confirm_scans',
+     'Consecutive consistent scans before a hypothesis alone is published [-]', (1, 1000)),
+    ('min_posts_to_confirm', '', 'min_posts_to_confirm',
+     'Posts matched in one scan that confirm a pose [-]', (2, 1000)),
+    ('confirm_views', '', 'confirm_views',
+     'Or: viewpoints (view_distance / view_angle apart) with posts matched that confirm a '
+     'pose while the robot moves [-]', (1, 1000)),
+    ('lost_after_scans', '', 'lost_after_scans',
+     'Consecutive inconsistent scans after which a confirmed pose is LOST [-]', (1, 1000)),
+    ('window_scans', '', 'window_scans', 'Scans of the windowed NIS in the diagnostics [-]',
+     (1, 100000)),
+    ('window_nis_probability', '', 'window_nis_probability',
+     'Upper bound (chi^2 quantile) of the windowed NIS: above it, DEGRADED [-]', (1e-6, 1.0 - 1e-9)),
+    ('degraded_min_posts', '', 'degraded_min_posts',
+     'Fewer posts matched in a scan: DEGRADED [-]', (0, 1000)),
+    ('degraded_position_sigmas', '', 'degraded_position_sigmas',
+     'DEGRADED when the largest position std exceeds this many range_std [-]', (1e-6, 1e6)),
+    ('degraded_yaw_sigmas', '', 'degraded_yaw_sigmas',
+     'DEGRADED when the yaw std exceeds this many bearing_std [-]', (1e-6, 1e6)),
+    ('lost_position_std', '', 'lost_position_std',
+     'LOST when the largest position std exceeds this [m]; 0: never on the covariance alone, '
+     'only on the evidence of the scans', (0.0, 1e6)),
+    ('inconsistency_log_ratio', 'bank', 'inconsistency_log_ratio',
+     "Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes "
+     'it inconsistent [-]', (1e-6, 1e6)),
+    ('visibility_sigmas', 'bank', 'visibility_sigmas',
+     'A landmark counts as expected only where in view by this many std of its predicted '
+     'range and bearing [-]', (0.0, 100.0)),
+    ('view_distance', 'bank', 'view_distance',
+     'Distance between two viewpoints of the multi-view confirmation [m]', (1e-6, 1e3)),
+    ('view_angle', 'bank', 'view_angle',
+     'Turn between two viewpoints of the multi-view confirmation [rad]', (1e-6, 10.0)),
+    ('hypotheses_capacity', 'bank', 'capacity', 'Pose hypotheses kept at most [-]', (1, 10000)),
+    ('hypotheses_history_scans', 'bank', 'history_scans',
+     'Scan scores kept per hypothesis for comparisons [-]', (1, 100000)),
+    ('hypotheses_merge_distance', 'bank', 'merge_distance',
+     'Hypotheses closer than this are one [m]', (1e-6, 100.0)),
+    ('hypotheses_merge_angle', 'bank', 'merge_angle',
+     'Hypotheses closer than this in heading are one [rad]', (1e-6, 10.0)),
+    ('ambiguity_log_ratio', 'scoring', 'ambiguity_log_ratio',
+     'Poses whose log-likelihoods differ by less than this fit equally well: all are kept, '
+     'the state AMBIGUOUS [-]', (1e-6, 1e6)),
+    ('search_pair_tolerance_sigmas', 'search', 'pair_tolerance_sigmas',
+     'Global search: a detection pair matches a map pair within this many std of its '
+     'distance [-]', (1e-6, 100.0)),
+    ('search_pair_tolerance_margin', 'search', 'pair_tolerance_margin',
+     'Global search: plus this margin (map error) [m]', (0.0, 100.0)),
+    ('search_min_pair_baseline', 'search', 'min_pair_baseline',
+     'Global search: detection pairs closer than this are not used [m]', (0.0, 100.0)),
+    ('search_pairing_radius', 'search', 'pairing_radius',
+     'Global search: pairing radius of a raw candidate [m]', (1e-6, 100.0)),
+    ('search_pairing_sigmas', 'search', 'pairing_sigmas',
+     'Global search: plus this many std of the detection and the heading lever [-]',
+     (1e-6, 100.0)),
+    ('search_inlier_slack', 'search', 'inlier_slack',
+     'Global search: pairings within this many pairs of the best are refined [-]', (0, 100)),
+    ('search_max_refinements', 'search', 'max_refinements',
+     'Global search: refinements per scan at most [-]', (1, 100000)),
+    ('search_max_raw_candidates', 'search', 'max_raw_candidates',
+     'Global search: candidate poses per scan at most [-]', (1, 10000000)),
+    ('search_refine_iterations', 'search', 'refine_iterations',
+     'Global search: Gauss-Newton iterations per refinement [-]', (1, 1000)),
+    ('search_individual_probability', 'search', 'individual_probability',
+     'Global search: individual chi^2 gate probability [-]', (1e-6, 1.0 - 1e-12)),
+    ('search_joint_probability', 'search', 'joint_probability',
+     'Global search: joint compatibility test probability [-]', (1e-6, 1.0 - 1e-12)),
+    ('search_min_pairings', 'search', 'min_pairings',
+     'Global search: fewest paired detections of a candidate [-]', (2, 1000)),
+    ('search_merge_distance', 'search', 'merge_distance',
+     'Global search: candidates closer than this are one [m]', (1e-6, 100.0)),
+    ('search_merge_angle', 'search', 'merge_angle',
+     'Global search: candidates closer than this in heading are one [rad]', (1e-6, 10.0)),
+    ('search_max_candidates', 'search', 'max_candidates',
+     'Global search: candidates returned at most [-]', (1, 10000)),
+    ('search_region_margin', 'search', 'region_margin',
+     'Global search: the robot is within the posts\' bounding box grown by this [m]',
+     (1e-6, 1e4)),
+]
+
+
+def _localizer_default(section: str, name: str):
+    owner = _L if not section else getattr(_L, section)
+    value = getattr(owner, name)
+    return float(value) if isinstance(value, float) else value
+
+
+LOCALIZER_PARAMS = [Param(param, _localizer_default(section, name), description, value_range,
+                          read_only=True)
+                    for param, section, name, description, value_range in _LOCALIZER_FIELDS]
+
+
+def localizer_config(v: dict, initialization: str = 'known') -> GlobalLocalizerConfig:
+    """The GlobalLocalizerConfig of the parameter values v: the sensor model, the evidence,
+    the status thresholds, the hypotheses and the search."""
+    angle_min, angle_max = v['sensor_angle_min'], v['sensor_angle_max']
+    if not angle_max > angle_min:
+        raise ConfigError(f'sensor_angle_max ({angle_max!r}) must exceed sensor_angle_min '
+                          f'({angle_min!r})')
+    if not v['sensor_range_max'] > v['sensor_range_min']:
+        raise ConfigError(f"sensor_range_max ({v['sensor_range_max']!r}) must exceed "
+                          f"sensor_range_min ({v['sensor_range_min']!r})")
+    increment = _SCANNER.angle_increment
+    scanner = dataclasses.replace(
+        _SCANNER, laser_x=v['sensor_mount_x'], laser_y=v['sensor_mount_y'],
+        laser_yaw=v['sensor_mount_yaw'], angle_min=angle_min, angle_max=angle_max,
+        visible_range_min=v['sensor_range_min'], visible_range_max=v['sensor_range_max'],
+        fov_margin=v['sensor_fov_margin'], post_radius=v['landmark_radius'],
+        angle_increment=increment,
+        occlusion_margin_beams=v['sensor_occlusion_margin'] / increment)
+    sections = {'scoring': {'detection_probability': v['detection_probability'],
+                            'false_detections_per_scan': v['clutter_per_scan']},
+                'bank': {}, 'search': {}, '': {}}
+    for param, section, name, _, _ in _LOCALIZER_FIELDS:
+        sections[section][name] = v[param]
+    return GlobalLocalizerConfig(
+        scanner=scanner, scoring=dataclasses.replace(_SCORING, **sections['scoring']),
+        bank=dataclasses.replace(_BANK, **sections['bank']),
+        search=dataclasses.replace(_SEARCH, **sections['search']),
+        initialization=initialization, **sections[''])
+
+
+def clutter_density(v: dict) -> float:
+    """lambda [1 / (m rad)]: clutter_per_scan over the sensor's range x bearing window."""
+    return v['clutter_per_scan'] / (v['sensor_range_max']
+                                    * (v['sensor_angle_max'] - v['sensor_angle_min']))
+
+
 PARAMS = [
     Param('preset', 'default',
           "'seed': the seed's filter (EkfConfig.seed(): velocity model, per-step Q, L1 "
@@ -137,6 +309,8 @@ PARAMS = [
     *_triple('reacquire_std', _D.reacquire_std,
              'Pose standard deviation added per lost scan', ('m', 'm', 'rad'), (0.0, 100.0)),
 
+    *SENSOR_PARAMS,
+    *LOCALIZER_PARAMS,
     Param('initialization', 'known',
           "Start: 'known' from the initial pose (initial_pose_source), 'global' from the scans "
           'alone against the map of posts (no initial pose needed; nothing is published until '
@@ -173,6 +347,7 @@ FILTER_PARAMS = {'preset', *SCALAR_FIELDS,
 @dataclass(frozen=True)
 class EkfNodeConfig:
     ekf: EkfConfig
+    localizer: GlobalLocalizerConfig
     preset: str
     initialization: str
     initial_pose_source: str
@@ -194,12 +369,16 @@ def ekf_config(v: dict) -> EkfConfig:
         values[field] = tuple(v[f'{prefix}_{axis}'] for axis in AXES)
     # LandmarkArray carries no per-detection covariance: R is always the configured one.
     values['measurement_noise'] = 'config'
+    values['detection_probability'] = v['detection_probability']
+    if v['sensor_angle_max'] > v['sensor_angle_min'] and v['sensor_range_max'] > 0.0:
+        values['clutter_density'] = clutter_density(v)
     if v['preset'] == 'seed':
         values.update(SEED_OVERRIDES)
     return EkfConfig(**values)
 
 
 def build_config(v: dict) -> EkfNodeConfig:
+    localizer = localizer_config(v, v['initialization'])
     ekf = ekf_config(v)
     try:
         initial_pose = tuple(float(x) for x in v['initial_pose'])
@@ -220,7 +399,7 @@ def build_config(v: dict) -> EkfNodeConfig:
         raise ConfigError(f"landmark_timeout must be positive, got {v['landmark_timeout']!r}")
     if not (math.isfinite(v['diagnostics_rate']) and v['diagnostics_rate'] > 0.0):
         raise ConfigError(f"diagnostics_rate must be positive, got {v['diagnostics_rate']!r}")
-    return EkfNodeConfig(ekf, v['preset'], v['initialization'], v['initial_pose_source'],
+    return EkfNodeConfig(ekf, localizer, v['preset'], v['initialization'], v['initial_pose_source'],
                          initial_pose, v['map_file'],
                          v['publish_map_to_odom'], diagnostics_rate=v['diagnostics_rate'],
                          landmark_timeout=v['landmark_timeout'], **frames)
@@ -358,7 +537,8 @@ class EkfProcessor:
     def _new_tracker(self, pose=None, covariance=None) -> GlobalLocalizer:
         """A GlobalLocalizer on the current map: known at pose, else global."""
         initialization = 'global' if pose is None else 'known'
-        return GlobalLocalizer(GlobalLocalizerConfig(initialization=initialization),
+        return GlobalLocalizer(dataclasses.replace(self.config.localizer,
+                                                   initialization=initialization),
                                self.config.ekf, self.posts, initial_pose=pose,
                                initial_covariance=covariance)
 

@@ -320,7 +320,11 @@ class GlobalLocalizer:
         if need_search:
             searched = True
             started, started_cpu = time.perf_counter(), time.process_time()
-            result = self.search.search(z, covariances)
+            # The search's detection noise is the sensor's: the EKF's R, unless the
+            # detections come with their own covariances.
+            R = covariances if covariances is not None else np.broadcast_to(
+                self.ekf_config.measurement_covariance, (len(z), 2, 2))
+            result = self.search.search(z, R)
             seconds = time.perf_counter() - started
             cpu = time.process_time() - started_cpu
             self.searches += 1

@@ -200,21 +200,24 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
-    def missed(self, pose, seen, covariance=None, sigmas: float = 0.0) -> int:
+    def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
+               measurement_std=(0.0, 0.0)) -> int:
         """How many posts in view from pose are not among seen (and not hidden behind a
         nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
-        counts only if it is in view by `sigmas` standard deviations of its predicted range
-        and bearing (range std ~ the position std, bearing std ~ sqrt(var theta + position
-        variance / distance^2)): posts an uncertain pose cannot be sure to see are not held
-        against it."""
+        counts only if it is in view by `sigmas` standard deviations of where the sensor
+        would report it: its predicted range and bearing (range std ~ the position std,
+        bearing std ~ sqrt(var theta + position variance / distance^2)) with the sensor's own
+        noise measurement_std (range [m], bearing [rad]) on top, so posts an uncertain pose,
+        or a noisy sensor at the edge of its window, cannot be sure to see are not held
+        against the pose."""
         in_view, relative, distance = self._in_view(pose)
         if covariance is not None and sigmas > 0.0 and in_view.any():
             P = covariance
             position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
-            yaw_var = max(float(P[2][2]), 0.0)
+            yaw_var = max(float(P[2][2]), 0.0) + measurement_std[1] ** 2
             d = np.maximum(distance, 1e-9)
             bearing_std = np.sqrt(yaw_var + position_var / (d * d))
-            range_margin = sigmas * math.sqrt(position_var)
+            range_margin = sigmas * math.sqrt(position_var + measurement_std[0] ** 2)
             low, high = self._range
             half = self._half
             angle = np.abs(np.angle(relative))

@@ -29,17 +29,22 @@ EKF's); they start with the scan on which a rival appears.
 Consistency of h with the scans: a one-sided cumulative sum (CUSUM, Page's test) of the
 evidence against h. The evidence of one scan is the log-likelihood ratio of the scan under h
 against "h is wrong" (the robot is elsewhere: what it detects is unrelated to what h
-predicts, spread over the sensor's window, and what h predicts it should see it does not):
+predicts, and what h predicts it should see it does not):
 
-    e = sum over detections log((d_k + lambda) / lambda_w) + (posts h should see that no
-        detection explains) * log(1 - P_D),
+    e = P_D n_bar + sum over detections log((d_k + lambda) / (lambda + P_D n_bar / V))
+        + (posts h should see that no detection explains) * log(1 - P_D),
 
 d_k the detection's density under h (the sum over the posts in its gate of P_D N(y; 0, S),
-from the joint association), lambda the clutter density, lambda_w = (detections in the scan)
-/ (the sensor's range x bearing window). A post counts as one h should see only where it is
-in view with a margin of ``visibility_sigmas`` standard deviations of its predicted range
-and bearing, so a pose made uncertain by a long stretch without landmarks does not count
-against itself posts it cannot be sure of. Then
+from the joint association), lambda the clutter density, V the sensor's range x bearing
+window and n_bar the posts in view from an average pose of the arena (``mean_visible``):
+under "wrong" the detections are a Poisson process of the map's posts seen from wherever
+the robot is, P_D n_bar per scan, plus the clutter. An empty scan where h expects nothing
+is then mild evidence for h (+P_D n_bar), so a long stretch without landmarks, with a
+stray false detection now and then, does not ratchet the doubt up. A post counts as one h
+should see only where it is in view with a margin of ``visibility_sigmas`` standard
+deviations of where the sensor would report it (h's uncertainty and the sensor's noise),
+so a pose made uncertain by a long stretch without landmarks, or a noisy sensor at the edge
+of its window, does not count against itself posts it cannot be sure of. Then
 
     E <- max(0, E - e),   inconsistent while E >= inconsistency_log_ratio.
 
@@ -209,6 +214,7 @@ class HypothesisBank:
         self.scanner, self.scoring = scanner, scoring
         self.posts = None
         self._visibility = None
+        self._mean_visible = 0.0
         self.hypotheses: list = []
         self._next_id = 0
         if posts is not None:
@@ -217,6 +223,7 @@ class HypothesisBank:
         # stamp and bring it up to the newest odometry.
         self._odometry: deque = deque()
         self._R_config = ekf_config.measurement_covariance
+        self._noise_std = (ekf_config.range_std, ekf_config.bearing_std)
         # The odometry scales a new hypothesis starts with: those of the last confirmed one
         # (a property of the robot, not of its pose), else the filter's prior.
         dim = ekf_config.state_dimension
@@ -232,6 +239,7 @@ class HypothesisBank:
         every hypothesis' filter."""
         self.posts = np.asarray(posts, dtype=float)
         self._visibility = Visibility(self.scanner, self.posts)
+        self._mean_visible = mean_visible(self._visibility, self.posts)
         for h in self.hypotheses:
             h.localizer.set_map(self.posts)
 
@@ -414,7 +422,7 @@ class HypothesisBank:
                 elif status == AMBIGUOUS and u.post >= 0:
                     ambiguous.append(u.post)
             missed = self._visibility.missed(filt.x, accepted + ambiguous, filt.P,
-                                             config.visibility_sigmas) \
+                                             config.visibility_sigmas, self._noise_std) \
                 if self._visibility is not None else 0
             n_accepted = len(accepted)
             h.doubt = max(0.0, h.doubt - self._evidence(result.densities, updates, missed))
@@ -456,9 +464,11 @@ class HypothesisBank:
             perfect = p_d / (2.0 * math.pi * math.sqrt(R[0, 0] * R[1, 1]))
             densities = {i: (perfect * math.exp(-0.5 * updates[i].nis)
                              if updates[i].status == ACCEPTED else 0.0) for i in valid}
-        m = len(valid)
-        wrong = max(m, 1) / volume
-        total = sum(math.log((densities.get(i, 0.0) + lam) / wrong) for i in valid)
+        # "Wrong": detections of the map's posts from wherever the robot really is, as many
+        # as from an average pose of the arena, spread over the window, plus the clutter.
+        expected = p_d * self._mean_visible
+        wrong = lam + expected / volume
+        total = expected + sum(math.log((densities.get(i, 0.0) + lam) / wrong) for i in valid)
         return total + missed * math.log1p(-p_d)
 
     def _new_view(self, h: Hypothesis, x) -> bool:
@@ -565,6 +575,21 @@ class HypothesisBank:
             if same_pose(h.pose, pose, cfg.merge_distance, cfg.merge_angle):
                 return h
         return None
+
+
+def mean_visible(visibility: Visibility, posts, cells: int = 12, headings: int = 8) -> float:
+    """Posts in view from an average pose of the arena (the posts' bounding box grown by a
+    metre): the mean over a cells x cells grid of positions and `headings` headings."""
+    low, high = posts.min(axis=0) - 1.0, posts.max(axis=0) + 1.0
+    xs = np.linspace(low[0], high[0], cells)
+    ys = np.linspace(low[1], high[1], cells)
+    count = 0
+    for x in xs.tolist():
+        for y in ys.tolist():
+            for k in range(headings):
+                count += int(np.count_nonzero(
+                    visibility.visible((x, y, 2.0 * math.pi * k / headings))))
+    return count / (cells * cells * headings)
 
 
 def _finite_3(value) -> Optional[np.ndarray]:
