@@ -1,11 +1,17 @@
 """The landmark EKF on the planar pose of the robot in map, written like the textbook (and like
-filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), in five modules:
+filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer around it:
 
-    config.py       EkfConfig, every parameter of the filter and of its time handling
-    models.py       f, F, h, H and the process noise, each written once
-    association.py  which post a detection is (chi^2-gated nearest neighbour, or the seed's L1)
-    filter.py       LandmarkEkf: predict, update (Joseph form), the scan's sequential updates
-    timeline.py     EkfLocalizer: odometry and scans applied in stamp order (late ones rewind)
+    config.py            EkfConfig, every parameter of the filter and of its time handling
+    models.py            f, F, h, H and the process noise, each written once
+    association.py       one detection's post (chi^2-gated nearest neighbour, or the seed's L1)
+    joint.py             the scan's joint association with clutter (the default), close posts
+    filter.py            LandmarkEkf: predict, update (Joseph form), a scan's updates
+    timeline.py          EkfLocalizer: odometry and scans applied in stamp order (late ones
+                         rewind)
+    global_search.py     the sensor model (what should be visible), the scan likelihood and
+                         the global search from one scan
+    hypotheses.py        the bank of pose hypotheses, the evidence against each (CUSUM)
+    global_localizer.py  GlobalLocalizer: initialization, relocalization and the status
 
 State x = (x [m], y [m], theta [rad]) of base_link in map (REP 105), theta in (-pi, pi].
 

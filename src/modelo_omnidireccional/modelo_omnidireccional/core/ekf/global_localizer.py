@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
@@ -63,6 +64,7 @@ LOST = 'LOST'
 STATUSES = (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST)
 PUBLISHED_STATUSES = (LOCALIZED, DEGRADED)
 INITIALIZATIONS = ('global', 'known')
+SEARCH_LOG_LENGTH = 10000   # searches remembered for the bench and the experiments
 # chi2 quantiles of the windowed NIS by (probability, dof), shared by every localizer: a new
 # one (a restart, each trial of an experiment) would otherwise pay ~30 quantiles again.
 _NIS_BOUNDS: dict = {}
@@ -182,8 +184,9 @@ class GlobalLocalizer:
             self.ever_localized = True
         self.status = INITIALIZING if not self.ever_localized else LOCALIZED
         self.searches = 0
-        self.search_seconds: list = []      # wall time of every search [s]
-        self.search_log: list = []          # (scan stamp, wall [s], CPU [s]) of every search
+        # (scan stamp, wall [s], CPU [s]) of the latest SEARCH_LOG_LENGTH searches: bounded,
+        # so a node that stays LOST (a search every scan) does not grow for ever.
+        self.search_log: deque = deque(maxlen=SEARCH_LOG_LENGTH)
         self.last_search: Optional[SearchResult] = None
         self.last_report: Optional[LocalizationReport] = None
 
@@ -328,7 +331,6 @@ class GlobalLocalizer:
             seconds = time.perf_counter() - started
             cpu = time.process_time() - started_cpu
             self.searches += 1
-            self.search_seconds.append(seconds)
             self.search_log.append((t, seconds, cpu))
             self.last_search = result
             found = len(result.candidates)
