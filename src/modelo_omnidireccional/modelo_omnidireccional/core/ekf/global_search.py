@@ -211,18 +211,6 @@ class Visibility:
         or a noisy sensor at the edge of its window, cannot be sure to see are not held
         against the pose."""
         in_view, relative, distance = self._in_view(pose)
-        if covariance is not None and sigmas > 0.0 and in_view.any():
-            P = covariance
-            position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
-            yaw_var = max(float(P[2][2]), 0.0) + measurement_std[1] ** 2
-            d = np.maximum(distance, 1e-9)
-            bearing_std = np.sqrt(yaw_var + position_var / (d * d))
-            range_margin = sigmas * math.sqrt(position_var + measurement_std[0] ** 2)
-            low, high = self._range
-            half = self._half
-            angle = np.abs(np.angle(relative))
-            in_view &= ((angle <= half - sigmas * bearing_std)
-                        & (distance >= low + range_margin) & (distance <= high - range_margin))
         flags = in_view.tolist()
         total = sum(flags)
         if total == 0:
@@ -233,6 +221,24 @@ class Visibility:
         unseen = in_view.copy()
         unseen[list(seen)] = False
         rows = unseen.nonzero()[0]
+        if covariance is not None and sigmas > 0.0:
+            # The margins, on the few posts in view that nobody detected (scalars).
+            P = covariance
+            position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
+            yaw_var = max(float(P[2][2]), 0.0) + measurement_std[1] ** 2
+            range_margin = sigmas * math.sqrt(position_var + measurement_std[0] ** 2)
+            low, high = self._range
+            keep = []
+            for j, point, d in zip(rows.tolist(), relative[rows].tolist(),
+                                   distance[rows].tolist()):
+                d = max(d, 1e-9)
+                bearing_std = math.sqrt(yaw_var + position_var / (d * d))
+                if (abs(math.atan2(point.imag, point.real)) <= self._half - sigmas * bearing_std
+                        and low + range_margin <= d <= high - range_margin):
+                    keep.append(j)
+            if not keep:
+                return 0
+            rows = np.array(keep)
         hidden = self._hidden(rows, in_view.nonzero()[0], relative, distance)
         return int(rows.size - np.count_nonzero(hidden))
 
