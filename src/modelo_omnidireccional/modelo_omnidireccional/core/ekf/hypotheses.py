@@ -136,6 +136,9 @@ class _Pending(NamedTuple):
     posts: list                 # indices of the posts of the accepted detections
     R: Optional[np.ndarray]     # (K, 2, 2) their measurement covariances; None: the EKF's R
     outcome: ScanOutcome
+    # With joint association: the detections' densities under the prior ({index: density}),
+    # from which the score is the scan's marginal likelihood (``scan_score``).
+    densities: Optional[dict] = None
 
 
 class Hypothesis:
@@ -434,7 +437,7 @@ class HypothesisBank:
                 R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
             else:
                 R = None      # the configured R for every detection (built if scored)
-            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome)
+            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome, result.densities)
             h.last = outcome
             h.add_to_window(outcome)
             if consistent:
@@ -484,7 +487,19 @@ class HypothesisBank:
     # --- scores and pruning -----------------------------------------------------------------
 
     def score(self, pending: _Pending) -> float:
+        """The scan's log-likelihood under the hypothesis against "every detection is
+        clutter". With joint association, its marginal over the associations: each valid
+        detection log((d_k + lambda) / lambda), d_k its density under the prior (every post
+        in its gate, weighed as the association weighs them), and log(1 - P_D) per post it
+        should see that nobody detected; a detection that two close posts could explain
+        counts as what it is, a detection of one of them, not as clutter. Otherwise the
+        accepted detections' joint Gaussian (scan_log_likelihood)."""
         o = pending.outcome
+        if pending.densities is not None:
+            scoring = self.scoring
+            lam = scoring.clutter_density(self.scanner)
+            total = sum(math.log1p(d / lam) for d in pending.densities.values())
+            return total + o.missed * math.log1p(-scoring.detection_probability)
         R = pending.R
         if R is None:
             R = np.broadcast_to(self._R_config, (len(pending.posts), 2, 2))
