@@ -7,7 +7,10 @@
 
 `./omni up` is a thin CLI over this module; experiments add their own processes (e.g. a bag
 recorder) with `ProcessSpec`. launch/omni_ekf.launch.py starts the same set on a full ROS 2
-install; keep the two in step (test_up checks the executables and config files they name).
+install, from the same tables: what may be asked of a run (`SystemOptions`), the one table of
+checks that refuses a run before anything starts (`CHECKS`, through `check_options`, each
+front end naming its options its own way: `UP_SPELLING`, `LAUNCH_SPELLING`) and each node's
+parameter overrides (`node_overrides`).
 
 Supervision:
 - every child runs in a process group of its own and gets PR_SET_PDEATHSIG(SIGKILL), so it dies
@@ -28,7 +31,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import IO, Iterable, Mapping, Sequence
+from typing import IO, Callable, Iterable, Mapping, Sequence
 
 from .core.errors import OmniError
 from .nodelogic import detector, ekf, follower, odometry, sim
@@ -57,6 +60,172 @@ STOP_FIRST = (SIMULATOR,)
 
 class LaunchError(OmniError):
     """A node set that cannot be started as asked (missing executable, bad argument)."""
+
+
+# --- what a run may be asked for, and the one table of checks -----------------------------------
+RVIZ_PACKAGE = 'rviz2'
+RVIZ_CONFIG = 'omni_ekf.rviz'
+
+
+@dataclass(frozen=True)
+class SystemOptions:
+    """What `./omni up` and the launch file let a user choose; None: the parameters files'."""
+    use_sim: bool = True                    # start the simulator
+    use_sim_time: bool | None = None        # nodes on /clock; None: as use_sim
+    pose_source: str | None = None          # the follower's pose
+    real_time_factor: float | None = None   # the simulator's; 0: as fast as the nodes answer
+    params_file: str | None = None          # applied to every node after its defaults
+    sync: bool = True                       # the simulator in lock-step with the nodes
+    rviz: bool = False                      # also RViz (the launch file)
+
+    @property
+    def sim_time(self) -> bool:
+        """Whether the nodes (not the simulator: it is the clock) run on /clock."""
+        return self.use_sim if self.use_sim_time is None else self.use_sim_time
+
+
+def rviz_installed() -> bool:
+    """rviz2 is in the ament index with its executable (where `ros2 run rviz2 rviz2` finds it)."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = get_package_prefix(RVIZ_PACKAGE)
+    except PackageNotFoundError:
+        return False
+    return os.access(os.path.join(prefix, 'lib', RVIZ_PACKAGE, 'rviz2'), os.X_OK)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One reason to refuse a run: `refuses(options)` is true for options that cannot run;
+    `reason` is a format string over the options' fields and the front end's spelling of
+    each option (`{opt[real_time_factor]}`: `--rtf` for ./omni up, `real_time_factor` for the
+    launch file)."""
+    name: str
+    refuses: Callable[[SystemOptions], bool]
+    reason: str
+
+
+def _bad_rtf(o: SystemOptions) -> bool:
+    return o.real_time_factor is not None and not (
+        math.isfinite(o.real_time_factor) and o.real_time_factor >= 0)
+
+
+# In order: the first that refuses gives the reason.
+CHECKS: tuple[Check, ...] = (
+    Check('pose_source',
+          lambda o: o.pose_source is not None and o.pose_source not in POSE_SOURCES,
+          '{opt[pose_source]} must be one of ' + ', '.join(POSE_SOURCES)
+          + ', got {o.pose_source!r}'),
+    Check('params_file',
+          lambda o: o.params_file is not None and not os.path.isfile(o.params_file),
+          '{opt[params_file]} {o.params_file} does not exist'),
+    Check('real_time_factor_needs_sim',
+          lambda o: o.real_time_factor is not None and not o.use_sim,
+          '{opt[real_time_factor]} needs the simulator, which {opt[no_sim]} does not start'),
+    Check('real_time_factor_range', _bad_rtf,
+          '{opt[real_time_factor]} must be a positive number or max, got {o.real_time_factor!r}'),
+    Check('real_time_factor_max_needs_sync',
+          lambda o: o.real_time_factor == 0 and not o.sync,
+          '{opt[real_time_factor]} max (as fast as the nodes answer) needs lock-step, which '
+          '{opt[no_sync]} turns off'),
+    Check('lockstep_needs_sim_time',
+          lambda o: o.use_sim and o.sync and o.use_sim_time is False,
+          '{opt[no_sim_time]} with the simulator in lock-step: the nodes would not follow its '
+          'clock and it would wait for them (add {opt[no_sync]}, or drop {opt[no_sim_time]})'),
+    Check('rviz_installed',
+          lambda o: o.rviz and not rviz_installed(),
+          '{opt[rviz]} needs RViz, but package ' + RVIZ_PACKAGE + ' is not installed (no '
+          + RVIZ_PACKAGE + ' in the ament index); nothing was started'),
+)
+
+# How each front end names the options in its reasons.
+UP_SPELLING = {'pose_source': '--pose-source', 'params_file': 'parameters file',
+               'real_time_factor': 'the real-time factor (--rtf)', 'no_sim': '--no-sim',
+               'no_sync': '--no-sync', 'no_sim_time': '--no-sim-time', 'rviz': '--rviz'}
+LAUNCH_SPELLING = {'pose_source': 'pose_source', 'params_file': 'params_file',
+                   'real_time_factor': 'real_time_factor', 'no_sim': 'use_sim:=false',
+                   'no_sync': 'sync:=false', 'no_sim_time': 'use_sim_time:=false',
+                   'rviz': 'rviz:=true'}
+
+
+def refusal(options: SystemOptions, spelling: Mapping[str, str] = UP_SPELLING) -> str | None:
+    """The reason the first check that refuses these options gives, None if none does."""
+    for check in CHECKS:
+        if check.refuses(options):
+            return check.reason.format(o=options, opt=spelling)
+    return None
+
+
+def check_options(options: SystemOptions, spelling: Mapping[str, str] = UP_SPELLING) -> None:
+    """Raise LaunchError with the one-line reason when the options cannot run."""
+    reason = refusal(options, spelling)
+    if reason is not None:
+        raise LaunchError(reason)
+
+
+def _flag_text(name: str, text: str) -> bool | None:
+    value = text.strip().lower()
+    if value in ('true', '1', 'yes', 'on'):
+        return True
+    if value in ('false', '0', 'no', 'off'):
+        return False
+    raise LaunchError(f'launch argument {name} must be true or false, got {text!r}')
+
+
+def options_from_launch_arguments(args: Mapping[str, str]) -> SystemOptions:
+    """The launch file's arguments (text; empty: not given) as checked SystemOptions."""
+    def text(name: str) -> str:
+        return args.get(name, '').strip()
+
+    def flag(name: str, default: bool | None) -> bool | None:
+        return _flag_text(name, text(name)) if text(name) else default
+
+    rtf_text = text('real_time_factor')
+    real_time_factor = None
+    if rtf_text:
+        if rtf_text.lower() == 'max':
+            real_time_factor = 0.0
+        else:
+            try:
+                real_time_factor = float(rtf_text)
+            except ValueError:
+                raise LaunchError('launch argument real_time_factor must be a number or max, '
+                                  f'got {rtf_text!r}') from None
+    params_file = text('params_file') or None
+    options = SystemOptions(
+        use_sim=flag('use_sim', True), use_sim_time=flag('use_sim_time', None),
+        pose_source=text('pose_source') or None, real_time_factor=real_time_factor,
+        params_file=os.path.abspath(params_file) if params_file else None,
+        sync=flag('sync', True), rviz=flag('rviz', False))
+    check_options(options, LAUNCH_SPELLING)
+    return options
+
+
+def system_executables(options: SystemOptions) -> list[str]:
+    """The executables a run starts, in start order (the simulator first, when use_sim)."""
+    return list((SIMULATOR,) if options.use_sim else ()) + list(NODES)
+
+
+def node_overrides(options: SystemOptions, executable: str,
+                   sync_nodes: Sequence[str]) -> dict[str, object]:
+    """The parameters a run sets on one executable over its parameters files: the simulator's
+    pace and lock-step (waiting for `sync_nodes`), every other node's use_sim_time, the
+    follower's pose_source."""
+    overrides: dict[str, object] = {}
+    if executable == SIMULATOR:
+        # The simulator is the clock: it always runs on wall time.
+        if options.real_time_factor is not None:
+            overrides['real_time_factor'] = float(options.real_time_factor)
+        overrides['sync'] = bool(options.sync)
+        if options.sync:
+            overrides['sync_nodes'] = list(sync_nodes)
+    elif options.use_sim_time is not None:
+        overrides['use_sim_time'] = bool(options.use_sim_time)
+    elif options.use_sim:
+        overrides['use_sim_time'] = True
+    if options.pose_source is not None and executable in POSE_SOURCE_NODES:
+        overrides['pose_source'] = options.pose_source
+    return overrides
 
 
 # --- what to start ------------------------------------------------------------------------------
@@ -125,27 +294,22 @@ def node_spec(executable: str, *, params_files: Sequence[str] = (),
 def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
                  real_time_factor: float | None = None, params_file: str | None = None,
                  executables: Iterable[str] | None = None, sync: bool = True,
-                 sync_extra: Sequence[str] = ()) -> list[ProcessSpec]:
+                 sync_extra: Sequence[str] = (), use_sim_time: bool | None = None,
+                 spelling: Mapping[str, str] = UP_SPELLING) -> list[ProcessSpec]:
     """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
-    every node but the simulator when use_sim. pose_source / real_time_factor override the
-    parameters files only when given (a factor of 0: as fast as the nodes answer, sync only);
-    params_file applies to every node after its defaults. `executables` restricts the set
-    (default: all). With sync (and use_sim) the simulator runs lock-step and waits for every
-    node started here, and for the nodes named in sync_extra (e.g. an experiment's recorder)."""
-    if pose_source is not None and pose_source not in POSE_SOURCES:
-        raise LaunchError(f'pose_source must be one of {", ".join(POSE_SOURCES)}, '
-                          f'got {pose_source!r}')
-    if real_time_factor is not None:
-        if not use_sim:
-            raise LaunchError('a real-time factor needs the simulator (drop --no-sim)')
-        if not (math.isfinite(real_time_factor) and real_time_factor >= 0):
-            raise LaunchError(f'the real-time factor must be positive, got {real_time_factor!r}')
-        if real_time_factor == 0 and not sync:
-            raise LaunchError('a real-time factor of 0 (max: as fast as the nodes answer) '
-                              'needs lock-step (drop --no-sync)')
-    if params_file is not None and not os.path.isfile(params_file):
-        raise LaunchError(f'parameters file {params_file} does not exist')
-    chosen = list((SIMULATOR,) if use_sim else ()) + list(NODES)
+    every node but the simulator when use_sim (use_sim_time: True or False sets it either way,
+    e.g. True without the simulator for the course scene, which publishes /clock).
+    pose_source / real_time_factor override the parameters files only when given (a factor of
+    0: as fast as the nodes answer, sync only); params_file applies to every node after its
+    defaults. `executables` restricts the set (default: all). With sync (and use_sim) the
+    simulator runs lock-step and waits for every node started here, and for the nodes named in
+    sync_extra (e.g. an experiment's recorder). Options that cannot run are refused by CHECKS,
+    before anything starts."""
+    options = SystemOptions(use_sim=use_sim, use_sim_time=use_sim_time, pose_source=pose_source,
+                            real_time_factor=real_time_factor, params_file=params_file,
+                            sync=sync)
+    check_options(options, spelling)
+    chosen = system_executables(options)
     if executables is not None:
         wanted = list(executables)
         unknown = set(wanted) - set(chosen)
@@ -153,22 +317,9 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
             raise LaunchError(f'not part of the system: {", ".join(sorted(unknown))}')
         chosen = [exe for exe in chosen if exe in wanted]
     files = [os.path.abspath(params_file)] if params_file else []
-    specs = []
-    for exe in chosen:
-        overrides: dict[str, object] = {}
-        if exe == SIMULATOR:
-            if real_time_factor is not None:
-                overrides['real_time_factor'] = float(real_time_factor)
-            overrides['sync'] = bool(sync)
-            if sync:
-                overrides['sync_nodes'] = [NODE_NAMES[e] for e in chosen if e != SIMULATOR] \
-                    + list(sync_extra)
-        elif use_sim:
-            overrides['use_sim_time'] = True
-        if pose_source is not None and exe in POSE_SOURCE_NODES:
-            overrides['pose_source'] = pose_source
-        specs.append(node_spec(exe, params_files=files, overrides=overrides))
-    return specs
+    sync_nodes = [NODE_NAMES[e] for e in chosen if e != SIMULATOR] + list(sync_extra)
+    return [node_spec(exe, params_files=files,
+                      overrides=node_overrides(options, exe, sync_nodes)) for exe in chosen]
 
 
 # --- supervision --------------------------------------------------------------------------------

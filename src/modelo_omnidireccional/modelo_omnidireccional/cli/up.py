@@ -2,12 +2,14 @@
 `ros2 launch modelo_omnidireccional omni_ekf.launch.py` starts them on a full ROS 2 install.
 
 Each child gets `--ros-args --params-file <its config/*.yaml> [--params-file FILE]
-[-p use_sim_time:=true] [-p pose_source:=...] [-p real_time_factor:=X]`, the simulator also
+[-p use_sim_time:=true|false] [-p pose_source:=...] [-p real_time_factor:=X]`, the simulator also
 `-p sync:=true -p sync_nodes:=[...]` (lock-step with the nodes started here; --no-sync: wall
 time); its output is prefixed with its name. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
 bounded waits; a second Ctrl-C skips the waits). When a child exits on its own the others are
 stopped too. Exit status 0 when every node ran until asked to stop and stopped cleanly, 1
-otherwise (a node crashed, died early or had to be killed).
+otherwise (a node crashed, died early or had to be killed). Arguments that cannot run are
+refused in one line before anything starts, by the checks the launch file uses too
+(launching.CHECKS).
 """
 from __future__ import annotations
 
@@ -34,7 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'defaults (node_name: ros__parameters: ..., or /**: for all)')
     parser.add_argument('--no-sim', action='store_true',
                         help='do not start the simulator (the course scene or a robot provides '
-                             'its topics); nodes then run on wall time')
+                             'its topics); nodes then run on wall time unless --sim-time')
+    parser.add_argument('--sim-time', dest='use_sim_time', action=argparse.BooleanOptionalAction,
+                        default=None,
+                        help='nodes on /clock (use_sim_time); default: with the simulator yes, '
+                             'without it no. The course scene publishes /clock: --no-sim '
+                             '--sim-time')
     from .view import add_view_arguments
     add_view_arguments(parser)
 
@@ -44,7 +51,8 @@ def main(args: argparse.Namespace) -> int:
     from ..ros.node_main import StopSignals
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
-                         real_time_factor=args.rtf, params_file=args.params, sync=args.sync)
+                         real_time_factor=args.rtf, params_file=args.params, sync=args.sync,
+                         use_sim_time=args.use_sim_time)
     from .view import viewing
     nodes = NodeSet(specs)
     with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop, \
