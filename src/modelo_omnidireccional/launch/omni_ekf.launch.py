@@ -1,12 +1,14 @@
 """The whole system on a full ROS 2 install: the simulator and the four nodes.
 
     ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
-        [pose_source:=odom|ekf] [params_file:=FILE] [real_time_factor:=X|max] [sync:=true|false]
-        [rviz:=true]
+        [use_sim_time:=true|false] [pose_source:=odom|ekf] [params_file:=FILE]
+        [real_time_factor:=X|max] [sync:=true|false] [rviz:=true]
 
-- use_sim (default true): start omni_sim_node (the stand-in for the course's CoppeliaSim scene,
-  which publishes /clock) and run every other node with use_sim_time. With use_sim:=false the
-  scene or a robot provides the topics and the nodes run on wall time.
+- use_sim (default true): start omni_sim_node, the stand-in for the course's CoppeliaSim scene.
+  With use_sim:=false the scene or a robot provides the topics.
+- use_sim_time (default: as use_sim): every node but the simulator runs on /clock. The course
+  scene publishes /clock: use_sim:=false use_sim_time:=true there. use_sim_time:=false with the
+  simulator needs sync:=false (a lock-step simulator waits for nodes on its clock).
 - pose_source: the trajectory follower's pose (odom or ekf); empty (default) keeps the
   parameters files' value (odom).
 - params_file: an extra ROS 2 parameters file applied to every node after its defaults
@@ -16,11 +18,15 @@
 - sync (default true): the simulator runs lock-step with the four nodes (it moves its clock
   only once they have processed everything up to it; README, "Lock-step simulation"); false:
   on wall time.
-- rviz (default false): also start RViz with config/omni_ekf.rviz.
+- rviz (default false): also start RViz with config/omni_ekf.rviz (refused where rviz2 is not
+  installed).
 
-If any node exits, the launch shuts down (as `./omni up` stops the others). `./omni up` starts
-the same set in environments without `launch` (modelo_omnidireccional/launching.py); keep the
-two in step by taking its tables from the package (modelo_omnidireccional.launching).
+It fails loudly: arguments that cannot run are refused in one line before any process starts
+(the checks of `./omni up`, one table: modelo_omnidireccional.launching.CHECKS), and `ros2
+launch` exits non-zero, with a line naming it, when any node exits with a non-zero status
+(or has to be killed). If any node exits, the launch shuts down (as `./omni up` stops the
+others); Ctrl-C stops every node and, when they all stop cleanly, exits 0. `./omni up` starts
+the same set in environments without `launch`; both take their tables from the package.
 """
 import os
 
@@ -31,91 +37,70 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 # The system's tables, one home for them: the package's (launching.py, from nodelogic/).
-from modelo_omnidireccional.launching import (CONFIG_FILES, NODE_NAMES, NODES,  # noqa: E402
-                                              PACKAGE, POSE_SOURCE_NODES, POSE_SOURCES,
-                                              SIMULATOR)
+from modelo_omnidireccional.launching import (CONFIG_FILES, NODE_NAMES, PACKAGE,  # noqa: E402
+                                              POSE_SOURCES, RVIZ_CONFIG, RVIZ_PACKAGE,
+                                              SIMULATOR, LaunchError, node_overrides,
+                                              options_from_launch_arguments, system_executables)
 
-RVIZ_CONFIG = 'omni_ekf.rviz'
+# Launch argument -> (default, description). Empty: not given (see options_from_launch_arguments).
+ARGUMENTS = {
+    'use_sim': ('true', 'start omni_sim_node (false: the course scene or a robot)'),
+    'use_sim_time': ('', 'nodes on /clock (empty: as use_sim; the course scene publishes '
+                         '/clock: use_sim:=false use_sim_time:=true)'),
+    'pose_source': ('', "trajectory follower's pose: " + ' or '.join(POSE_SOURCES)
+                        + " (empty: the parameters files' value)"),
+    'params_file': ('', 'extra parameters file applied to every node after its defaults'),
+    'real_time_factor': ('', "simulator's real-time factor, X or max (empty: its default)"),
+    'sync': ('true', 'lock-step simulation (false: the simulator on wall time)'),
+    'rviz': ('false', 'also start RViz (refused where rviz2 is not installed)'),
+}
 
 
-def _flag(context, name):
-    value = LaunchConfiguration(name).perform(context).strip().lower()
-    if value in ('true', '1', 'yes', 'on'):
-        return True
-    if value in ('false', '0', 'no', 'off'):
-        return False
-    raise ValueError(f'launch argument {name} must be true or false, got {value!r}')
+class NodeFailed(LaunchError):
+    """A node of the system exited with a non-zero status: `ros2 launch` then exits 1."""
 
 
-def _text(context, name):
-    return LaunchConfiguration(name).perform(context).strip()
+def _on_exit(executable):
+    """On a node's exit: shut the launch down; a non-zero status raises, which is how launch
+    (LaunchService.run) returns a non-zero code, after shutting down the others."""
+    def on_exit(event, context):
+        if event.returncode != 0:
+            raise NodeFailed(f'{executable} exited with status {event.returncode}: the system '
+                             'failed')
+        return [Shutdown(reason=f'{executable} exited')]
+    return on_exit
 
 
 def _nodes(context, *args, **kwargs):
+    # Every check runs before any action is returned: a refusal starts nothing.
+    options = options_from_launch_arguments(
+        {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS})
     share = get_package_share_directory(PACKAGE)
-    use_sim = _flag(context, 'use_sim')
-    pose_source = _text(context, 'pose_source')
-    params_file = _text(context, 'params_file')
-    rtf = _text(context, 'real_time_factor')
-    sync = _flag(context, 'sync')
-    if pose_source and pose_source not in POSE_SOURCES:
-        raise ValueError(f'pose_source must be one of {POSE_SOURCES}, got {pose_source!r}')
-    if params_file and not os.path.isfile(params_file):
-        raise ValueError(f'params_file {params_file} does not exist')
-    if rtf and not use_sim:
-        raise ValueError('real_time_factor needs the simulator (use_sim:=true)')
-    real_time_factor = (0.0 if rtf == 'max' else float(rtf)) if rtf else None
-    if real_time_factor is not None and not (real_time_factor > 0 or
-                                             (real_time_factor == 0 and sync)):
-        raise ValueError(f'real_time_factor must be positive (or max with sync), got {rtf}')
-
+    chosen = system_executables(options)
+    sync_nodes = [NODE_NAMES[exe] for exe in chosen if exe != SIMULATOR]
     actions = []
-    for executable in ([SIMULATOR] if use_sim else []) + list(NODES):
+    for executable in chosen:
         parameters = []
         defaults = os.path.join(share, 'config', CONFIG_FILES[executable])
         if os.path.isfile(defaults):
             parameters.append(defaults)
-        if params_file:
-            parameters.append(os.path.abspath(params_file))
-        overrides = {}
-        if executable == SIMULATOR:
-            # The simulator is the clock: it always runs on wall time.
-            if real_time_factor is not None:
-                overrides['real_time_factor'] = real_time_factor
-            overrides['sync'] = sync
-            if sync:
-                overrides['sync_nodes'] = [NODE_NAMES[exe] for exe in NODES]
-        elif use_sim:
-            overrides['use_sim_time'] = True
-        if pose_source and executable in POSE_SOURCE_NODES:
-            overrides['pose_source'] = pose_source
+        if options.params_file:
+            parameters.append(options.params_file)
+        overrides = node_overrides(options, executable, sync_nodes)
         if overrides:
             parameters.append(overrides)
         actions.append(Node(package=PACKAGE, executable=executable, output='screen',
                             emulate_tty=True, parameters=parameters,
-                            on_exit=Shutdown(reason=f'{executable} exited')))
-    if _flag(context, 'rviz'):
-        actions.append(Node(package='rviz2', executable='rviz2', output='screen',
+                            on_exit=_on_exit(executable)))
+    if options.rviz:
+        actions.append(Node(package=RVIZ_PACKAGE, executable='rviz2', output='screen',
                             arguments=['-d', os.path.join(share, 'config', RVIZ_CONFIG)],
-                            parameters=[{'use_sim_time': use_sim}]))
+                            parameters=[{'use_sim_time': options.sim_time}]))
     return actions
 
 
 def generate_launch_description():
-    return LaunchDescription([
-        DeclareLaunchArgument('use_sim', default_value='true',
-                              description='start omni_sim_node and run the nodes on its /clock'),
-        DeclareLaunchArgument('pose_source', default_value='',
-                              description="trajectory follower's pose: odom or ekf (empty: the "
-                                          "parameters files' value)"),
-        DeclareLaunchArgument('params_file', default_value='',
-                              description='extra parameters file applied to every node after '
-                                          'its defaults'),
-        DeclareLaunchArgument('real_time_factor', default_value='',
-                              description="simulator's real-time factor (empty: its default)"),
-        DeclareLaunchArgument('sync', default_value='true',
-                              description='lock-step simulation (false: the simulator on wall '
-                                          'time)'),
-        DeclareLaunchArgument('rviz', default_value='false', description='also start RViz'),
-        OpaqueFunction(function=_nodes),
-    ])
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=description)
+         for name, (default, description) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=_nodes)])

@@ -284,17 +284,18 @@ def test_launch_file_takes_the_packages_tables():
     tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
     imported = {alias.name for node in tree.body if isinstance(node, ast.ImportFrom)
                 and node.module == 'modelo_omnidireccional.launching' for alias in node.names}
-    assert {'CONFIG_FILES', 'NODE_NAMES', 'NODES', 'PACKAGE', 'POSE_SOURCE_NODES',
-            'POSE_SOURCES', 'SIMULATOR'} <= imported
+    assert {'CONFIG_FILES', 'NODE_NAMES', 'PACKAGE', 'SIMULATOR', 'node_overrides',
+            'options_from_launch_arguments', 'system_executables'} <= imported
     c = _constants(LAUNCH_FILE)
-    assert not {'NODES', 'SIMULATOR', 'NODE_NAMES'} & set(c), 'a table of its own'
+    assert not {'NODES', 'SIMULATOR', 'NODE_NAMES', 'CHECKS', 'POSE_SOURCES'} & set(c), \
+        'a table of its own'
     assert list(SYSTEM) == [launching.SIMULATOR, *launching.NODES]
     # Parameters files that exist are keyed by the node's own name.
     for exe, name in launching.CONFIG_FILES.items():
         path = PACKAGE_DIR / 'config' / name
         if path.exists():
             assert launching.NODE_NAMES[exe] in yaml.safe_load(path.read_text()), path
-    rviz = yaml.safe_load((PACKAGE_DIR / 'config' / c['RVIZ_CONFIG']).read_text())
+    rviz = yaml.safe_load((PACKAGE_DIR / 'config' / launching.RVIZ_CONFIG).read_text())
     assert rviz['Visualization Manager']['Global Options']['Fixed Frame'] == 'map'
 
 
