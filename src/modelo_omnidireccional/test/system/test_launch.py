@@ -1,0 +1,256 @@
+"""The launch file and ./omni up refuse the same runs, from one table (launching.CHECKS); the
+real `ros2 launch` (where launch_ros is importable) starts the lap, stops cleanly on Ctrl-C,
+refuses a bad run before any process starts and exits non-zero when a node does."""
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import os
+import shutil
+import signal
+import subprocess
+
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int32
+
+from modelo_omnidireccional import launching
+
+from .test_up import (SYSTEM, Graph, alive, children_of, graph, needs_every_node,  # noqa: F401
+                      node_names, omni_up, spawn, wait_until)
+
+MISSING_FILE = '/nonexistent/omni-launch-test/params.yaml'
+
+# Check name -> (SystemOptions fields, the launch file's arguments, ./omni up's arguments or None
+# where ./omni up has no such option or argparse refuses it first). Every check needs one.
+EXAMPLES = {
+    'pose_source': ({'pose_source': 'gps'}, {'pose_source': 'gps'}, None),
+    'params_file': ({'params_file': MISSING_FILE}, {'params_file': MISSING_FILE},
+                    ('--params', MISSING_FILE)),
+    'real_time_factor_needs_sim': ({'real_time_factor': 2.0, 'use_sim': False},
+                                   {'real_time_factor': '2', 'use_sim': 'false'},
+                                   ('--rtf', '2', '--no-sim')),
+    'real_time_factor_range': ({'real_time_factor': float('inf')}, {'real_time_factor': 'inf'},
+                               ('--rtf', 'inf')),
+    'real_time_factor_max_needs_sync': ({'real_time_factor': 0.0, 'sync': False},
+                                        {'real_time_factor': 'max', 'sync': 'false'},
+                                        ('--rtf', 'max', '--no-sync')),
+    'lockstep_needs_sim_time': ({'use_sim_time': False}, {'use_sim_time': 'false'},
+                                ('--no-sim-time',)),
+    'rviz_installed': ({'rviz': True}, {'rviz': 'true'}, None),
+}
+CHECK_NAMES = [check.name for check in launching.CHECKS]
+
+
+def example(name: str):
+    if name == 'rviz_installed' and launching.rviz_installed():
+        pytest.skip('rviz2 is installed here: rviz:=true is not refused')
+    return EXAMPLES[name]
+
+
+def reason_of(name: str, fields: dict, spelling) -> str:
+    check = next(c for c in launching.CHECKS if c.name == name)
+    return check.reason.format(o=launching.SystemOptions(**fields), opt=spelling)
+
+
+# --- the one table ----------------------------------------------------------------------------
+def test_every_check_has_an_example():
+    assert list(EXAMPLES) == CHECK_NAMES
+
+
+@pytest.mark.parametrize('name', CHECK_NAMES)
+def test_each_check_refuses_its_example_in_both_front_ends(name):
+    fields, arguments, _ = example(name)
+    options = launching.SystemOptions(**fields)
+    assert launching.refusal(options) == reason_of(name, fields, launching.UP_SPELLING)
+    with pytest.raises(launching.LaunchError) as launch_refusal:
+        launching.options_from_launch_arguments(arguments)
+    assert str(launch_refusal.value) == reason_of(name, fields, launching.LAUNCH_SPELLING)
+    assert '\n' not in str(launch_refusal.value)
+    if 'rviz' not in fields:
+        with pytest.raises(launching.LaunchError) as up_refusal:
+            launching.system_specs(**fields)
+        assert str(up_refusal.value) == reason_of(name, fields, launching.UP_SPELLING)
+
+
+def test_the_runs_the_readme_names_pass_every_check(tmp_path):
+    params = tmp_path / 'p.yaml'
+    params.write_text('/**:\n  ros__parameters: {}\n')
+    for fields in ({}, {'pose_source': 'ekf', 'real_time_factor': 0.0},
+                   {'real_time_factor': 4.0, 'sync': False},
+                   {'use_sim_time': False, 'sync': False},
+                   {'use_sim': False, 'use_sim_time': True, 'pose_source': 'ekf'},
+                   {'use_sim': False, 'params_file': str(params)}):
+        assert launching.refusal(launching.SystemOptions(**fields)) is None, fields
+
+
+def test_launch_arguments_as_options():
+    parse = launching.options_from_launch_arguments
+    assert parse({}) == launching.SystemOptions()
+    scene = parse({'use_sim': 'false', 'use_sim_time': 'true', 'pose_source': 'ekf'})
+    assert (scene.use_sim, scene.sim_time, scene.pose_source) == (False, True, 'ekf')
+    assert parse({'use_sim': 'false'}).sim_time is False
+    assert parse({'real_time_factor': 'MAX'}).real_time_factor == 0.0
+    for arguments, words in (({'use_sim': 'maybe'}, 'use_sim must be true or false'),
+                             ({'real_time_factor': 'fast'}, 'must be a number or max')):
+        with pytest.raises(launching.LaunchError, match=words):
+            parse(arguments)
+
+
+def test_use_sim_time_reaches_every_node_but_the_simulator():
+    def overrides(**fields):
+        options = launching.SystemOptions(**fields)
+        return {exe: launching.node_overrides(options, exe, [])
+                for exe in launching.system_executables(options)}
+    assert all(o['use_sim_time'] is True for exe, o in overrides().items()
+               if exe != launching.SIMULATOR)
+    assert 'use_sim_time' not in overrides()[launching.SIMULATOR]
+    scene = overrides(use_sim=False, use_sim_time=True)
+    assert launching.SIMULATOR not in scene and all(o['use_sim_time'] is True
+                                                   for o in scene.values())
+    assert all('use_sim_time' not in o for o in overrides(use_sim=False).values())
+    assert all(o.get('use_sim_time') is not True
+               for o in overrides(use_sim_time=False, sync=False).values())
+
+
+@pytest.mark.system
+@pytest.mark.parametrize('name', [n for n in CHECK_NAMES if EXAMPLES[n][2] is not None])
+def test_up_refuses_each_example_in_one_line(spawn, name):  # noqa: F811
+    fields, _, argv = example(name)
+    proc = spawn(omni_up(*argv))
+    _, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 1, stderr
+    assert stderr.splitlines() == [f'omni up: {reason_of(name, fields, launching.UP_SPELLING)}']
+
+
+# --- the real ros2 launch ---------------------------------------------------------------------
+ROS2 = shutil.which('ros2')
+HAVE_LAUNCH = (importlib.util.find_spec('launch_ros') is not None
+               and importlib.util.find_spec('ros2launch') is not None and ROS2 is not None)
+needs_ros2_launch = pytest.mark.skipif(
+    not HAVE_LAUNCH, reason='launch_ros is not importable here (no ros2 launch): the official '
+                            'ROS 2 tools are not installed (tools/install_ros2_tools.sh SRC_DIR '
+                            'builds them; a full ROS 2 install has them)')
+LAUNCH_ERROR = '[ERROR] [launch]: Caught exception in launch (see debug for traceback): '
+
+
+def ros2_launch(*arguments: str) -> list[str]:
+    return [ROS2, 'launch', launching.PACKAGE, 'omni_ekf.launch.py', *arguments]
+
+
+@pytest.fixture
+def launch_env(tmp_path, monkeypatch):
+    """ros2 launch's own log files in the test's directory, not in ~/.ros."""
+    monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros_log'))
+
+
+def started_processes(output: str) -> list[str]:
+    return [line for line in output.splitlines() if 'process started with pid' in line]
+
+
+@needs_ros2_launch
+@needs_every_node
+@pytest.mark.system
+@pytest.mark.ros
+def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
+        graph, spawn, launch_env):  # noqa: F811
+    expected = node_names(SYSTEM)
+    assert graph.spin_until(lambda: not expected & graph.names(), 10.0), 'stale nodes'
+    reached = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    graph.node.create_subscription(Int32, '/trajectory/waypoints_reached',
+                                   lambda msg: reached.append(msg.data), latched)
+    proc = spawn(ros2_launch('pose_source:=ekf', 'real_time_factor:=max'))
+    assert graph.spin_until(lambda: expected <= graph.names() or proc.poll() is not None, 60.0)
+    assert proc.poll() is None, proc.communicate()
+    # The lap is under way: the follower, on the EKF's pose, reaches its first waypoints.
+    assert graph.spin_until(lambda: reached and reached[-1] >= 2 or proc.poll() is not None,
+                            120.0), reached
+    assert proc.poll() is None, proc.communicate()
+    kids = children_of(proc.pid)
+    assert len(kids) == len(SYSTEM)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=40)
+    assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
+    assert not [pid for pid in kids if alive(pid)]
+    assert len(started_processes(stdout + stderr)) == len(SYSTEM)
+    assert (stdout + stderr).count('process has finished cleanly') == len(SYSTEM)
+
+
+@needs_ros2_launch
+@needs_every_node
+@pytest.mark.system
+@pytest.mark.ros
+def test_ros2_launch_for_the_course_scene_runs_the_nodes_on_sim_time(graph, spawn,
+                                                                    launch_env):  # noqa: F811
+    """use_sim:=false use_sim_time:=true: no simulator, and the nodes follow /clock (read back
+    with the real `ros2 param`)."""
+    expected = node_names(launching.NODES)
+    proc = spawn(ros2_launch('use_sim:=false', 'use_sim_time:=true'))
+    assert graph.spin_until(lambda: expected <= graph.names() or proc.poll() is not None, 60.0)
+    assert proc.poll() is None, proc.communicate()
+    assert launching.NODE_NAMES[launching.SIMULATOR] not in graph.names()
+    for name in expected:
+        got = subprocess.run([ROS2, 'param', 'get', '--no-daemon', '--timeout', '20',
+                              f'/{name}', 'use_sim_time'],
+                             capture_output=True, text=True, timeout=30)
+        assert got.stdout.strip() == 'Boolean value is: True', (name, got.stdout, got.stderr)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=40)
+    assert proc.returncode == 0
+
+
+@needs_ros2_launch
+@pytest.mark.system
+@pytest.mark.parametrize('name', CHECK_NAMES)
+def test_ros2_launch_refuses_each_example_before_any_process_starts(spawn, launch_env,
+                                                                    name):  # noqa: F811
+    fields, arguments, _ = example(name)
+    proc = spawn(ros2_launch(*(f'{k}:={v}' for k, v in arguments.items())))
+    stdout, stderr = proc.communicate(timeout=60)
+    output = stdout + stderr
+    assert proc.returncode == 1, output
+    reason = reason_of(name, fields, launching.LAUNCH_SPELLING)
+    assert [line for line in output.splitlines() if '[ERROR]' in line] == [LAUNCH_ERROR + reason]
+    assert not started_processes(output), output
+
+
+@needs_ros2_launch
+@needs_every_node
+@pytest.mark.system
+def test_ros2_launch_exits_non_zero_when_a_node_does(spawn, launch_env, tmp_path):  # noqa: F811
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('omni_odometry:\n  ros__parameters:\n    wheel_radius: -0.05\n')
+    proc = spawn(ros2_launch(f'params_file:={bad}'))
+    kids: set[int] = set()
+
+    def ended():
+        kids.update(children_of(proc.pid))
+        return proc.poll() is not None
+    assert wait_until(ended, 60.0)
+    stdout, stderr = proc.communicate()
+    output = stdout + stderr
+    assert proc.returncode == 1, output
+    assert LAUNCH_ERROR + 'omni_odometry_node exited with status 2: the system failed' \
+        in output.splitlines()
+    assert any('omni_odometry_node: invalid parameter' in line for line in output.splitlines())
+    # The others were stopped, and stopped cleanly.
+    assert kids and not [pid for pid in kids if alive(pid)]
+    assert output.count('process has finished cleanly') == len(SYSTEM) - 1
+
+
+def test_the_launch_files_defaults_are_the_up_defaults():
+    """Every launch argument the file declares is one options_from_launch_arguments reads, and
+    its defaults give the options ./omni up runs with when given no argument."""
+    if importlib.util.find_spec('launch') is None:
+        pytest.skip('launch is not importable here: the launch file cannot be loaded')
+    spec = importlib.util.spec_from_file_location('omni_ekf_launch', os.path.join(
+        os.path.dirname(__file__), '..', '..', 'launch', 'omni_ekf.launch.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    declared = {a.name: ''.join(s.text for s in a.default_value)
+                for a in module.generate_launch_description().get_launch_arguments()}
+    assert set(declared) == set(module.ARGUMENTS)
+    assert launching.options_from_launch_arguments(declared) == launching.SystemOptions()
+    assert set(declared) == {f.name for f in dataclasses.fields(launching.SystemOptions)}
