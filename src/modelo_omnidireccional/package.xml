@@ -31,6 +31,9 @@
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- the drop-in robmovil_msgs test computes the course messages' type hashes -->
+  <test_depend>rosidl_adapter</test_depend>
+  <test_depend>rosidl_generator_type_description</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
