@@ -124,9 +124,15 @@ def test_up_refuses_each_example_in_one_line(spawn, name):  # noqa: F811
 
 
 # --- the real ros2 launch ---------------------------------------------------------------------
+def importable(module: str) -> bool:
+    """A real package, not a namespace package made of some folder named `launch`."""
+    spec = importlib.util.find_spec(module)
+    return spec is not None and spec.origin is not None
+
+
 ROS2 = shutil.which('ros2')
-HAVE_LAUNCH = (importlib.util.find_spec('launch_ros') is not None
-               and importlib.util.find_spec('ros2launch') is not None and ROS2 is not None)
+HAVE_LAUNCH = (importable('launch') and importable('launch_ros') and importable('ros2launch')
+               and ROS2 is not None)
 needs_ros2_launch = pytest.mark.skipif(
     not HAVE_LAUNCH, reason='launch_ros is not importable here (no ros2 launch): the official '
                             'ROS 2 tools are not installed (tools/install_ros2_tools.sh SRC_DIR '
@@ -139,9 +145,36 @@ def ros2_launch(*arguments: str) -> list[str]:
 
 
 @pytest.fixture
-def launch_env(tmp_path, monkeypatch):
-    """ros2 launch's own log files in the test's directory, not in ~/.ros."""
-    monkeypatch.setenv('ROS_LOG_DIR', str(tmp_path / 'ros_log'))
+def launch(tmp_path):
+    """Start `ros2 launch` in a session of its own, its log files in the test's directory. At
+    the end, one still running gets Ctrl-C (SIGINT: SIGTERM would orphan its nodes, as launch
+    warns), and whatever is left of its process group (launch starts its nodes in its own) is
+    killed, so a failed test leaves no node running."""
+    started: list[subprocess.Popen] = []
+    env = {**os.environ, 'ROS_LOG_DIR': str(tmp_path / 'ros_log')}
+
+    def start(*arguments: str) -> subprocess.Popen:
+        proc = subprocess.Popen(ros2_launch(*arguments), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env,
+                                start_new_session=True)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                pass
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
 
 
 def started_processes(output: str) -> list[str]:
@@ -153,7 +186,7 @@ def started_processes(output: str) -> list[str]:
 @pytest.mark.system
 @pytest.mark.ros
 def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
-        graph, spawn, launch_env):  # noqa: F811
+        graph, launch):  # noqa: F811
     expected = node_names(SYSTEM)
     assert graph.spin_until(lambda: not expected & graph.names(), 10.0), 'stale nodes'
     reached = []
@@ -161,7 +194,7 @@ def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     graph.node.create_subscription(Int32, '/trajectory/waypoints_reached',
                                    lambda msg: reached.append(msg.data), latched)
-    proc = spawn(ros2_launch('pose_source:=ekf', 'real_time_factor:=max'))
+    proc = launch('pose_source:=ekf', 'real_time_factor:=max')
     assert graph.spin_until(lambda: expected <= graph.names() or proc.poll() is not None, 60.0)
     assert proc.poll() is None, proc.communicate()
     # The lap is under way: the follower, on the EKF's pose, reaches its first waypoints.
@@ -182,32 +215,35 @@ def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
 @needs_every_node
 @pytest.mark.system
 @pytest.mark.ros
-def test_ros2_launch_for_the_course_scene_runs_the_nodes_on_sim_time(graph, spawn,
-                                                                    launch_env):  # noqa: F811
+def test_ros2_launch_for_the_course_scene_runs_the_nodes_on_sim_time(graph, launch,
+                                                                    tmp_path):  # noqa: F811
     """use_sim:=false use_sim_time:=true: no simulator, and the nodes follow /clock (read back
     with the real `ros2 param`)."""
     expected = node_names(launching.NODES)
-    proc = spawn(ros2_launch('use_sim:=false', 'use_sim_time:=true'))
+    proc = launch('use_sim:=false', 'use_sim_time:=true')
     assert graph.spin_until(lambda: expected <= graph.names() or proc.poll() is not None, 60.0)
     assert proc.poll() is None, proc.communicate()
     assert launching.NODE_NAMES[launching.SIMULATOR] not in graph.names()
+    kids = children_of(proc.pid)
+    assert len(kids) == len(launching.NODES)
     for name in expected:
+        # --timeout: ros2 param's own bounded wait for the node to be discovered.
         got = subprocess.run([ROS2, 'param', 'get', '--no-daemon', '--timeout', '20',
-                              f'/{name}', 'use_sim_time'],
-                             capture_output=True, text=True, timeout=30)
+                              f'/{name}', 'use_sim_time'], capture_output=True, text=True,
+                             timeout=40, env={**os.environ, 'ROS_LOG_DIR': str(tmp_path)})
         assert got.stdout.strip() == 'Boolean value is: True', (name, got.stdout, got.stderr)
     proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=40)
-    assert proc.returncode == 0
+    stdout, stderr = proc.communicate(timeout=40)
+    assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
+    assert not [pid for pid in kids if alive(pid)]
 
 
 @needs_ros2_launch
 @pytest.mark.system
 @pytest.mark.parametrize('name', CHECK_NAMES)
-def test_ros2_launch_refuses_each_example_before_any_process_starts(spawn, launch_env,
-                                                                    name):  # noqa: F811
+def test_ros2_launch_refuses_each_example_before_any_process_starts(launch, name):
     fields, arguments, _ = example(name)
-    proc = spawn(ros2_launch(*(f'{k}:={v}' for k, v in arguments.items())))
+    proc = launch(*(f'{k}:={v}' for k, v in arguments.items()))
     stdout, stderr = proc.communicate(timeout=60)
     output = stdout + stderr
     assert proc.returncode == 1, output
@@ -219,10 +255,10 @@ def test_ros2_launch_refuses_each_example_before_any_process_starts(spawn, launc
 @needs_ros2_launch
 @needs_every_node
 @pytest.mark.system
-def test_ros2_launch_exits_non_zero_when_a_node_does(spawn, launch_env, tmp_path):  # noqa: F811
+def test_ros2_launch_exits_non_zero_when_a_node_does(launch, tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('omni_odometry:\n  ros__parameters:\n    wheel_radius: -0.05\n')
-    proc = spawn(ros2_launch(f'params_file:={bad}'))
+    proc = launch(f'params_file:={bad}')
     kids: set[int] = set()
 
     def ended():
@@ -243,8 +279,8 @@ def test_ros2_launch_exits_non_zero_when_a_node_does(spawn, launch_env, tmp_path
 def test_the_launch_files_defaults_are_the_up_defaults():
     """Every launch argument the file declares is one options_from_launch_arguments reads, and
     its defaults give the options ./omni up runs with when given no argument."""
-    if importlib.util.find_spec('launch') is None:
-        pytest.skip('launch is not importable here: the launch file cannot be loaded')
+    if not (importable('launch') and importable('launch_ros')):
+        pytest.skip('launch_ros is not importable here: the launch file cannot be loaded')
     spec = importlib.util.spec_from_file_location('omni_ekf_launch', os.path.join(
         os.path.dirname(__file__), '..', '..', 'launch', 'omni_ekf.launch.py'))
     module = importlib.util.module_from_spec(spec)
