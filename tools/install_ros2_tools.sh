@@ -30,7 +30,7 @@ BASE="$ROOT/.ros2-tools"
 say() { printf 'install_ros2_tools: %s\n' "$*"; }
 die() { printf 'install_ros2_tools: error: %s\n' "$*" >&2; exit 1; }
 
-[ $# -eq 1 ] || die "usage: tools/install_ros2_tools.sh SRC_DIR (the Jazzy sources of launch, launch_ros, ros2cli, rosidl_runtime_py and rcl_interfaces)"
+[ $# -eq 1 ] && [ -n "$1" ] || die "usage: tools/install_ros2_tools.sh SRC_DIR (the Jazzy sources of launch, launch_ros, ros2cli, rosidl_runtime_py and rcl_interfaces)"
 [ -d "$1" ] || die "SRC_DIR $1 is not a directory"
 SRC="$(cd "$1" && pwd)"
 if [ -n "${ROS_DISTRO:-}" ]; then
