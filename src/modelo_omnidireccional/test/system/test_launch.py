@@ -113,6 +113,16 @@ def test_use_sim_time_reaches_every_node_but_the_simulator():
                for o in overrides(use_sim_time=False, sync=False).values())
 
 
+@needs_every_node
+def test_up_passes_sim_time_without_the_simulator():
+    """./omni up --no-sim --sim-time (the course scene): every node gets use_sim_time:=true."""
+    specs = launching.system_specs(use_sim=False, use_sim_time=True)
+    assert [s.name for s in specs] == list(launching.NODES)
+    assert all('use_sim_time:=true' in s.argv for s in specs)
+    assert not any('use_sim_time' in a for s in launching.system_specs(use_sim=False)
+                   for a in s.argv)
+
+
 @pytest.mark.system
 @pytest.mark.parametrize('name', [n for n in CHECK_NAMES if EXAMPLES[n][2] is not None])
 def test_up_refuses_each_example_in_one_line(spawn, name):  # noqa: F811
