@@ -161,7 +161,7 @@ ekf_localizer:
     hypotheses_merge_angle: 0.05
     # Poses whose log-likelihoods differ by less than this fit equally well: all are kept, the
     #   state AMBIGUOUS [-]
-    ambiguity_log_ratio: 6.907755278982137
+    ambiguity_log_ratio: 13.815510557964274
     # Global search: a detection pair matches a map pair within this many std of its distance
     #   [-]
     search_pair_tolerance_sigmas: 4.0

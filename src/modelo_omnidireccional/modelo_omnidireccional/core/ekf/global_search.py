@@ -277,8 +277,12 @@ class ScoringConfig:
     # detector rejects walls, corners and 0.2-0.3 m cylinders; 0.1 is a margin) [-].
     false_detections_per_scan: float = 0.1
     # Two poses (or hypotheses) whose scores differ by less than this fit equally well:
-    # both are kept. ln(1000): a likelihood ratio of 1000 decides [-].
-    ambiguity_log_ratio: float = math.log(1000.0)
+    # both are kept. ln(1e6): a likelihood ratio of a million decides [-]. The scores are
+    # approximations (the visibility model's edges, the detections' independence), so the
+    # bound is kept well above the SPRT's nominal ln(1000): with a noisy sensor among
+    # near-congruent clusters of landmarks ln(1000) pruned the right pose within a second;
+    # a LiDAR earns tens per scan, so its relocalization takes no longer.
+    ambiguity_log_ratio: float = math.log(1e6)
 
     def __post_init__(self):
         _check_probability(self, 'detection_probability')
