@@ -132,7 +132,7 @@ ekf_localizer:
     window_scans: 10
     # Upper bound (chi^2 quantile) of the windowed NIS: above it, DEGRADED [-]
     window_nis_probability: 0.99
-    # Fewer posts matched in a scan: DEGRADED [-]
+    # Fewer posts matched over the last window_scans scans: DEGRADED [-]
     degraded_min_posts: 2
     # DEGRADED when the largest position std exceeds this many range_std [-]
     degraded_position_sigmas: 10.0

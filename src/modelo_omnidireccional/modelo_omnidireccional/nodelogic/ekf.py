@@ -135,7 +135,7 @@ _LOCALIZER_FIELDS = [
     ('window_nis_probability', '', 'window_nis_probability',
      'Upper bound (chi^2 quantile) of the windowed NIS: above it, DEGRADED [-]', (1e-6, 1.0 - 1e-9)),
     ('degraded_min_posts', '', 'degraded_min_posts',
-     'Fewer posts matched in a scan: DEGRADED [-]', (0, 1000)),
+     'Fewer posts matched over the last window_scans scans: DEGRADED [-]', (0, 1000)),
     ('degraded_position_sigmas', '', 'degraded_position_sigmas',
      'DEGRADED when the largest position std exceeds this many range_std [-]', (1e-6, 1e6)),
     ('degraded_yaw_sigmas', '', 'degraded_yaw_sigmas',

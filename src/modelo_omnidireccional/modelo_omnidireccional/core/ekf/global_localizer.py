@@ -90,7 +90,10 @@ class GlobalLocalizerConfig:
     lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
     window_scans: int = 10              # N of the windowed NIS and unassociated fraction
     window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
-    degraded_min_posts: int = 2         # fewer accepted detections in a scan: DEGRADED [-]
+    # Fewer accepted detections over the last window_scans scans: DEGRADED [-] (over the
+    # window, not per scan: a sensor that sees one landmark in a few scans does not flap
+    # between LOCALIZED and DEGRADED at its scan rate)
+    degraded_min_posts: int = 2
     # DEGRADED beyond this many times the sensor's noise: the largest position std against
     # the EKF's range_std, the yaw std against its bearing_std (the course LiDAR's 5 mm and
     # 2 mrad: 5 cm and 0.05 rad) [-].
@@ -386,7 +389,8 @@ class GlobalLocalizer:
         window = self.window_statistics(h)
         last = h.last
         degraded = (
-            (last is not None and (last.accepted < cfg.degraded_min_posts or not last.consistent))
+            (last is not None and (h.window_accepted < cfg.degraded_min_posts
+                                   or not last.consistent))
             or _position_std(P) > self.degraded_position_std
             or math.sqrt(max(P[2, 2], 0.0)) > self.degraded_yaw_std
             or window[0] > window[2])
