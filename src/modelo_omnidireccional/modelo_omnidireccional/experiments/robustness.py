@@ -65,7 +65,6 @@ from pathlib import Path
 import numpy as np
 
 from ..core.ekf import ACCEPTED, EkfConfig
-from ..nodelogic import ekf as ekf_node
 from ..offline.pipeline import Pipeline, PipelineConfig
 from ..sim import LandmarkSensorConfig, LidarConfig, SimConfig
 from ..sim.world import load_world, worlds_directory
@@ -134,11 +133,7 @@ def sensor_params(sensor: str) -> dict:
                       sensor_angle_max=lidar.angle_max, sensor_range_min=lidar.range_min,
                       sensor_range_max=lidar.range_max, detection_probability=0.99,
                       clutter_per_scan=0.01)
-    # Only the parameters today's ekf_node declares are passed: the sensor-model ones
-    # (sensor_*, detection_probability, clutter_per_scan) are being added to it; until they
-    # exist they are left out here.
-    known = {p.name for p in ekf_node.PARAMS}
-    return {k: float(v) for k, v in params.items() if k in known}
+    return {k: float(v) for k, v in params.items()}
 
 
 def _layout_world(layout: str) -> SimConfig:

@@ -174,7 +174,8 @@ class Visibility:
         centre = 0.5 * (scanner.angle_min + scanner.angle_max)
         half = 0.5 * scanner.field_of_view - scanner.fov_margin
         self._centre = centre
-        self._cos_half = math.cos(min(max(half, 0.0), math.pi))
+        self._half = min(max(half, 0.0), math.pi)
+        self._cos_half = math.cos(self._half)
         self._range = (scanner.visible_range_min, scanner.visible_range_max)
         self._reach_margin = scanner.occlusion_margin_beams * scanner.angle_increment
 
@@ -199,7 +200,16 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
-    def missed(self, pose, seen) -> int:
+    def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
+               measurement_std=(0.0, 0.0)) -> int:
+        """How many posts in view from pose are not among seen (and not hidden behind a
+        nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
+        counts only if it is in view by `sigmas` standard deviations of where the sensor
+        would report it: its predicted range and bearing (range std ~ the position std,
+        bearing std ~ sqrt(var theta + position variance / distance^2)) with the sensor's own
+        noise measurement_std (range [m], bearing [rad]) on top, so posts an uncertain pose,
+        or a noisy sensor at the edge of its window, cannot be sure to see are not held
+        against the pose."""
         in_view, relative, distance = self._in_view(pose)
         flags = in_view.tolist()
         total = sum(flags)
@@ -211,6 +221,24 @@ class Visibility:
         unseen = in_view.copy()
         unseen[list(seen)] = False
         rows = unseen.nonzero()[0]
+        if covariance is not None and sigmas > 0.0:
+            # The margins, on the few posts in view that nobody detected (scalars).
+            P = covariance
+            position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
+            yaw_var = max(float(P[2][2]), 0.0) + measurement_std[1] ** 2
+            range_margin = sigmas * math.sqrt(position_var + measurement_std[0] ** 2)
+            low, high = self._range
+            keep = []
+            for j, point, d in zip(rows.tolist(), relative[rows].tolist(),
+                                   distance[rows].tolist()):
+                d = max(d, 1e-9)
+                bearing_std = math.sqrt(yaw_var + position_var / (d * d))
+                if (abs(math.atan2(point.imag, point.real)) <= self._half - sigmas * bearing_std
+                        and low + range_margin <= d <= high - range_margin):
+                    keep.append(j)
+            if not keep:
+                return 0
+            rows = np.array(keep)
         hidden = self._hidden(rows, in_view.nonzero()[0], relative, distance)
         return int(rows.size - np.count_nonzero(hidden))
 
@@ -249,8 +277,12 @@ class ScoringConfig:
     # detector rejects walls, corners and 0.2-0.3 m cylinders; 0.1 is a margin) [-].
     false_detections_per_scan: float = 0.1
     # Two poses (or hypotheses) whose scores differ by less than this fit equally well:
-    # both are kept. ln(1000): a likelihood ratio of 1000 decides [-].
-    ambiguity_log_ratio: float = math.log(1000.0)
+    # both are kept. ln(1e6): a likelihood ratio of a million decides [-]. The scores are
+    # approximations (the visibility model's edges, the detections' independence), so the
+    # bound is kept well above the SPRT's nominal ln(1000): with a noisy sensor among
+    # near-congruent clusters of landmarks ln(1000) pruned the right pose within a second;
+    # a LiDAR earns tens per scan, so its relocalization takes no longer.
+    ambiguity_log_ratio: float = math.log(1e6)
 
     def __post_init__(self):
         _check_probability(self, 'detection_probability')
