@@ -102,8 +102,11 @@ def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
 
 # --- a few cells, held to the goals -----------------------------------------------------------
 SEEDS = (0, 1)
+# A cell whose misses the table shows on other seeds is held on those (the full table's
+# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world goes off on seeds 2 and 4).
+CELL_SEEDS = {'lidar360/sparse/wander': (2, 4)}
 LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
-               'lidar/moved_post/square')
+               'lidar/moved_post/square', 'lidar360/sparse/wander')
 CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander')
 
 
@@ -114,7 +117,8 @@ def cell_runs(name):
     """The cell's runs on SEEDS (quick form), computed once per session, in parallel."""
     if name not in _CACHE:
         table = {n: (s, l, m) for n, s, l, m in robustness.cells()}
-        jobs = [(name, *table[name], seed, True, False) for seed in SEEDS]
+        jobs = [(name, *table[name], seed, True, False)
+                for seed in CELL_SEEDS.get(name, SEEDS)]
         _CACHE[name] = robustness.map_jobs(robustness.run_cell, jobs)
     return _CACHE[name]
 
@@ -127,24 +131,18 @@ def _meets(runs, key):
     return all(ok), values
 
 
-# Today's localizer on these cells (seeds 0 and 1): what it misses, by figure.
+# Today's localizer on these cells: what it misses, by figure.
 TODAY_MISSES = {
-    ('camera/default/square', 'published_fraction'):
-        'today: published 0.000 and 0.001 of the rows (goal >= 0.95): LOST from the first '
-        'camera scans on',
-    ('camera/default/square', 'rmse_ratio'):
-        'today: no published pose on seed 0, so no RMSE (goal ratio <= 1.25)',
-    ('camera/default/square', 'inside_99'):
-        'today: no published pose on seed 0, so no consistency figure (goal >= 0.95)',
-    ('camera/clusters/wander', 'published_fraction'):
-        'today: published 0.023 and 0.045 of the rows (goal >= 0.95)',
-    ('camera/clusters/wander', 'rmse_ratio'):
-        'today: RMSE 8.5x and 87x the oracle\'s (goal <= 1.25)',
-    ('camera/clusters/wander', 'inside_99'):
-        'today: truth inside the 99 % ellipse in 0.26 and 0.04 of the published rows '
-        '(goal >= 0.95)',
-    ('camera/clusters/wander', 'off_poses'):
-        'today: 6 and 40 published poses off by more than max(0.3 m, 3 sigma) (goal 0)',
+    ('lidar360/sparse/wander', 'published_fraction'):
+        'today: published 0.957 and 0.905 of the rows on seeds 2 and 4 (goal >= 0.95)',
+    ('lidar360/sparse/wander', 'rmse_ratio'):
+        'today: RMSE 71x and 146x the oracle\'s on seeds 2 and 4 (goal <= 1.25)',
+    ('lidar360/sparse/wander', 'inside_99'):
+        'today: truth inside the 99 % ellipse in 0.973 and 0.927 of the published rows on '
+        'seeds 2 and 4 (goal >= 0.95)',
+    ('lidar360/sparse/wander', 'off_poses'):
+        'today: 36 and 148 published poses off by more than max(0.3 m, 3 sigma) on seeds 2 '
+        'and 4 (goal 0)',
 }
 
 
@@ -158,14 +156,13 @@ def _case(cell, goal):
                                         for g in robustness.GOALS])
 def test_cells_meet_the_goals(cell, goal):
     ok, values = _meets(cell_runs(cell), goal)
-    assert ok, f'{cell} {goal}: {values} on seeds {SEEDS}'
+    assert ok, f'{cell} {goal}: {values} on seeds {CELL_SEEDS.get(cell, SEEDS)}'
 
 
 GLOBAL_MISSES = {
-    ('camera/default', 'localized_fraction'):
-        'today: 0 of 2 global starts localized within 60 s (goal >= 95 %)',
-    ('camera/default', 'false_confidence'):
-        'today: 26 published rows off by more than max(0.3 m, 3 sigma) (goal 0)',
+    ('camera/clusters', 'false_confidence'):
+        'today: 70 published rows off by more than max(0.3 m, 3 sigma) in 1 of the 2 trials '
+        '(goal 0)',
 }
 _GLOBAL: dict = {}
 
@@ -173,7 +170,8 @@ _GLOBAL: dict = {}
 @pytest.mark.parametrize('cell, goal', [
     pytest.param(c, g, marks=[pytest.mark.xfail(strict=True, reason=GLOBAL_MISSES[c, g])]
                  if (c, g) in GLOBAL_MISSES else [], id=f'{c}:{g}')
-    for c in ('lidar/default', 'camera/default') for g, _, _ in robustness.GLOBAL_GOALS])
+    for c in ('lidar/default', 'camera/default', 'camera/clusters')
+    for g, _, _ in robustness.GLOBAL_GOALS])
 def test_global_start_localizes_without_false_confidence(cell, goal):
     if cell not in _GLOBAL:
         sensor, layout = cell.split('/')
