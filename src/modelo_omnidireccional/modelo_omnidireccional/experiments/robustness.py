@@ -109,6 +109,17 @@ LIDAR360 = LidarConfig(mount_x=0.0, angle_min=-math.pi, angle_max=math.pi - 2 * 
                        num_beams=720, range_max=12.0)
 
 
+def lidar_visible_range(lidar: LidarConfig, post_radius: float = 0.05,
+                        beams: float = 3.1) -> float:
+    """[m] how far the detector reliably reports a post of post_radius with this LiDAR:
+    where the post still spans `beams` beams (the detector needs 3 returns; on the course
+    LiDAR its recall is 100 % to 5.2 m, where a 0.1 m post spans 3.1 beams), and 0.4 m
+    inside the scanner's range_max (a cluster next to range_max is refused). The course
+    LiDAR: 5.2 m of its 5.6 m (the EKF's default); the 360 deg one: 3.7 m of its 12 m."""
+    spanned = post_radius / math.sin(0.5 * beams * lidar.angle_increment)
+    return float(min(lidar.range_max - 0.4, spanned))
+
+
 def sensor_params(sensor: str) -> dict:
     """ekf_node parameters matching the sensor: R, and the sensor model (mount, field of view,
     range limits, detection probability, clutter)."""
@@ -131,8 +142,8 @@ def sensor_params(sensor: str) -> dict:
                       sensor_mount_x=lidar.mount_x, sensor_mount_y=lidar.mount_y,
                       sensor_mount_yaw=lidar.mount_yaw, sensor_angle_min=lidar.angle_min,
                       sensor_angle_max=lidar.angle_max, sensor_range_min=lidar.range_min,
-                      sensor_range_max=lidar.range_max, detection_probability=0.99,
-                      clutter_per_scan=0.01)
+                      sensor_range_max=lidar_visible_range(lidar),
+                      detection_probability=0.99, clutter_per_scan=0.01)
     return {k: float(v) for k, v in params.items()}
 
 

@@ -1,9 +1,8 @@
 """The robustness experiment: its wander, its oracle, its quick form, and a few of its cells
 on a few seeds held to the experiment's own goals (experiments/robustness.py GOALS).
 
-The localizer is being rebuilt; the goals today's localizer misses are marked xfail(strict):
-each names the figure it misses, and flips to a failure (so the mark must go) the day it
-meets it. No goal is loosened here."""
+The goals the localizer misses are marked xfail(strict): each names the figure it misses,
+and flips to a failure (so the mark must go) the day it meets it. No goal is loosened here."""
 import json
 import math
 
@@ -131,18 +130,10 @@ def _meets(runs, key):
     return all(ok), values
 
 
-# Today's localizer on these cells: what it misses, by figure.
+# What the localizer misses on these cells, by figure.
 TODAY_MISSES = {
     ('lidar360/sparse/wander', 'published_fraction'):
-        'today: published 0.957 and 0.905 of the rows on seeds 2 and 4 (goal >= 0.95)',
-    ('lidar360/sparse/wander', 'rmse_ratio'):
-        'today: RMSE 71x and 146x the oracle\'s on seeds 2 and 4 (goal <= 1.25)',
-    ('lidar360/sparse/wander', 'inside_99'):
-        'today: truth inside the 99 % ellipse in 0.973 and 0.927 of the published rows on '
-        'seeds 2 and 4 (goal >= 0.95)',
-    ('lidar360/sparse/wander', 'off_poses'):
-        'today: 36 and 148 published poses off by more than max(0.3 m, 3 sigma) on seeds 2 '
-        'and 4 (goal 0)',
+        'published 1.0 and 0.727 of the rows on seeds 2 and 4 (goal >= 0.95)',
 }
 
 
@@ -161,7 +152,7 @@ def test_cells_meet_the_goals(cell, goal):
 
 GLOBAL_MISSES = {
     ('camera/clusters', 'false_confidence'):
-        'today: 70 published rows off by more than max(0.3 m, 3 sigma) in 1 of the 2 trials '
+        '70 published rows off by more than max(0.3 m, 3 sigma) in 1 of the 2 trials '
         '(goal 0)',
 }
 _GLOBAL: dict = {}
