@@ -124,8 +124,9 @@ ekf_localizer:
     # Posts matched in one scan that confirm a pose [-]
     min_posts_to_confirm: 3
     # Or: viewpoints (view_distance / view_angle apart) with posts matched that confirm a pose
-    #   while the robot moves [-]
-    confirm_views: 3
+    #   while the robot moves [-]; 0: off (not yet safe: it confirmed wrong relocalized poses
+    #   with a moved post)
+    confirm_views: 0
     # Consecutive inconsistent scans after which a confirmed pose is LOST [-]
     lost_after_scans: 3
     # Scans of the windowed NIS in the diagnostics [-]

@@ -127,7 +127,8 @@ _LOCALIZER_FIELDS = [
      'Posts matched in one scan that confirm a pose [-]', (2, 1000)),
     ('confirm_views', '', 'confirm_views',
      'Or: viewpoints (view_distance / view_angle apart) with posts matched that confirm a '
-     'pose while the robot moves [-]', (1, 1000)),
+     'pose while the robot moves [-]; 0: off (not yet safe: it confirmed wrong relocalized '
+     'poses with a moved post)', (0, 1000)),
     ('lost_after_scans', '', 'lost_after_scans',
      'Consecutive inconsistent scans after which a confirmed pose is LOST [-]', (1, 1000)),
     ('window_scans', '', 'window_scans', 'Scans of the windowed NIS in the diagnostics [-]',

@@ -226,7 +226,7 @@ def test_known_initialization_needs_a_pose_and_configs_are_validated():
                            (dict(confirm_scans=0), 'confirm_scans'),
                            (dict(min_posts_to_confirm=1), 'min_posts_to_confirm'),
                            (dict(window_nis_probability=1.0), 'window_nis_probability'),
-                           (dict(confirm_views=0), 'confirm_views'),
+                           (dict(confirm_views=-1), 'confirm_views'),
                            (dict(degraded_position_sigmas=0.0), 'degraded_position_sigmas'),
                            (dict(lost_position_std=-1.0), 'lost_position_std')):
         with pytest.raises(ConfigError, match=field):

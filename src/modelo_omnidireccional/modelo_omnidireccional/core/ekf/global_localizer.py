@@ -85,8 +85,12 @@ class GlobalLocalizerConfig:
     confirm_scans: int = 3              # consecutive consistent scans before publishing [-]
     min_posts_to_confirm: int = 3       # posts matched in one scan, at least once [-],
     # or posts matched from this many viewpoints (hypotheses.BankConfig.view_distance /
-    # view_angle apart) while the robot moves: one or two landmarks at a time [-]
-    confirm_views: int = 3
+    # view_angle apart) while the robot moves, one or two landmarks at a time [-]; 0: off
+    # (the default). Off because it is not yet safe: with the course LiDAR and a post moved
+    # 0.3 m, 3 (or 10) viewpoints confirmed a wrong relocalized pose in 3 of 10 wanders,
+    # where three posts in one scan never did; a sensor that never sees three landmarks at
+    # once needs it to confirm a pose from the scans alone.
+    confirm_views: int = 0
     lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
     window_scans: int = 10              # N of the windowed NIS and unassociated fraction
     window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
@@ -114,7 +118,7 @@ class GlobalLocalizerConfig:
             raise ConfigError(f'initialization must be one of {INITIALIZATIONS}, '
                               f'got {self.initialization!r}')
         for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
-                             ('confirm_views', 1),
+                             ('confirm_views', 0),
                              ('lost_after_scans', 1), ('window_scans', 1),
                              ('degraded_min_posts', 0)):
             value = getattr(self, name)
@@ -378,7 +382,8 @@ class GlobalLocalizer:
             return
         h = bank.hypotheses[0]
         if not h.confirmed and h.vetted and h.consistent_run >= cfg.confirm_scans \
-                and (h.most_posts >= cfg.min_posts_to_confirm or h.views >= cfg.confirm_views):
+                and (h.most_posts >= cfg.min_posts_to_confirm
+                     or 0 < cfg.confirm_views <= h.views):
             h.confirmed = True
         if not h.confirmed:
             self.status = LOST if self.ever_localized else INITIALIZING
