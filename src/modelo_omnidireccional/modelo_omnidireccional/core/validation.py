@@ -101,3 +101,16 @@ def pose(field: str, value):
     if value is None:
         return None
     return vector(field, value, 3)
+
+
+def sensor_mount_and_field_of_view(obj) -> None:
+    """A sensor configuration's mount (mount_x, mount_y [m], mount_yaw [rad] in base_link)
+    and field of view (angle_min >= -pi < angle_max <= pi [rad], sensor frame), checked and
+    normalised in place; FieldError naming the field otherwise."""
+    for name in ('mount_x', 'mount_y', 'mount_yaw'):
+        set_field(obj, name, number(name, getattr(obj, name)))
+    set_field(obj, 'angle_min', number('angle_min', obj.angle_min, minimum=-math.pi))
+    set_field(obj, 'angle_max', number('angle_max', obj.angle_max, maximum=math.pi))
+    if not obj.angle_max > obj.angle_min:
+        raise FieldError('angle_max', f'must be > angle_min ({obj.angle_min!r}), '
+                                      f'got {obj.angle_max!r}')

@@ -67,15 +67,7 @@ class LandmarkSensorConfig:
     def __post_init__(self):
         for name in ('enabled', 'occlusion'):
             chk.set_field(self, name, chk.boolean(name, getattr(self, name)))
-        for name in ('mount_x', 'mount_y', 'mount_yaw'):
-            chk.set_field(self, name, chk.number(name, getattr(self, name)))
-        chk.set_field(self, 'angle_min', chk.number('angle_min', self.angle_min,
-                                                    minimum=-math.pi))
-        chk.set_field(self, 'angle_max', chk.number('angle_max', self.angle_max,
-                                                    maximum=math.pi))
-        if not self.angle_max > self.angle_min:
-            raise chk.FieldError('angle_max', f'must be > angle_min ({self.angle_min!r}), '
-                                              f'got {self.angle_max!r}')
+        chk.sensor_mount_and_field_of_view(self)
         chk.set_field(self, 'range_min', chk.number('range_min', self.range_min, minimum=0.0))
         chk.set_field(self, 'range_max', chk.number('range_max', self.range_max,
                                                     minimum=self.range_min, strict=True))
