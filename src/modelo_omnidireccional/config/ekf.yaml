@@ -142,6 +142,14 @@ ekf_localizer:
     # LOST when the largest position std exceeds this [m]; 0: never on the covariance alone,
     #   only on the evidence of the scans
     lost_position_std: 0.0
+    # Detections after which the field of view and range learned from them (every detection lies
+    #   inside the true ones) replace the configured sensor model where it is wider; until then
+    #   no landmark counts as missed against a tracked pose [-]; 0: the configured model only
+    sensor_extent_detections: 20
+    # The evidence's detection probability is learned from the posts the tracked pose expects
+    #   and sees (never above detection_probability), with detection_probability as prior worth
+    #   this many posts [-]; 0: detection_probability only
+    detection_prior_posts: 50.0
     # Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes it
     #   inconsistent [-]
     inconsistency_log_ratio: 13.815510557964274

@@ -74,7 +74,7 @@ from .relocalization import GENTLE, Arena
 from .report import write_report
 from .wander import Wander, blind_stretches, room_of
 
-SENSORS = ('lidar', 'lidar360', 'camera')
+SENSORS = ('lidar', 'lidar360', 'camera', 'camera_r')
 LAYOUTS = ('default', 'clusters', 'sparse')
 MOTIONS = ('square', 'wander')
 MAP_ERRORS = ('moved_post', 'missing_post', 'unmapped_object')
@@ -123,6 +123,8 @@ def lidar_visible_range(lidar: LidarConfig, post_radius: float = 0.05,
 def sensor_params(sensor: str) -> dict:
     """ekf_node parameters matching the sensor: R, and the sensor model (mount, field of view,
     range limits, detection probability, clutter)."""
+    if sensor == 'camera_r':
+        return dict(range_std=float(CAMERA.range_std), bearing_std=float(CAMERA.bearing_std))
     if sensor == 'camera':
         c = CAMERA
         params = dict(range_std=c.range_std, bearing_std=c.bearing_std,
@@ -184,7 +186,7 @@ def world_and_map(layout: str) -> tuple:
 
 
 def with_sensor(base: SimConfig, sensor: str) -> SimConfig:
-    if sensor == 'camera':
+    if sensor in ('camera', 'camera_r'):
         return dataclasses.replace(base, lidar=dataclasses.replace(LIDAR, enabled=False),
                                    landmark_sensor=CAMERA)
     return dataclasses.replace(base, lidar=LIDAR if sensor == 'lidar' else LIDAR360)

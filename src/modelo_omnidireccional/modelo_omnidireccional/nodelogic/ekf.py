@@ -144,6 +144,15 @@ _LOCALIZER_FIELDS = [
     ('lost_position_std', '', 'lost_position_std',
      'LOST when the largest position std exceeds this [m]; 0: never on the covariance alone, '
      'only on the evidence of the scans', (0.0, 1e6)),
+    ('sensor_extent_detections', '', 'extent_detections',
+     'Detections after which the field of view and range learned from them (every detection '
+     'lies inside the true ones) replace the configured sensor model where it is wider; until '
+     'then no landmark counts as missed against a tracked pose [-]; 0: the configured model '
+     'only', (0, 1000000)),
+    ('detection_prior_posts', 'bank', 'detection_prior_posts',
+     'The evidence\'s detection probability is learned from the posts the tracked pose '
+     'expects and sees (never above detection_probability), with detection_probability as '
+     'prior worth this many posts [-]; 0: detection_probability only', (0.0, 1e9)),
     ('inconsistency_log_ratio', 'bank', 'inconsistency_log_ratio',
      "Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes "
      'it inconsistent [-]', (1e-6, 1e6)),

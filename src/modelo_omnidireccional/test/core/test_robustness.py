@@ -106,7 +106,7 @@ SEEDS = (0, 1)
 CELL_SEEDS = {'lidar360/sparse/wander': (2, 4)}
 LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
                'lidar/moved_post/square', 'lidar360/sparse/wander')
-CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander')
+CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander')
 
 
 _CACHE: dict = {}
@@ -177,7 +177,7 @@ def test_global_start_localizes_without_false_confidence(cell, goal):
 def test_the_quick_form_reports_every_cell(tmp_path):
     m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True)
     names = {name for name, *_ in robustness.cells()}
-    assert set(m['cells']) == names and len(names) == 24
+    assert set(m['cells']) == names and len(names) == 30
     assert set(m['global_start']) == {f'{s}/{l}' for s in robustness.SENSORS
                                       for l in robustness.LAYOUTS}
     for name, cell in m['cells'].items():

@@ -52,7 +52,7 @@ from ..errors import ConfigError
 from ..metrics import chi2_ppf, chi2_ppf_wilson_hilferty
 from .config import EkfConfig
 from .global_search import (GlobalSearch, ScannerModel, ScoringConfig, SearchConfig,
-                            SearchResult)
+                            SearchResult, SensorExtent)
 from .hypotheses import BankConfig, Hypothesis, HypothesisBank
 from .timeline import StepResult
 
@@ -107,6 +107,11 @@ class GlobalLocalizerConfig:
     # (a long stretch without landmarks makes the estimate uncertain, DEGRADED, not LOST:
     # only the scans' evidence against the pose makes it LOST).
     lost_position_std: float = 0.0
+    # Detections seen before the sensor's extent learned from them (SensorExtent) is trusted
+    # for negative information; until then no post counts as missed against a tracked pose
+    # and the search uses the configured scanner model. 0: the configured model from the
+    # start, never learned [-].
+    extent_detections: int = 20
 
     def __post_init__(self):
         for name, kind in (('search', SearchConfig), ('scanner', ScannerModel),
@@ -120,7 +125,7 @@ class GlobalLocalizerConfig:
         for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
                              ('confirm_views', 0),
                              ('lost_after_scans', 1), ('window_scans', 1),
-                             ('degraded_min_posts', 0)):
+                             ('degraded_min_posts', 0), ('extent_detections', 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
                     or value < lowest:
@@ -177,6 +182,9 @@ class GlobalLocalizer:
         self.search: Optional[GlobalSearch] = None     # built with the map
         self.bank = HypothesisBank(ekf_config, None, config.scanner, config.scoring,
                                    config.bank, config.window_scans)
+        self.extent = SensorExtent(config.scanner, config.extent_detections)
+        if config.extent_detections > 0:
+            self.bank.set_scanner(config.scanner, count_missed=False)
         if posts is not None:
             self.set_map(posts)
         # Scans stamped after the newest odometry, applied when odometry covers them (the
@@ -201,7 +209,7 @@ class GlobalLocalizer:
         """Replace the map of posts ((N, 2) in map [m], validated by the caller)."""
         self.posts = np.asarray(posts, dtype=float)
         cfg = self.config
-        self.search = GlobalSearch(self.posts, cfg.search, cfg.scanner, cfg.scoring)
+        self.search = GlobalSearch(self.posts, cfg.search, self.extent.scanner, cfg.scoring)
         self.bank.set_map(self.posts)
 
     def reset(self, pose, covariance=None) -> None:
@@ -308,6 +316,10 @@ class GlobalLocalizer:
             return self._report(False, 'no odometry yet')
         if self.posts is None:
             return self._report(False, 'no map of posts yet')
+        if self.extent.observe(z):
+            # The sensor's learned window changed: the negative information follows it.
+            self.bank.set_scanner(self.extent.scanner)
+            self.search.set_scanner(self.extent.scanner)
         if t > newest + 1e-9 and self.ekf_config.scan_timing == 'stamp':
             if t > newest + self.ekf_config.buffer_duration:
                 return self._report(False, f'scan stamp {t:.9f} s is more than buffer_duration '

@@ -40,6 +40,7 @@ Frames and units: REP 103/105, metres, radians. Numpy only.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 from typing import NamedTuple, Optional
@@ -202,6 +203,11 @@ class Visibility:
 
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
                measurement_std=(0.0, 0.0)) -> int:
+        """See ``missed_and_seen``: the first of the two."""
+        return self.missed_and_seen(pose, seen, covariance, sigmas, measurement_std)[0]
+
+    def missed_and_seen(self, pose, seen, covariance=None, sigmas: float = 0.0,
+                        measurement_std=(0.0, 0.0)) -> tuple:
         """How many posts in view from pose are not among seen (and not hidden behind a
         nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
         counts only if it is in view by `sigmas` standard deviations of where the sensor
@@ -209,15 +215,17 @@ class Visibility:
         bearing std ~ sqrt(var theta + position variance / distance^2)) with the sensor's own
         noise measurement_std (range [m], bearing [rad]) on top, so posts an uncertain pose,
         or a noisy sensor at the edge of its window, cannot be sure to see are not held
-        against the pose."""
+        against the pose. Returns (missed, seen_in_view): the posts of seen in view too (what
+        a detection rate is learned from: seen_in_view / (seen_in_view + missed))."""
         in_view, relative, distance = self._in_view(pose)
         flags = in_view.tolist()
         total = sum(flags)
         if total == 0:
-            return 0
-        seen = {int(j) for j in seen}
-        if sum(flags[j] for j in seen) == total:
-            return 0                      # the usual case when tracking: nothing to test
+            return 0, 0
+        seen = {int(j) for j in seen if 0 <= int(j) < self.n}
+        seen_in_view = sum(flags[j] for j in seen)
+        if seen_in_view == total:
+            return 0, seen_in_view        # the usual case when tracking: nothing to test
         unseen = in_view.copy()
         unseen[list(seen)] = False
         rows = unseen.nonzero()[0]
@@ -237,10 +245,10 @@ class Visibility:
                         and low + range_margin <= d <= high - range_margin):
                     keep.append(j)
             if not keep:
-                return 0
+                return 0, seen_in_view
             rows = np.array(keep)
         hidden = self._hidden(rows, in_view.nonzero()[0], relative, distance)
-        return int(rows.size - np.count_nonzero(hidden))
+        return int(rows.size - np.count_nonzero(hidden)), seen_in_view
 
     def _hidden(self, rows, columns, relative, distance) -> np.ndarray:
         """For each post of rows: is one of columns nearer and (nearly) overlapping it in
@@ -254,6 +262,117 @@ class Visibility:
         half_k = np.arcsin(np.minimum(radius / np.maximum(dk, 1e-9), 1.0))
         reach = np.minimum(half_j[:, None] + (half_k + self._reach_margin), math.pi)
         return ((cos_angle > np.cos(reach)) & (dk[None, :] < dj[:, None])).any(axis=1)
+
+
+class SensorExtent:
+    """Where the sensor really reports landmarks, learned from what it reports.
+
+    A sensor reports a landmark only where it can see: every detection, right or wrong,
+    post or clutter, lies inside its true field of view and range. So the window (bearing
+    from the configured window's centre line, in the sensor frame, and range) that holds the
+    detections so far lies inside the true one, grows towards it, and needs no pose. Its
+    edges are the `quantile` and 1 - `quantile` of the detections (histograms of 1 deg and
+    5 cm), not their extremes, so a few odd detections (a reading next to the sensor, where a
+    mount a few centimetres off turns the bearing) do not widen it. The model used for
+    negative information ("a post I should see and do not") is the configured one cut down to
+    that window: a sensor narrower or shorter than configured (a forward camera given the
+    course LiDAR's 240 deg and 5.2 m) then never counts the posts it cannot see against the
+    true pose. Until `min_detections` detections have been seen the window is not trusted
+    (``learned`` False): the caller counts no post as missed for a tracked pose, and the
+    global search keeps the configured model.
+
+    The window moves in steps of `angle_step` [rad] and `range_step` [m] (``observe`` says when
+    it did), so the models built on it are rebuilt a bounded number of times."""
+
+    BEARING_BIN = math.radians(1.0)     # [rad]
+    RANGE_BIN = 0.05                    # [m]
+
+    def __init__(self, scanner: ScannerModel, min_detections: int, quantile: float = 0.01,
+                 angle_step: float = math.radians(3.0), range_step: float = 0.25):
+        self.configured = scanner
+        self.min_detections = int(min_detections)
+        self.quantile = float(quantile)
+        self.angle_step, self.range_step = float(angle_step), float(range_step)
+        self._centre = 0.5 * (scanner.angle_min + scanner.angle_max)
+        self._half = 0.5 * scanner.field_of_view
+        self._bearings = np.zeros(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
+        self._ranges = np.zeros(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
+        self.count = 0
+        self._built = None                    # the window the current model was built for
+        self._model = scanner
+
+    @property
+    def learned(self) -> bool:
+        return self.min_detections > 0 and self.count >= self.min_detections
+
+    @property
+    def scanner(self) -> ScannerModel:
+        """The configured model cut down to the learned window (the configured one until
+        the window is learned)."""
+        return self._model if self.learned else self.configured
+
+    def window(self) -> tuple:
+        """(low, high) bearing from the centre line [rad], (near, far) range [m] of the
+        detections' quantiles (NaN before any detection)."""
+        if not self.count:
+            return (math.nan,) * 4
+        q = self.quantile
+
+        def edges(histogram):
+            cumulative = np.cumsum(histogram) / self.count
+            first = int(np.searchsorted(cumulative, q, side='right'))
+            last = int(np.searchsorted(cumulative, 1.0 - q, side='left'))
+            return first, min(last, len(histogram) - 1)
+        b0, b1 = edges(self._bearings)
+        r0, r1 = edges(self._ranges)
+        return (-self._half + b0 * self.BEARING_BIN, -self._half + (b1 + 1) * self.BEARING_BIN,
+                r0 * self.RANGE_BIN, (r1 + 1) * self.RANGE_BIN)
+
+    def observe(self, detections) -> bool:
+        """Take a scan's detections ((M, 2) range [m], bearing [rad] in base_link; non-finite
+        rows are skipped). True when the model changed (rebuild what depends on it)."""
+        if self.min_detections <= 0:
+            return False
+        z = np.asarray(detections, dtype=float).reshape(-1, 2)
+        z = z[np.isfinite(z).all(axis=1) & (z[:, 0] > 0.0)]
+        if not len(z):
+            return False
+        sc = self.configured
+        # Into the sensor frame (the mount), then the bearing from the centre line.
+        px = z[:, 0] * np.cos(z[:, 1]) - sc.laser_x
+        py = z[:, 0] * np.sin(z[:, 1]) - sc.laser_y
+        rng = np.hypot(px, py)
+        rel = np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
+                           TWO_PI) - math.pi
+        inside = np.abs(rel) <= self._half
+        if not inside.any():
+            return False
+        rel, rng = rel[inside], rng[inside]
+        was_learned = self.learned
+        self.count += int(rel.size)
+        b = np.clip(((rel + self._half) / self.BEARING_BIN).astype(int), 0,
+                    len(self._bearings) - 1)
+        r = np.clip((rng / self.RANGE_BIN).astype(int), 0, len(self._ranges) - 1)
+        np.add.at(self._bearings, b, 1.0)
+        np.add.at(self._ranges, r, 1.0)
+        if not self.learned:
+            return False
+        low, high, near, far = self.window()
+        # The window in whole steps, outwards.
+        a, step = self.angle_step, self.range_step
+        window = (math.floor(low / a), math.ceil(high / a), math.floor(near / step),
+                  math.ceil(far / step))
+        if was_learned and window == self._built:
+            return False
+        self._built = window
+        low = max(-self._half, window[0] * a)
+        high = min(self._half, max(window[1] * a, low + 1e-3))
+        far = min(sc.visible_range_max, max(window[3] * step, sc.visible_range_min + 2e-3))
+        near = min(max(sc.visible_range_min, window[2] * step), far - 1e-3)
+        self._model = dataclasses.replace(
+            sc, angle_min=self._centre + low, angle_max=self._centre + high,
+            visible_range_min=near, visible_range_max=far)
+        return True
 
 
 # ---------------------------------------------------------------------------------------
@@ -511,6 +630,11 @@ class GlobalSearch:
         self._joint_gate = {dof: chi2_ppf(config.joint_probability, dof)
                             for dof in range(1, 2 * 24 - 2)}
         self._warm_up()
+
+    def set_scanner(self, scanner: ScannerModel) -> None:
+        """Use another sensor model (SensorExtent's learned window) from the next search."""
+        self.scanner = scanner
+        self.visibility = Visibility(scanner, self.posts)
 
     def _warm_up(self) -> None:
         """One search on noise-free detections from the middle of the map: numpy's first

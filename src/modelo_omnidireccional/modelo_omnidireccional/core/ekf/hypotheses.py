@@ -55,6 +55,7 @@ only a run of evidence worth more than the threshold refutes a pose.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -93,6 +94,13 @@ class BankConfig:
     # Added to a new hypothesis' least-squares pose covariance: room for what the search's
     # noise model misses (variances [m^2, m^2, rad^2]).
     birth_covariance_floor: tuple = (1e-6, 1e-6, 1e-6)
+    # The detection probability the evidence uses is learned from the posts a lone,
+    # confirmed, consistent hypothesis expects and sees: a Beta mean with the configured
+    # value as prior worth this many posts; never above the configured value (a sensor
+    # that misses more than configured does not refute its true pose with its misses; one
+    # that misses less keeps the configured margin for occluders) [-]. 0: the configured
+    # value only.
+    detection_prior_posts: float = 50.0
 
     def __post_init__(self):
         for name, lowest in (('capacity', 1), ('history_scans', 1)):
@@ -107,10 +115,12 @@ class BankConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
-        value = self.visibility_sigmas
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise ConfigError(f'visibility_sigmas must be finite and >= 0, got {value!r}')
-        object.__setattr__(self, 'visibility_sigmas', float(value))
+        for name in ('visibility_sigmas', 'detection_prior_posts'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float))
+                                               and math.isfinite(value) and value >= 0):
+                raise ConfigError(f'{name} must be finite and >= 0, got {value!r}')
+            object.__setattr__(self, name, float(value))
         floor = tuple(float(v) for v in self.birth_covariance_floor)
         if len(floor) != 3 or not all(math.isfinite(v) and v >= 0 for v in floor):
             raise ConfigError('birth_covariance_floor must be 3 finite variances >= 0')
@@ -218,6 +228,10 @@ class HypothesisBank:
         self.posts = None
         self._visibility = None
         self._mean_visible = 0.0
+        self.count_missed = True
+        # Posts expected in view and seen by the tracked pose (the learned detection rate).
+        self.expected_posts = self.seen_posts = 0
+        self._configured_scoring = scoring
         self.hypotheses: list = []
         self._next_id = 0
         if posts is not None:
@@ -241,10 +255,21 @@ class HypothesisBank:
         """Replace the posts ((N, 2) in map [m], validated by the caller) of the bank and of
         every hypothesis' filter."""
         self.posts = np.asarray(posts, dtype=float)
-        self._visibility = Visibility(self.scanner, self.posts)
-        self._mean_visible = mean_visible(self._visibility, self.posts)
+        self._build_visibility()
         for h in self.hypotheses:
             h.localizer.set_map(self.posts)
+
+    def set_scanner(self, scanner: ScannerModel, count_missed: bool = True) -> None:
+        """Another sensor model (SensorExtent's learned window); count_missed False: no post
+        is held against a hypothesis as missed (the sensor's extent is not known yet)."""
+        self.scanner, self.count_missed = scanner, count_missed
+        self._build_visibility()
+
+    def _build_visibility(self) -> None:
+        if self.posts is None:
+            return
+        self._visibility = Visibility(self.scanner, self.posts)
+        self._mean_visible = mean_visible(self._visibility, self.posts)
 
     def __iter__(self):
         return iter(self.hypotheses)
@@ -424,12 +449,16 @@ class HypothesisBank:
                     rejected += 1
                 elif status == AMBIGUOUS and u.post >= 0:
                     ambiguous.append(u.post)
-            missed = self._visibility.missed(filt.x, accepted + ambiguous, filt.P,
-                                             config.visibility_sigmas, self._noise_std) \
-                if self._visibility is not None else 0
+            missed = seen_in_view = 0
+            if self._visibility is not None and self.count_missed:
+                missed, seen_in_view = self._visibility.missed_and_seen(
+                    filt.x, accepted + ambiguous, filt.P, config.visibility_sigmas,
+                    self._noise_std)
             n_accepted = len(accepted)
             h.doubt = max(0.0, h.doubt - self._evidence(result.densities, updates, missed))
             consistent = h.doubt < config.inconsistency_log_ratio
+            if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
+                self._learn_detection(seen_in_view, missed)
             outcome = ScanOutcome(len(updates), n_accepted, rejected, len(ambiguous), missed,
                                   float(nis), consistent, updates)
             if use_detector_R:
@@ -451,6 +480,20 @@ class HypothesisBank:
             else:
                 h.inconsistent_run += 1
                 h.consistent_run = 0
+
+    def _learn_detection(self, seen: int, missed: int) -> None:
+        """Count a tracked scan's expected posts; the scoring's detection probability follows
+        the learned rate (BankConfig.detection_prior_posts) in steps of 0.01."""
+        prior = self.config.detection_prior_posts
+        if prior <= 0.0 or seen + missed == 0:
+            return
+        self.seen_posts += seen
+        self.expected_posts += seen + missed
+        configured = self._configured_scoring.detection_probability
+        rate = (self.seen_posts + prior * configured) / (self.expected_posts + prior)
+        rate = min(configured, max(0.01, round(rate, 2)))
+        if rate != self.scoring.detection_probability:
+            self.scoring = dataclasses.replace(self.scoring, detection_probability=rate)
 
     def _evidence(self, densities, updates, missed: int) -> float:
         """The scan's log-likelihood ratio under the hypothesis against "it is wrong" (the
