@@ -25,7 +25,7 @@ import numpy as np
 from ..core.detector import PostDetector
 from ..core.ekf import EkfConfig
 from ..core.ekf.global_localizer import GlobalLocalizer, GlobalLocalizerConfig
-from ..core.ekf.global_search import GlobalSearch
+from ..core.ekf.search import GlobalSearch
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.geometry import compose
 from ..experiments.relocalization import Arena

@@ -1,4 +1,4 @@
-"""Global localization (core/ekf/global_search.py): the pair index, the scanner's
+"""Global localization (core/ekf/search/): the pair index, the scanner's
 visibility model, the search (exact recovery from noise-free detections, seeded noise
 statistics, outliers, a symmetric map), the scan likelihood and its Occam factor."""
 import math
@@ -9,7 +9,7 @@ import pytest
 from modelo_omnidireccional.core.ekf import measurement_model
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import wrap_angle
-from modelo_omnidireccional.core.ekf.global_search import (
+from modelo_omnidireccional.core.ekf.search import (
     GlobalSearch, PairIndex, ScannerModel, ScoringConfig, SearchConfig,
     joint_innovation_log_det, predict_measurements, scan_log_likelihood)
 from modelo_omnidireccional.core.metrics import averaged_chi2_bounds
@@ -277,7 +277,7 @@ def test_predicted_measurements_and_jacobians_match_the_ekf():
 
 
 def test_the_pairing_in_blocks_gives_the_same_candidates(monkeypatch):
-    from modelo_omnidireccional.core.ekf import global_search as module
+    from modelo_omnidireccional.core.ekf.search import search as module
     rng = np.random.default_rng(13)
     search = GlobalSearch(POSTS)
     scans = []

@@ -10,7 +10,7 @@ import pytest
 from modelo_omnidireccional.core.ekf import EkfConfig, measurement_model
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, wrap_angle
-from modelo_omnidireccional.core.ekf.global_search import ScannerModel, ScoringConfig
+from modelo_omnidireccional.core.ekf.search import ScannerModel, ScoringConfig
 from modelo_omnidireccional.core.ekf.global_localizer import (
     AMBIGUOUS, DEGRADED, INITIALIZING, LOCALIZED, LOST, GlobalLocalizer,
     GlobalLocalizerConfig)

@@ -1,5 +1,5 @@
 """The sensor's extent and detection rate, learned from what it reports
-(core/ekf/global_search.SensorExtent, hypotheses.HypothesisBank's detection rate): a sensor
+(core/ekf/search/visibility.SensorExtent, hypotheses.HypothesisBank's detection rate): a sensor
 narrower, shorter or less reliable than configured must not refute its own true pose."""
 import math
 
@@ -9,7 +9,7 @@ import pytest
 from modelo_omnidireccional.core.ekf import EkfConfig, measurement_model
 from modelo_omnidireccional.core.ekf.global_localizer import (
     LOST, PUBLISHED_STATUSES, GlobalLocalizer, GlobalLocalizerConfig)
-from modelo_omnidireccional.core.ekf.global_search import ScannerModel, SensorExtent
+from modelo_omnidireccional.core.ekf.search import ScannerModel, SensorExtent
 from modelo_omnidireccional.core.ekf.hypotheses import BankConfig
 from modelo_omnidireccional.core.geometry import compose
 from modelo_omnidireccional.sim import DEFAULT_POSTS

@@ -489,7 +489,7 @@ def test_config_yaml_holds_the_declared_defaults():
 def visible_detections(pose_map, posts=POSTS):
     """Exact (range, bearing) in base_link of every post the scanner sees from pose_map (the
     detector's view: the localizer expects the posts in view, not only the nearest few)."""
-    from modelo_omnidireccional.core.ekf.global_search import ScannerModel
+    from modelo_omnidireccional.core.ekf.search import ScannerModel
     seen = np.flatnonzero(ScannerModel().visible(pose_map, posts))
     d = posts[seen] - pose_map[:2]
     bearings = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - pose_map[2])

@@ -8,8 +8,9 @@ filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer a
     filter.py            LandmarkEkf: predict, update (Joseph form), a scan's updates
     timeline.py          EkfLocalizer: odometry and scans applied in stamp order (late ones
                          rewind)
-    global_search.py     the sensor model (what should be visible), the scan likelihood and
-                         the global search from one scan
+    search/              the global search from one scan, and the models it shares with the
+                         bank: visibility (what should be visible; the sensor's window
+                         learned from its detections), scoring, the pair index
     hypotheses.py        the bank of pose hypotheses, the evidence against each (CUSUM)
     global_localizer.py  GlobalLocalizer: initialization, relocalization and the status
 

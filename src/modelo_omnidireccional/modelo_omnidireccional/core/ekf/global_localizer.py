@@ -2,7 +2,7 @@
 
 ``GlobalLocalizer`` takes the EKF node's inputs (stamped odometry, stamped scans of
 detections) like ``EkfLocalizer``, but needs no initial pose: it finds the pose from the
-scans alone (global_search.GlobalSearch), keeps every pose that fits about equally
+scans alone (search.GlobalSearch), keeps every pose that fits about equally
 well as a hypothesis (hypotheses.HypothesisBank) until motion and new scans separate them,
 and says how far its output can be trusted:
 
@@ -51,7 +51,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..metrics import chi2_ppf, chi2_ppf_wilson_hilferty
 from .config import EkfConfig
-from .global_search import (GlobalSearch, ScannerModel, ScoringConfig, SearchConfig,
+from .search import (GlobalSearch, ScannerModel, ScoringConfig, SearchConfig,
                             SearchResult, SensorExtent)
 from .hypotheses import BankConfig, Hypothesis, HypothesisBank
 from .timeline import StepResult

@@ -3,12 +3,12 @@
 Each hypothesis is an EkfLocalizer (the project's filter with its time handling: late scans,
 odometry scales, re-acquisition), advanced with the same odometry and updated with the same
 scans as the others. Where the global search finds several poses that fit a scan about
-equally well (global_search.py), all of them are kept here, and motion and new scans
+equally well (search/search.py), all of them are kept here, and motion and new scans
 separate them: the wrong ones come to predict posts where there are none, or miss posts
 that are there.
 
 Score of hypothesis h on one scan: the log-likelihood ratio of the scan under h's
-prediction against "every detection is clutter" (global_search.scan_log_likelihood,
+prediction against "every detection is clutter" (search.scan_log_likelihood,
 the currency of the search):
 
     l_h = sum over detections its EKF accepted [log(P_D / lambda) + log N(y; 0, S)]
@@ -67,7 +67,7 @@ from ..errors import ConfigError
 from ..geometry import compose, inverse
 from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
 from .config import EkfConfig
-from .global_search import (Candidate, ScannerModel, ScoringConfig, Visibility,
+from .search import (Candidate, ScannerModel, ScoringConfig, Visibility,
                             joint_innovation_log_det, same_pose, scan_log_likelihood)
 from .timeline import EkfLocalizer
 

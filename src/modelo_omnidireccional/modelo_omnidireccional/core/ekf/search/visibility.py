@@ -1,0 +1,300 @@
+"""What the sensor should see from a pose (negative information): the sensor model
+(ScannerModel), its fast form for one map (Visibility), and the window the sensor shows it
+really covers (SensorExtent)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import ConfigError
+from .common import TWO_PI, _check_positive
+
+
+@dataclass(frozen=True)
+class ScannerModel:
+    """Which posts the detector should report from a pose: in range, inside the field of
+    view and not hidden behind a nearer post. Conservative on purpose (a post counted as
+    visible that the detector cannot report would penalise the true pose): the margins are
+    where the detector's recall, measured on the simulator's 683-beam, 240 deg, 5.6 m scanner
+    with 1 cm noise, is still ~100 %. Defaults: the course scene."""
+
+    laser_x: float = 0.2736                     # base_link -> laser [m]
+    laser_y: float = 0.0                        # [m]
+    laser_yaw: float = 0.0                      # [rad]
+    angle_min: float = -math.radians(120.0)     # field of view, laser frame [rad]
+    angle_max: float = math.radians(120.0)      # [rad]
+    angle_increment: float = math.radians(240.0) / 682.0   # [rad] between beams
+    # Range from the laser [m]: recall measured 100 % up to 5.2 m, 99.3 % at 5.2-5.4 m and 8 %
+    # beyond (the detector refuses clusters near range_max 5.6 m).
+    visible_range_min: float = 0.1
+    visible_range_max: float = 5.2
+    # Kept inside the field of view by this much [rad]: recall 100 % to 115 deg, 96 % at
+    # 117-118 deg, 16 % at 119-120 deg (a cluster touching the first or last beam is refused).
+    fov_margin: float = math.radians(5.0)
+    # A post is hidden when a nearer post's angular extent comes within this many beams of
+    # its own (the detector refuses a cluster next to a nearer return).
+    occlusion_margin_beams: float = 3.0
+    post_radius: float = 0.05                   # [m]
+
+    def __post_init__(self):
+        for name in ('laser_x', 'laser_y', 'laser_yaw', 'angle_min', 'angle_max'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ConfigError(f'{name} must be a finite number, got {value!r}')
+            object.__setattr__(self, name, float(value))
+        if not self.angle_max > self.angle_min:
+            raise ConfigError(f'angle_max must exceed angle_min, got {self.angle_max!r}')
+        for name in ('angle_increment', 'visible_range_max', 'post_radius'):
+            _check_positive(self, name)
+        for name in ('visible_range_min', 'fov_margin', 'occlusion_margin_beams'):
+            _check_positive(self, name, allow_zero=True)
+        if not self.visible_range_max > self.visible_range_min:
+            raise ConfigError('visible_range_max must exceed visible_range_min')
+
+    @classmethod
+    def for_scanner(cls, angle_min: float, angle_max: float, angle_increment: float,
+                    range_max: float, laser_pose=(0.2736, 0.0, 0.0), **changes):
+        """The model for a scanner's LaserScan fields and mount (x, y, yaw) in base_link:
+        visible up to range_max - 0.4 m (the default's margin), the other margins kept."""
+        values = dict(laser_x=laser_pose[0], laser_y=laser_pose[1], laser_yaw=laser_pose[2],
+                      angle_min=angle_min, angle_max=angle_max,
+                      angle_increment=angle_increment,
+                      visible_range_max=max(range_max - 0.4, 0.5 * range_max))
+        values.update(changes)
+        return cls(**{k: float(v) if isinstance(v, (int, float, np.floating)) else v
+                      for k, v in values.items()})
+
+    @property
+    def field_of_view(self) -> float:
+        """[rad] covered by the beams."""
+        return self.angle_max - self.angle_min
+
+    def visible(self, pose, posts) -> np.ndarray:
+        """(N,) bool: the posts (N, 2) in map the detector should report from pose
+        (x, y, theta) of base_link in map."""
+        return Visibility(self, posts).visible(pose)
+
+    def missed(self, pose, posts, seen) -> int:
+        """How many posts the detector should report from pose that are not among seen
+        (indices of the posts the scan's detections were paired with)."""
+        return Visibility(self, posts).missed(pose, seen)
+
+
+class Visibility:
+    """ScannerModel.visible / missed for one map, with the map's columns kept: missed runs on
+    every scan of every hypothesis, so it is written to make few numpy calls. The field of
+    view is tested against its centre line (angle <= half-width iff the projection on the
+    centre line >= cos(half-width) x distance, no angle wrapping), and the occlusion test
+    (pairwise) only runs for the posts in view that no detection explains."""
+
+    def __init__(self, scanner: ScannerModel, posts):
+        self.scanner = scanner
+        posts = np.asarray(posts, dtype=float)
+        self.n = len(posts)
+        # Posts as complex numbers x + iy: one subtraction and one rotation by e^(-i axis)
+        # give every post's position along and across the view's centre line.
+        self.points = posts[:, 0] + 1j * posts[:, 1]
+        centre = 0.5 * (scanner.angle_min + scanner.angle_max)
+        half = 0.5 * scanner.field_of_view - scanner.fov_margin
+        self._centre = centre
+        self._half = min(max(half, 0.0), math.pi)
+        self._cos_half = math.cos(self._half)
+        self._range = (scanner.visible_range_min, scanner.visible_range_max)
+        self._reach_margin = scanner.occlusion_margin_beams * scanner.angle_increment
+
+    def _in_view(self, pose):
+        x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
+        sc = self.scanner
+        c, s = math.cos(th), math.sin(th)
+        laser = complex(x + c * sc.laser_x - s * sc.laser_y, y + s * sc.laser_x + c * sc.laser_y)
+        axis = th + sc.laser_yaw + self._centre
+        relative = (self.points - laser) * complex(math.cos(axis), -math.sin(axis))
+        distance = np.abs(relative)
+        low, high = self._range
+        in_view = ((distance >= low) & (distance <= high)
+                   & (relative.real >= self._cos_half * distance))
+        return in_view, relative, distance
+
+    def visible(self, pose) -> np.ndarray:
+        in_view, relative, distance = self._in_view(pose)
+        rows = in_view.nonzero()[0]
+        if rows.size > 1:
+            hidden = self._hidden(rows, rows, relative, distance)
+            in_view[rows[hidden]] = False
+        return in_view
+
+    def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
+               measurement_std=(0.0, 0.0)) -> int:
+        """See ``missed_and_seen``: the first of the two."""
+        return self.missed_and_seen(pose, seen, covariance, sigmas, measurement_std)[0]
+
+    def missed_and_seen(self, pose, seen, covariance=None, sigmas: float = 0.0,
+                        measurement_std=(0.0, 0.0)) -> tuple:
+        """How many posts in view from pose are not among seen (and not hidden behind a
+        nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
+        counts only if it is in view by `sigmas` standard deviations of where the sensor
+        would report it: its predicted range and bearing (range std ~ the position std,
+        bearing std ~ sqrt(var theta + position variance / distance^2)) with the sensor's own
+        noise measurement_std (range [m], bearing [rad]) on top, so posts an uncertain pose,
+        or a noisy sensor at the edge of its window, cannot be sure to see are not held
+        against the pose. Returns (missed, seen_in_view): the posts of seen in view too (what
+        a detection rate is learned from: seen_in_view / (seen_in_view + missed))."""
+        in_view, relative, distance = self._in_view(pose)
+        flags = in_view.tolist()
+        total = sum(flags)
+        if total == 0:
+            return 0, 0
+        seen = {int(j) for j in seen if 0 <= int(j) < self.n}
+        seen_in_view = sum(flags[j] for j in seen)
+        if seen_in_view == total:
+            return 0, seen_in_view        # the usual case when tracking: nothing to test
+        unseen = in_view.copy()
+        unseen[list(seen)] = False
+        rows = unseen.nonzero()[0]
+        if covariance is not None and sigmas > 0.0:
+            # The margins, on the few posts in view that nobody detected (scalars).
+            P = covariance
+            position_var = max(float(P[0][0]) + float(P[1][1]), 0.0)
+            yaw_var = max(float(P[2][2]), 0.0) + measurement_std[1] ** 2
+            range_margin = sigmas * math.sqrt(position_var + measurement_std[0] ** 2)
+            low, high = self._range
+            keep = []
+            for j, point, d in zip(rows.tolist(), relative[rows].tolist(),
+                                   distance[rows].tolist()):
+                d = max(d, 1e-9)
+                bearing_std = math.sqrt(yaw_var + position_var / (d * d))
+                if (abs(math.atan2(point.imag, point.real)) <= self._half - sigmas * bearing_std
+                        and low + range_margin <= d <= high - range_margin):
+                    keep.append(j)
+            if not keep:
+                return 0, seen_in_view
+            rows = np.array(keep)
+        hidden = self._hidden(rows, in_view.nonzero()[0], relative, distance)
+        return int(rows.size - np.count_nonzero(hidden)), seen_in_view
+
+    def _hidden(self, rows, columns, relative, distance) -> np.ndarray:
+        """For each post of rows: is one of columns nearer and (nearly) overlapping it in
+        angle? cos(angle between them) > cos(half-widths + margin), the cosine being
+        Re(a conj(b)) / (|a| |b|)."""
+        dj, dk = distance[rows], distance[columns]
+        cos_angle = ((relative[rows][:, None] * relative[columns].conj()[None, :]).real
+                     / np.maximum(np.multiply.outer(dj, dk), 1e-18))
+        radius = self.scanner.post_radius
+        half_j = np.arcsin(np.minimum(radius / np.maximum(dj, 1e-9), 1.0))
+        half_k = np.arcsin(np.minimum(radius / np.maximum(dk, 1e-9), 1.0))
+        reach = np.minimum(half_j[:, None] + (half_k + self._reach_margin), math.pi)
+        return ((cos_angle > np.cos(reach)) & (dk[None, :] < dj[:, None])).any(axis=1)
+
+
+class SensorExtent:
+    """Where the sensor really reports landmarks, learned from what it reports.
+
+    A sensor reports a landmark only where it can see: every detection, right or wrong,
+    post or clutter, lies inside its true field of view and range. So the window (bearing
+    from the configured window's centre line, in the sensor frame, and range) that holds the
+    detections so far lies inside the true one, grows towards it, and needs no pose. Its
+    edges are the `quantile` and 1 - `quantile` of the detections (histograms of 1 deg and
+    5 cm), not their extremes, so a few odd detections (a reading next to the sensor, where a
+    mount a few centimetres off turns the bearing) do not widen it. The model used for
+    negative information ("a post I should see and do not") is the configured one cut down to
+    that window: a sensor narrower or shorter than configured (a forward camera given the
+    course LiDAR's 240 deg and 5.2 m) then never counts the posts it cannot see against the
+    true pose. Until `min_detections` detections have been seen the window is not trusted
+    (``learned`` False): the caller counts no post as missed for a tracked pose, and the
+    global search keeps the configured model.
+
+    The window moves in steps of `angle_step` [rad] and `range_step` [m] (``observe`` says when
+    it did), so the models built on it are rebuilt a bounded number of times."""
+
+    BEARING_BIN = math.radians(1.0)     # [rad]
+    RANGE_BIN = 0.05                    # [m]
+
+    def __init__(self, scanner: ScannerModel, min_detections: int, quantile: float = 0.01,
+                 angle_step: float = math.radians(3.0), range_step: float = 0.25):
+        self.configured = scanner
+        self.min_detections = int(min_detections)
+        self.quantile = float(quantile)
+        self.angle_step, self.range_step = float(angle_step), float(range_step)
+        self._centre = 0.5 * (scanner.angle_min + scanner.angle_max)
+        self._half = 0.5 * scanner.field_of_view
+        self._bearings = np.zeros(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
+        self._ranges = np.zeros(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
+        self.count = 0
+        self._built = None                    # the window the current model was built for
+        self._model = scanner
+
+    @property
+    def learned(self) -> bool:
+        return self.min_detections > 0 and self.count >= self.min_detections
+
+    @property
+    def scanner(self) -> ScannerModel:
+        """The configured model cut down to the learned window (the configured one until
+        the window is learned)."""
+        return self._model if self.learned else self.configured
+
+    def window(self) -> tuple:
+        """(low, high) bearing from the centre line [rad], (near, far) range [m] of the
+        detections' quantiles (NaN before any detection)."""
+        if not self.count:
+            return (math.nan,) * 4
+        q = self.quantile
+
+        def edges(histogram):
+            cumulative = np.cumsum(histogram) / self.count
+            first = int(np.searchsorted(cumulative, q, side='right'))
+            last = int(np.searchsorted(cumulative, 1.0 - q, side='left'))
+            return first, min(last, len(histogram) - 1)
+        b0, b1 = edges(self._bearings)
+        r0, r1 = edges(self._ranges)
+        return (-self._half + b0 * self.BEARING_BIN, -self._half + (b1 + 1) * self.BEARING_BIN,
+                r0 * self.RANGE_BIN, (r1 + 1) * self.RANGE_BIN)
+
+    def observe(self, detections) -> bool:
+        """Take a scan's detections ((M, 2) range [m], bearing [rad] in base_link; non-finite
+        rows are skipped). True when the model changed (rebuild what depends on it)."""
+        if self.min_detections <= 0:
+            return False
+        z = np.asarray(detections, dtype=float).reshape(-1, 2)
+        z = z[np.isfinite(z).all(axis=1) & (z[:, 0] > 0.0)]
+        if not len(z):
+            return False
+        sc = self.configured
+        # Into the sensor frame (the mount), then the bearing from the centre line.
+        px = z[:, 0] * np.cos(z[:, 1]) - sc.laser_x
+        py = z[:, 0] * np.sin(z[:, 1]) - sc.laser_y
+        rng = np.hypot(px, py)
+        rel = np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
+                           TWO_PI) - math.pi
+        inside = np.abs(rel) <= self._half
+        if not inside.any():
+            return False
+        rel, rng = rel[inside], rng[inside]
+        was_learned = self.learned
+        self.count += int(rel.size)
+        b = np.clip(((rel + self._half) / self.BEARING_BIN).astype(int), 0,
+                    len(self._bearings) - 1)
+        r = np.clip((rng / self.RANGE_BIN).astype(int), 0, len(self._ranges) - 1)
+        np.add.at(self._bearings, b, 1.0)
+        np.add.at(self._ranges, r, 1.0)
+        if not self.learned:
+            return False
+        low, high, near, far = self.window()
+        # The window in whole steps, outwards.
+        a, step = self.angle_step, self.range_step
+        window = (math.floor(low / a), math.ceil(high / a), math.floor(near / step),
+                  math.ceil(far / step))
+        if was_learned and window == self._built:
+            return False
+        self._built = window
+        low = max(-self._half, window[0] * a)
+        high = min(self._half, max(window[1] * a, low + 1e-3))
+        far = min(sc.visible_range_max, max(window[3] * step, sc.visible_range_min + 2e-3))
+        near = min(max(sc.visible_range_min, window[2] * step), far - 1e-3)
+        self._model = dataclasses.replace(
+            sc, angle_min=self._centre + low, angle_max=self._centre + high,
+            visible_range_min=near, visible_range_max=far)
+        return True
