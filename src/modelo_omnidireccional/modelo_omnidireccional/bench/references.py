@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..core.ekf import (ACCEPTED, AMBIGUOUS, REJECTED, EkfConfig, LandmarkEkf, measurement_jacobian,
-                        measurement_model, motion_jacobian, motion_model)
+from ..core.ekf import (ACCEPTED, AMBIGUOUS_POST, REJECTED, EkfConfig, LandmarkEkf,
+                        measurement_jacobian, measurement_model, motion_jacobian, motion_model)
 from ..core.geometry import wrap_angle
 
 if TYPE_CHECKING:   # only for the annotation: bench.ekf imports this module
@@ -124,7 +124,7 @@ def reference_association(ekf: LandmarkEkf, z) -> tuple[str, int]:
     if d2[best] > config.gate_threshold:
         return REJECTED, best
     if runner_up < d2[best] + config.ambiguity_margin:
-        return AMBIGUOUS, best
+        return AMBIGUOUS_POST, best
     return ACCEPTED, best
 
 

@@ -50,7 +50,7 @@ import numpy as np
 from ..core import validation as check
 from ..core.control import FollowerConfig
 from ..core.detector import DetectorConfig
-from ..core.ekf import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig
+from ..core.ekf import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, EkfConfig
 from ..core.ekf.global_localizer import INITIALIZATIONS
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
@@ -400,7 +400,7 @@ class _Estimator:
         self.outcomes: dict = {}
         self.poses, self.covariances, self.scales = [], [], []
         self.update_t, self.nis, self.update_post = [], [], []
-        self.counts = {REJECTED: 0, AMBIGUOUS: 0, INVALID: 0}
+        self.counts = {REJECTED: 0, AMBIGUOUS_POST: 0, INVALID: 0}
         self.start_pose = np.full(3, np.nan)
         self.status, self.published, self.hypotheses, self.window = [], [], [], []
 
@@ -474,7 +474,7 @@ class _Estimator:
             covariance=_stack(self.covariances, (3, 3)),
             update_t=np.array(self.update_t, dtype=float), nis=np.array(self.nis, dtype=float),
             update_post=np.array(self.update_post, dtype=int),
-            rejected=self.counts[REJECTED], ambiguous=self.counts[AMBIGUOUS],
+            rejected=self.counts[REJECTED], ambiguous=self.counts[AMBIGUOUS_POST],
             invalid=self.counts[INVALID], initial_pose=self.start_pose.copy(),
             scales=_stack(self.scales, (3,)), **extra)
 

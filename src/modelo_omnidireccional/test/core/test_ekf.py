@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import chi2
 
 from modelo_omnidireccional.core.ekf import (
-    ACCEPTED, AMBIGUOUS, INVALID, REJECTED, EkfConfig, LandmarkEkf, body_to_map_noise,
+    ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, EkfConfig, LandmarkEkf, body_to_map_noise,
     chi2_threshold_2dof, measurement_jacobian, measurement_model, motion_jacobian, motion_model,
     scaled_motion_jacobian, scaled_motion_model)
 from modelo_omnidireccional.core import ekf as ekf_module
@@ -410,7 +410,7 @@ def test_gate_follows_the_mahalanobis_distance():
 def test_two_equally_compatible_posts_are_ambiguous():
     ekf = LandmarkEkf(EkfConfig(), (0.0, 0.0, 0.0), posts=[[2.0, 0.05], [2.0, -0.05]])
     result = ekf.update_landmark((math.hypot(2.0, 0.05), 0.0))
-    assert result.status == AMBIGUOUS and '0' in result.reason and '1' in result.reason
+    assert result.status == AMBIGUOUS_POST and '0' in result.reason and '1' in result.reason
     np.testing.assert_array_equal(ekf.pose, (0.0, 0.0, 0.0))
     # A clearly worse runner-up is not ambiguous.
     ekf.set_posts([[2.0, 0.0], [2.0, -1.5]])
@@ -423,7 +423,7 @@ def test_a_post_matched_twice_in_one_scan_is_ambiguous():
     ekf = LandmarkEkf(EkfConfig(association='mahalanobis', **SEED_R), (0.0, 0.0, 0.0),
                       posts=posts)
     results = ekf.update_scan(detections)
-    assert [r.status for r in results] == [ACCEPTED, AMBIGUOUS, ACCEPTED]
+    assert [r.status for r in results] == [ACCEPTED, AMBIGUOUS_POST, ACCEPTED]
     assert [r.post for r in results] == [0, 0, 1]
     # Joint association: one post makes one detection, so the second one near post 0 is
     # clutter; the better fit (the first) is the post.
@@ -454,7 +454,7 @@ def test_association_matches_a_brute_force_reference():
     rng = np.random.default_rng(4)
     config = EkfConfig(measurement_noise='detector')   # a correlated R per detection
     gate, margin = config.gate_threshold, config.ambiguity_margin
-    counts = {ACCEPTED: 0, REJECTED: 0, AMBIGUOUS: 0}
+    counts = {ACCEPTED: 0, REJECTED: 0, AMBIGUOUS_POST: 0}
     for trial in range(400):
         posts = seeded_posts(rng)
         pose = np.array([*rng.uniform(-2, 2, 2), rng.uniform(-math.pi, math.pi)])
@@ -472,7 +472,7 @@ def test_association_matches_a_brute_force_reference():
         if d2[order[0]] > gate:
             expected = REJECTED
         elif d2[order[1]] < d2[order[0]] + margin:
-            expected = AMBIGUOUS
+            expected = AMBIGUOUS_POST
         else:
             expected = ACCEPTED
         association = ekf.associate(z, R)

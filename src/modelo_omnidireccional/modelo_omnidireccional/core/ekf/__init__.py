@@ -12,7 +12,9 @@ filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer a
                          bank: visibility (what should be visible; the sensor's window
                          learned from its detections), scoring, the pair index
     hypotheses.py        the bank of pose hypotheses, the evidence against each (CUSUM)
-    global_localizer.py  GlobalLocalizer: initialization, relocalization and the status
+    status.py            the status (LOCALIZED, DEGRADED, ...): pure functions, each decision
+                         once
+    global_localizer.py  GlobalLocalizer: initialization, relocalization, the status applied
 
 State x = (x [m], y [m], theta [rad]) of base_link in map (REP 105), theta in (-pi, pi].
 
@@ -50,7 +52,7 @@ Seed baseline (``EkfConfig.seed()``): Q = diag(0.05^2, 0.05^2, (2 deg)^2) per od
 R = diag(0.1^2, (5 deg)^2), association by min |d range| + |d bearing| (no gate),
 sequential updates, Sigma0 = 0.01 I.
 """
-from .association import (ACCEPTED, AMBIGUOUS, INVALID, REJECTED, Association,  # noqa: F401
+from .association import (ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, Association,  # noqa: F401
                           chi2_threshold_2dof)
 from .config import (ASSOCIATIONS, MEASUREMENT_NOISE_SOURCES, MOTION_MODELS,  # noqa: F401
                      PROCESS_NOISE_MODELS, SCAN_TIMINGS, EkfConfig)

@@ -14,7 +14,7 @@ TWO_PI = 2.0 * math.pi
 # Update outcomes (UpdateResult.status, Association.status).
 ACCEPTED = 'accepted'
 REJECTED = 'rejected'      # outside the chi^2 gate
-AMBIGUOUS = 'ambiguous'    # more than one post compatible, or post already used in this scan
+AMBIGUOUS_POST = 'ambiguous'    # more than one post compatible, or post already used in this scan
 INVALID = 'invalid'        # NaN / impossible input, or no map
 
 
@@ -26,7 +26,7 @@ def chi2_threshold_2dof(probability: float) -> float:
 
 class Association(NamedTuple):
     """Which post a detection was matched to; post = -1 when none."""
-    status: str                             # ACCEPTED / REJECTED / AMBIGUOUS / INVALID
+    status: str                             # ACCEPTED / REJECTED / AMBIGUOUS_POST / INVALID
     post: int = -1
     mahalanobis2: Optional[float] = None    # squared Mahalanobis distance of the match
     reason: str = ''
@@ -100,7 +100,7 @@ def associate(ekf, z_range: float, z_bearing: float, R, R_list):
         return Association(REJECTED, best, best_d2,
                            f'outside the gate: d2 {best_d2:.3g} > {ekf._gate:.3g}'), None
     if runner_up_d2 < best_d2 + ekf._margin:
-        return Association(AMBIGUOUS, best, best_d2,
+        return Association(AMBIGUOUS_POST, best, best_d2,
                            f'posts {best} and {runner_up} both compatible '
                            f'(d2 {best_d2:.3g} and {runner_up_d2:.3g})'), None
     return Association(ACCEPTED, best, best_d2), best_terms + (R,)

@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..geometry import wrap_angle
 from . import joint
-from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED, Association, associate
+from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, Association, associate
 from .config import EkfConfig
 from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms, motion_terms,
                      range_bearing, velocity_increment)
@@ -345,7 +345,7 @@ class LandmarkEkf:
 
         'mahalanobis': the post with the least squared Mahalanobis distance d2 = y^T S^-1 y
         of its innovation; REJECTED if d2 > gate (chi^2, 2 DoF, gate_probability);
-        AMBIGUOUS if another post has d2 < d2_best + ambiguity_margin (with the default
+        AMBIGUOUS_POST if another post has d2 < d2_best + ambiguity_margin (with the default
         margin, two posts inside the gate are always ambiguous).
         'l1' (seed): argmin over posts of |d range| + |d bearing| (bearing difference
         wrapped to (-pi, pi]), never gated."""
@@ -579,7 +579,7 @@ class LandmarkEkf:
         the moment-matched mixture of the events' updates (joint.py)."""
         events = joint.enumerate_events(group, options)
         if events is None:
-            return {i: UpdateResult(AMBIGUOUS, f'{len(group)} detections and '
+            return {i: UpdateResult(AMBIGUOUS_POST, f'{len(group)} detections and '
                                     f'{sum(len(options[i]) for i in group)} posts: too many '
                                     'joint associations', options[i][0].post) for i in group}
         x_prior, P_prior = self.x, self.P
@@ -602,7 +602,8 @@ class LandmarkEkf:
         weights_kept = [w / total for w in weights_kept]
         updates = [terms[k][2] for k in kept]
         if weights[best] >= joint.DOMINANT:
-            mean, P = (np.zeros(self.dim), P_prior) if terms[best][2] is None else                 terms[best][2][:2]
+            mean, P = (np.zeros(self.dim), P_prior) if terms[best][2] is None \
+                else terms[best][2][:2]
         else:
             mean, P = joint.collapse(weights_kept, P_prior, updates)
         x = x_prior + mean
@@ -625,7 +626,7 @@ class LandmarkEkf:
             if share >= 0.5:
                 out[i] = UpdateResult(ACCEPTED, '', post, cand.d2, np.array(cand.y))
             else:
-                out[i] = UpdateResult(AMBIGUOUS, f'post {post} at {share:.2f}, the rest on '
+                out[i] = UpdateResult(AMBIGUOUS_POST, f'post {post} at {share:.2f}, the rest on '
                                       'other posts or clutter', post)
         return out
 
@@ -633,7 +634,7 @@ class LandmarkEkf:
         """Sequential updates for the detections of one scan, each on the state left by the
         previous one (the seed's order). detections: (M, 2) of (range [m], bearing [rad]);
         covariances: optional (M, 2, 2) per-detection R. A post matched twice in one scan is
-        AMBIGUOUS the second time with 'mahalanobis' (a split cluster must not count twice);
+        AMBIGUOUS_POST the second time with 'mahalanobis' (a split cluster must not count twice);
         'l1' keeps the seed's behaviour (each detection on its own). Returns M results."""
         results = []
         used = set()
@@ -647,8 +648,8 @@ class LandmarkEkf:
                 results.append(UpdateResult(association.status, association.reason,
                                             association.post))
             elif unique_posts and association.post in used:
-                results.append(UpdateResult(AMBIGUOUS, f'post {association.post} already matched '
-                                            'in this scan', association.post))
+                results.append(UpdateResult(AMBIGUOUS_POST, f'post {association.post} already '
+                                            'matched in this scan', association.post))
             else:
                 result = self._apply(terms, association.post)
                 if result.accepted:

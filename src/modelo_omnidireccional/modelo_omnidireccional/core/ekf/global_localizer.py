@@ -4,17 +4,8 @@
 detections) like ``EkfLocalizer``, but needs no initial pose: it finds the pose from the
 scans alone (search.GlobalSearch), keeps every pose that fits about equally
 well as a hypothesis (hypotheses.HypothesisBank) until motion and new scans separate them,
-and says how far its output can be trusted:
-
-    INITIALIZING  no pose yet (no scan fixed one, or a single hypothesis not yet confirmed)
-    LOCALIZED     one hypothesis, confirmed, consistent with the scans
-    DEGRADED      localized, but few posts in view, a growing covariance, an inconsistent
-                  scan or a windowed NIS above its bound: published, flagged
-    AMBIGUOUS     several hypotheses fit equally well: none is published
-    LOST          was localized, and no hypothesis is confirmed now (a kidnapping): the
-                  search runs on every scan until one is
-
-A pose is published only while LOCALIZED or DEGRADED.
+and says how far its output can be trusted: the status (status.py, where each decision is
+written once).
 
 When the search runs (one scan each time; its cost is the search's):
 - no hypothesis yet (or none left);
@@ -28,11 +19,6 @@ When the search runs (one scan each time; its cost is the search's):
   cannot be confirmed alone on a view that fits several poses.
 While one confirmed hypothesis tracks, no search runs: the cost per scan is the EKF's plus
 the bookkeeping of the status.
-
-Confirmation: a hypothesis alone in the bank, vetted, consistent for confirm_scans scans,
-and having matched at least min_posts_to_confirm posts in one scan (two posts fix a pose but
-test it with one degree of freedom only). It loses its confirmation when inconsistent for
-lost_after_scans scans, or when its position std exceeds lost_position_std.
 
 Diagnostics of the published (else the best) hypothesis over the last window_scans scans:
 the windowed NIS (sum of the accepted updates' NIS, against chi2.ppf(window_nis_probability,
@@ -53,16 +39,12 @@ from ..metrics import chi2_ppf, chi2_ppf_wilson_hilferty
 from .config import EkfConfig
 from .search import (GlobalSearch, ScannerModel, ScoringConfig, SearchConfig,
                             SearchResult, SensorExtent)
-from .hypotheses import BankConfig, Hypothesis, HypothesisBank
+from . import status as decide
+from .hypotheses import BankConfig, Hypothesis, HypothesisBank, position_std
+from .status import (AMBIGUOUS, DEGRADED, INITIALIZING, LOCALIZED, LOST,  # noqa: F401
+                     PUBLISHED_STATUSES, STATUSES, StatusLimits)
 from .timeline import StepResult
 
-INITIALIZING = 'INITIALIZING'
-LOCALIZED = 'LOCALIZED'
-DEGRADED = 'DEGRADED'
-AMBIGUOUS = 'AMBIGUOUS'
-LOST = 'LOST'
-STATUSES = (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST)
-PUBLISHED_STATUSES = (LOCALIZED, DEGRADED)
 INITIALIZATIONS = ('global', 'known')
 SEARCH_LOG_LENGTH = 10000   # searches remembered for the bench and the experiments
 # chi2 quantiles of the windowed NIS by (probability, dof), shared by every localizer: a new
@@ -286,15 +268,13 @@ class GlobalLocalizer:
             ready = [w for w in self._waiting if w[0] <= newest]
             self._waiting = [w for w in self._waiting if w[0] > newest]
             self.applied_reports = tuple(self._scan(*w) for w in ready)
-        if self.status in PUBLISHED_STATUSES and len(self.bank) == 1:
+        if len(self.bank) == 1:
             h = self.bank.hypotheses[0]
-            std = _position_std(h.localizer.filter.P)
-            if self._lost_by_covariance(std):
-                h.confirmed = h.vetted = False
-                h.consistent_run = 0
-                self.status = LOST
-            elif std > self.degraded_position_std:
-                self.status = DEGRADED
+            status = decide.between_scans(self.status, 1, position_std(h.localizer.filter.P),
+                                          self.limits)
+            if status == LOST and self.status != LOST:
+                h.unconfirm()
+            self.status = status
         if not results:
             return StepResult(True)
         refused = [r for r in results if not r.accepted]
@@ -377,41 +357,31 @@ class GlobalLocalizer:
                 bank.relocate(same, candidate, stamp)
 
     def _update_status(self) -> None:
-        cfg = self.config
-        bank = self.bank
+        limits, bank = self.limits, self.bank
         for h in bank:
-            if h.confirmed and (h.inconsistent_run >= cfg.lost_after_scans
-                                or self._lost_by_covariance(_position_std(h.localizer.filter.P))):
-                # Lost: it must be vetted and confirmed again before it is published.
-                h.confirmed = False
-                h.vetted = False
-                h.consistent_run = 0
-        if len(bank) == 0:
-            self.status = LOST if self.ever_localized else INITIALIZING
-            return
-        if len(bank) > 1:
-            self.status = AMBIGUOUS
-            return
-        h = bank.hypotheses[0]
-        if not h.confirmed and h.vetted and h.consistent_run >= cfg.confirm_scans \
-                and (h.most_posts >= cfg.min_posts_to_confirm
-                     or 0 < cfg.confirm_views <= h.views):
-            h.confirmed = True
-        if not h.confirmed:
-            self.status = LOST if self.ever_localized else INITIALIZING
-            return
-        self.ever_localized = True
-        bank.remember_scales(h)
-        P = h.localizer.filter.P
-        window = self.window_statistics(h)
-        last = h.last
-        degraded = (
-            (last is not None and (h.window_accepted < cfg.degraded_min_posts
-                                   or not last.consistent))
-            or _position_std(P) > self.degraded_position_std
-            or math.sqrt(max(P[2, 2], 0.0)) > self.degraded_yaw_std
-            or window[0] > window[2])
-        self.status = DEGRADED if degraded else LOCALIZED
+            if decide.unconfirms(h.standing(), limits):
+                h.unconfirm()
+        alone = bank.hypotheses[0] if len(bank) == 1 else None
+        if alone is not None and decide.confirms(alone.standing(), True, limits):
+            alone.confirm()
+        confirmed = alone is not None and alone.confirmed
+        is_degraded = False
+        if confirmed:
+            self.ever_localized = True
+            bank.remember_scales(alone)
+            nis, _, bound, _ = self.window_statistics(alone)
+            last = alone.last
+            is_degraded = decide.degraded(alone.standing(), last is not None,
+                                          alone.window_accepted,
+                                          last is None or last.consistent, nis > bound, limits)
+        self.status = decide.after_scan(len(bank), confirmed, self.ever_localized, is_degraded)
+
+    @property
+    def limits(self) -> StatusLimits:
+        cfg = self.config
+        return StatusLimits(cfg.confirm_scans, cfg.min_posts_to_confirm, cfg.confirm_views,
+                            cfg.lost_after_scans, cfg.lost_position_std, cfg.degraded_min_posts,
+                            self.degraded_position_std, self.degraded_yaw_std)
 
     @property
     def degraded_position_std(self) -> float:
@@ -423,10 +393,6 @@ class GlobalLocalizer:
     def degraded_yaw_std(self) -> float:
         """[rad] likewise for the heading, against the bearing noise."""
         return self.config.degraded_yaw_sigmas * self.ekf_config.bearing_std
-
-    def _lost_by_covariance(self, std: float) -> bool:
-        limit = self.config.lost_position_std
-        return limit > 0.0 and std > limit
 
     def window_statistics(self, h: Optional[Hypothesis]):
         """(NIS sum, dof, bound, unassociated fraction) over h's last window_scans scans."""
@@ -472,10 +438,3 @@ class GlobalLocalizer:
         if accepted and not pending:
             self.last_report = report
         return report
-
-
-def _position_std(P) -> float:
-    """Largest standard deviation [m] of the position block of a pose covariance."""
-    a, b, d = P[0, 0], P[0, 1], P[1, 1]
-    half_trace = 0.5 * (a + d)
-    return math.sqrt(max(half_trace + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0)), 0.0))

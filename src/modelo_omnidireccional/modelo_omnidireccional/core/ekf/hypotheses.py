@@ -65,8 +65,9 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..geometry import compose, inverse
-from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
+from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED
 from .config import EkfConfig
+from .status import Standing
 from .search import (Candidate, ScannerModel, ScoringConfig, Visibility,
                             joint_innovation_log_det, same_pose, scan_log_likelihood)
 from .timeline import EkfLocalizer
@@ -197,6 +198,21 @@ class Hypothesis:
             self.window_detections -= old.detections
             if not self.window:
                 self.window_nis = 0.0
+
+    def standing(self) -> Standing:
+        """What the status decisions read of it (status.py)."""
+        P = self.localizer.filter.P
+        return Standing(self.vetted, self.confirmed, self.consistent_run,
+                        self.inconsistent_run, self.most_posts, self.views, position_std(P),
+                        math.sqrt(max(float(P[2, 2]), 0.0)))
+
+    def confirm(self) -> None:
+        self.confirmed = True
+
+    def unconfirm(self) -> None:
+        """Lost: it must be vetted and confirmed again before it is published."""
+        self.confirmed = self.vetted = False
+        self.consistent_run = 0
 
     def vet(self) -> None:
         if not self.vetted:
@@ -447,7 +463,7 @@ class HypothesisBank:
                     nis += u.nis
                 elif status == REJECTED:
                     rejected += 1
-                elif status == AMBIGUOUS and u.post >= 0:
+                elif status == AMBIGUOUS_POST and u.post >= 0:
                     ambiguous.append(u.post)
             missed = seen_in_view = 0
             if self._visibility is not None and self.count_missed:
@@ -633,6 +649,13 @@ class HypothesisBank:
             if same_pose(h.pose, pose, cfg.merge_distance, cfg.merge_angle):
                 return h
         return None
+
+
+def position_std(P) -> float:
+    """Largest standard deviation [m] of the position block of a pose covariance."""
+    a, b, d = P[0, 0], P[0, 1], P[1, 1]
+    half_trace = 0.5 * (a + d)
+    return math.sqrt(max(half_trace + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0)), 0.0))
 
 
 def mean_visible(visibility: Visibility, posts, cells: int = 12, headings: int = 8) -> float:

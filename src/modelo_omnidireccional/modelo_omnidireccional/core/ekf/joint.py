@@ -34,11 +34,11 @@ with a LiDAR among well-spaced posts) first, as the sequential EKF updates they 
 arithmetic as LandmarkEkf's single update), then the ambiguous ones, each from the state the
 unambiguous ones left, their gates recomputed on it: a pose tightened by the easy posts is
 what resolves the close ones (JCBB's insight). A cluster with more than ``MAX_EVENTS``
-events is not applied (its detections AMBIGUOUS, the state untouched): only reachable with
+events is not applied (its detections AMBIGUOUS_POST, the state untouched): only reachable with
 a pose uncertainty so large that many posts fall in every gate.
 
 Per detection the outcome is its marginal: ACCEPTED (post = the post with marginal >= 0.5),
-AMBIGUOUS (it informed the pose but no single post reaches 0.5), REJECTED (clutter marginal
+AMBIGUOUS_POST (it informed the pose but no single post reaches 0.5), REJECTED (clutter marginal
 >= 0.5, or no post in the gate).
 
 ``scan_log_ratio`` of the last scan: log of the scan's likelihood under the filter's pose

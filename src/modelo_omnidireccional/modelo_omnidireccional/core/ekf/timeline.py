@@ -42,7 +42,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .association import ACCEPTED, AMBIGUOUS, INVALID, REJECTED
+from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED
 from .config import EkfConfig
 from .filter import LandmarkEkf
 from ..errors import ConfigError
@@ -492,7 +492,7 @@ class EkfLocalizer:
         outcome: dict = {}
         for update in updates:
             outcome[update.status] = outcome.get(update.status, 0) + 1
-        for status in (ACCEPTED, REJECTED, AMBIGUOUS, INVALID):
+        for status in (ACCEPTED, REJECTED, AMBIGUOUS_POST, INVALID):
             self._counts[status] += outcome.get(status, 0) - event.outcome.get(status, 0)
         event.outcome = outcome
         if new:
