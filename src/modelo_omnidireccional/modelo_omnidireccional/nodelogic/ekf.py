@@ -42,8 +42,19 @@ ODOMETRY_EKF, TF = '/robot/odometry_ekf', '/tf'
 HYPOTHESES = '/ekf/hypotheses'   # geometry_msgs/PoseArray of every hypothesis, for viewers
 INITIAL_POSE = '/initialpose'    # geometry_msgs/PoseWithCovarianceStamped (RViz, AMCL's)
 POSE_ARRAY_T, POSE_T = 'geometry_msgs/msg/PoseArray', 'geometry_msgs/msg/Pose'
+DIAGNOSTICS = '/ekf/diagnostics'
+DIAGNOSTIC_ARRAY_T = 'diagnostic_msgs/msg/DiagnosticArray'
+DIAGNOSTIC_STATUS_T = 'diagnostic_msgs/msg/DiagnosticStatus'
+KEY_VALUE_T = 'diagnostic_msgs/msg/KeyValue'
 # Diagnostic level of each state (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs/DiagnosticStatus).
 STATE_LEVELS = {INITIALIZING: 1, LOCALIZED: 0, DEGRADED: 1, STATE_AMBIGUOUS: 1, LOST: 2}
+# The diagnostics' message for a state worse than the node's other checks.
+STATE_MESSAGES = {
+    INITIALIZING: 'initializing: searching for the pose (nothing published)',
+    DEGRADED: 'degraded: few posts, a growing covariance or a high windowed NIS',
+    STATE_AMBIGUOUS: 'ambiguous: {hypotheses} poses fit the scans (nothing published)',
+    LOST: 'lost: the scans refute the pose, searching (nothing published)',
+}
 COUNTER_KEYS = ('odometry_accepted', 'odometry_refused', 'odometry_late', 'scans_applied',
                 'scans_late', 'scans_dropped', 'scans_refused', 'accepted', 'rejected',
                 'ambiguous', 'invalid', 'reacquisitions')
@@ -488,6 +499,10 @@ class EkfProcessor:
         # (stamp, updates) of the scans the last input applied for the first time (a scan
         # stamped after the newest odometry is applied by the odometry that covers it).
         self.applied_scans: tuple = ()
+        # Node-clock times [s] the diagnostics read (given with the inputs, see on_odometry):
+        # when the filter started, when a landmark was last accepted.
+        self.started_at: Optional[float] = None
+        self.accepted_at: Optional[float] = None
 
     # --- the filter -----------------------------------------------------------------------------
     @property
@@ -758,7 +773,25 @@ class EkfProcessor:
         step.refuse(f'{what}_frame', f'{what} refused: frame {frame!r}, expected {expected!r}')
         return True
 
-    def on_odometry(self, msg) -> Step:
+    def on_odometry(self, msg, now: Optional[float] = None) -> Step:
+        """One odometry message; now: the node clock [s] (for the diagnostics), if known."""
+        waiting = not self.started
+        step = self._on_odometry(msg)
+        if waiting and self.started and now is not None:
+            self.started_at = now
+        return step
+
+    def on_landmarks(self, msg, now: Optional[float] = None) -> Step:
+        """One scan's landmarks; now: the node clock [s] (for the diagnostics), if known."""
+        localizer = self.localizer
+        accepted_before = localizer.counters.accepted if localizer is not None else None
+        step = self._on_landmarks(msg)
+        if now is not None and accepted_before is not None \
+                and localizer.counters.accepted > accepted_before:
+            self.accepted_at = now
+        return step
+
+    def _on_odometry(self, msg) -> Step:
         step = Step()
         cfg = self.config
         self.applied_scans = ()
@@ -839,7 +872,7 @@ class EkfProcessor:
                          f'from {origin}')
         return True
 
-    def on_landmarks(self, msg) -> Step:
+    def _on_landmarks(self, msg) -> Step:
         step = Step()
         cfg = self.config
         self.last_scan_result = None   # the localizer's StepResult of this scan, if it had one
@@ -901,6 +934,79 @@ class EkfProcessor:
             self._stamps.popitem(last=False)
 
     # --- outputs --------------------------------------------------------------------------------
+    def diagnostics(self, now: float, hardware_id: str = NODE_NAME):
+        """The /ekf/diagnostics message (a DiagnosticArray of one status, NODE_NAME) at node
+        clock now [s]: the level and message (waiting, no map, no landmark accepted for
+        landmark_timeout, or the state when worse), the counters, the localization's state
+        and windowed NIS, the estimate with its std and the odometry scales. The node sends it
+        at diagnostics_rate; the replay at the same rate on the bag's time."""
+        cfg, messages = self.config, self.messages
+        counters = self.counters()
+        OK, WARN = 0, 1     # DiagnosticStatus levels (ERROR 2 comes from STATE_LEVELS)
+        level, message = OK, 'tracking'
+        reference = self.accepted_at if self.accepted_at is not None else self.started_at
+        since = None if reference is None else now - reference
+        if not self.started:
+            level = WARN
+            message = (f'waiting for the initial pose ({cfg.map_frame} -> {cfg.odom_frame} and '
+                       'odometry)' if cfg.initial_pose_source == 'tf'
+                       else 'waiting for the first odometry')
+        elif self.posts is None:
+            level, message = WARN, 'no map of posts (/posts or map_file)'
+        elif since is not None and since > cfg.landmark_timeout:
+            level = WARN
+            message = (f'no landmark accepted for {since:.1f} s' if self.accepted_at is not None
+                       else f'no landmark accepted since the start {since:.1f} s ago')
+        localization = self.status_values()
+        state = localization['state']
+        if self.started and STATE_LEVELS[state] > level:
+            level = STATE_LEVELS[state]
+            message = STATE_MESSAGES[state].format(**localization)
+        values = {key: str(counters[key]) for key in COUNTER_KEYS + ('odometry_waiting',)}
+        values['late'] = str(counters['scans_late'])
+        values['dropped'] = str(counters['scans_dropped'])
+        nis = counters['last_nis']
+        values['last_nis'] = 'none' if nis is None else f'{nis:.6g}'
+        values['seconds_since_accepted'] = 'none' if since is None else f'{since:.3f}'
+        values['posts'] = str(0 if self.posts is None else len(self.posts))
+        values['map_source'] = self.map_source or 'none'
+        values['posts_refused'] = str(self.posts_refused)
+        values['initialised'] = str(self.started).lower()
+        values['state'] = state
+        for key in ('hypotheses', 'window_dof', 'searches'):
+            values[key] = str(localization[key])
+        for key in ('window_nis', 'window_nis_bound', 'unassociated_fraction'):
+            value = localization[key]   # the bound is infinite while the window is empty
+            values[key] = f'{value:.6g}' if math.isfinite(value) else 'none'
+        localizer = self.localizer
+        if localizer is not None:
+            pose, covariance = localizer.pose, localizer.covariance
+            std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+            for axis, value, sigma in zip(AXES, pose, std):
+                values[axis] = f'{value:.6g}'
+                values[f'std_{axis}'] = f'{sigma:.6g}'
+            values['stamp'] = f'{localizer.stamp:.9f}'
+            if localizer.config.estimate_odometry_scale:
+                scale_std = np.sqrt(np.clip(np.diag(localizer.scale_covariance), 0.0, None))
+                for axis, value, sigma in zip(AXES, localizer.scales, scale_std):
+                    values[f'scale_{axis}'] = f'{value:.6g}'
+                    values[f'std_scale_{axis}'] = f'{sigma:.6g}'
+        status = messages.new(DIAGNOSTIC_STATUS_T)
+        status.name, status.hardware_id = NODE_NAME, hardware_id
+        # A 'byte' field: bytes in rclpy's classes, an int in rosbags'.
+        status.level = bytes([level]) if isinstance(status.level, bytes) else level
+        status.message = message
+        items = []
+        for key, value in values.items():
+            item = messages.new(KEY_VALUE_T)
+            item.key, item.value = key, value
+            items.append(item)
+        status.values = items
+        array = messages.new(DIAGNOSTIC_ARRAY_T)
+        array.header.stamp = stamp_msg(messages, now)
+        array.status = [status]
+        return array
+
     def _publish_hypotheses(self, step: Step, stamp) -> None:
         """Every hypothesis' pose, for viewers (empty while there is none)."""
         msg = self.messages.new(POSE_ARRAY_T)

@@ -61,10 +61,7 @@ source, map_file and diagnostics_rate are read-only.
 """
 from __future__ import annotations
 
-import math
-
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -73,8 +70,8 @@ from std_srvs.srv import Empty
 from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
-from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, HYPOTHESES, INITIAL_POSE,
-                             NODE_NAME, ODOMETRY_EKF, PARAMS, STATE_LEVELS, TF, EkfNodeConfig,
+from ..nodelogic.ekf import (DIAGNOSTICS, FILTER_PARAMS, HYPOTHESES, INITIAL_POSE,
+                             NODE_NAME, ODOMETRY_EKF, PARAMS, TF, EkfNodeConfig,
                              EkfProcessor, build_config, load_map_file)
 from ..nodelogic.messages import RclpyMessages
 from ..ros import qos
@@ -82,15 +79,6 @@ from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, ParameterError
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
-
-
-# The diagnostics' message for a state worse than the node's other checks.
-STATE_MESSAGES = {
-    'INITIALIZING': 'initializing: searching for the pose (nothing published)',
-    'DEGRADED': 'degraded: few posts, a growing covariance or a high windowed NIS',
-    'AMBIGUOUS': 'ambiguous: {hypotheses} poses fit the scans (nothing published)',
-    'LOST': 'lost: the scans refute the pose, searching (nothing published)',
-}
 
 
 class EkfNode(Node):
@@ -108,12 +96,10 @@ class EkfNode(Node):
         # /tf only for map -> odom at the start (see on_odometry); /tf_static always.
         self.tf = TransformCache(self, dynamic=cfg.initial_pose_source == 'tf')
         self.processor = EkfProcessor(cfg, RclpyMessages(), self.tf, posts, map_source)
-        self.initialised_at = None            # node-clock Time of the filter's start
-        self.last_accept_time = None          # node-clock Time of the last accepted landmark
 
         self.odom_pub = self.create_publisher(Odometry, ODOMETRY_EKF, qos.DEFAULT)
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/ekf/diagnostics',
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
                                                      qos.DEFAULT)
         self.hypotheses_pub = self.create_publisher(PoseArray, HYPOTHESES, qos.DEFAULT)
         self.emit = StepPublisher(self.get_logger(), {ODOMETRY_EKF: self.odom_pub,
@@ -184,84 +170,25 @@ class EkfNode(Node):
         self.emit(self.processor.reinitialize())
         return response
 
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def on_odometry(self, msg: Odometry) -> None:
         waiting = not self.processor.started
-        step = self.processor.on_odometry(msg)
+        step = self.processor.on_odometry(msg, self._now())
         if waiting and self.processor.started:
-            self.initialised_at = self.get_clock().now()
             # map -> odom was only needed for the start: no more /tf messages to handle.
             self.tf.stop_dynamic()
         self.emit(step)
 
     def on_landmarks(self, msg: LandmarkArray) -> None:
-        localizer = self.processor.localizer
-        accepted_before = localizer.counters.accepted if localizer is not None else None
-        step = self.processor.on_landmarks(msg)
-        if accepted_before is not None and localizer.counters.accepted > accepted_before:
-            self.last_accept_time = self.get_clock().now()
-        self.emit(step)
+        self.emit(self.processor.on_landmarks(msg, self._now()))
 
     # --- outputs --------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        cfg = self.params.config
-        now = self.get_clock().now()
-        counters = self.counters()
-        status = DiagnosticStatus(name=NODE_NAME, hardware_id=self.get_fully_qualified_name())
-        level, message = DiagnosticStatus.OK, 'tracking'
-        since = None
-        reference = self.last_accept_time or self.initialised_at
-        if reference is not None:
-            since = (now - reference).nanoseconds * 1e-9
-        if not self.processor.started:
-            level = DiagnosticStatus.WARN
-            message = (f'waiting for the initial pose ({cfg.map_frame} -> {cfg.odom_frame} and '
-                       'odometry)' if cfg.initial_pose_source == 'tf'
-                       else 'waiting for the first odometry')
-        elif self.posts is None:
-            level, message = DiagnosticStatus.WARN, 'no map of posts (/posts or map_file)'
-        elif since is not None and since > cfg.landmark_timeout:
-            level = DiagnosticStatus.WARN
-            message = (f'no landmark accepted for {since:.1f} s' if self.last_accept_time
-                       else f'no landmark accepted since the start {since:.1f} s ago')
-        localization = self.processor.status_values()
-        state = localization['state']
-        ranks = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
-        if self.processor.started and STATE_LEVELS[state] > ranks.index(level):
-            level = ranks[STATE_LEVELS[state]]
-            message = STATE_MESSAGES[state].format(**localization)
-        status.level, status.message = level, message
-        values = {key: str(counters[key]) for key in COUNTER_KEYS + ('odometry_waiting',)}
-        values['late'] = str(counters['scans_late'])
-        values['dropped'] = str(counters['scans_dropped'])
-        nis = counters['last_nis']
-        values['last_nis'] = 'none' if nis is None else f'{nis:.6g}'
-        values['seconds_since_accepted'] = 'none' if since is None else f'{since:.3f}'
-        values['posts'] = str(0 if self.posts is None else len(self.posts))
-        values['map_source'] = self.map_source or 'none'
-        values['posts_refused'] = str(self.posts_refused)
-        values['initialised'] = str(self.processor.started).lower()
-        values['state'] = state
-        for key in ('hypotheses', 'window_dof', 'searches'):
-            values[key] = str(localization[key])
-        for key in ('window_nis', 'window_nis_bound', 'unassociated_fraction'):
-            value = localization[key]   # the bound is infinite while the window is empty
-            values[key] = f'{value:.6g}' if math.isfinite(value) else 'none'
-        if self.localizer is not None:
-            pose, covariance = self.localizer.pose, self.localizer.covariance
-            std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-            for axis, value, sigma in zip(AXES, pose, std):
-                values[axis] = f'{value:.6g}'
-                values[f'std_{axis}'] = f'{sigma:.6g}'
-            values['stamp'] = f'{self.localizer.stamp:.9f}'
-            if self.localizer.config.estimate_odometry_scale:
-                scale_std = np.sqrt(np.clip(np.diag(self.localizer.scale_covariance), 0.0, None))
-                for axis, value, sigma in zip(AXES, self.localizer.scales, scale_std):
-                    values[f'scale_{axis}'] = f'{value:.6g}'
-                    values[f'std_scale_{axis}'] = f'{sigma:.6g}'
-        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = now.to_msg()
-        self.diagnostics_pub.publish(array)
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.diagnostics_pub.publish(
+            self.processor.diagnostics(now, self.get_fully_qualified_name()))
 
 
 def main(args=None) -> int:

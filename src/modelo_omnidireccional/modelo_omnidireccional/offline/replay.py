@@ -14,13 +14,15 @@ stamped with the log time of the input message that produced it.
     detector  /robot/front_laser/scan; TF      /landmarks; /landmarks/markers
     ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /tf map -> base_link_ekf
               /posts; TF (map -> odom)         (or map -> odom with publish_map_to_odom);
-                                               /ekf/hypotheses; /ekf/diagnostics is dropped,
-                                               not re-made
+                                               /ekf/hypotheses; /ekf/diagnostics at
+                                               diagnostics_rate on the bag's log time
 
 A replayed node's input that another replayed node produces comes from that node only (the
 recorded copy is dropped): `--nodes odometry,ekf` runs the EKF on the new odometry. Not
-re-made: the odometry node's wheel commands (timer-driven; the recorded ones drove the robot)
-and the EKF's timer-driven diagnostics.
+re-made: the odometry node's wheel commands (timer-driven; the recorded ones drove the robot).
+The EKF's diagnostics, timer-driven on the node, are made by the same code (the processor's
+``diagnostics``) every 1 / diagnostics_rate of log time from the first message, with the log
+time as the node's clock.
 
 Parameters: each node's declared defaults (PARAMS), then the package's config/<node>.yaml,
 then `params_file` (ROS 2 format: `node_name: ros__parameters: ...` or `/**:`), checked as
@@ -60,7 +62,7 @@ DIAGNOSTICS, TF_STATIC = '/ekf/diagnostics', '/tf_static'
 # Parameters rclpy declares itself; a params file may set them for any node.
 _ROS_OWNED = frozenset({'use_sim_time', 'start_type_description_service', 'qos_overrides'})
 # Outputs of a replayed node that depend on its timers, not on its inputs: dropped, not re-made.
-_NOT_REMADE = frozenset({'/ekf/diagnostics'})
+_NOT_REMADE: frozenset = frozenset()
 _REFUSALS_LOGGED = 10   # per node; later ones are only counted (the node throttles its warnings)
 
 
@@ -229,6 +231,25 @@ class _Session:
         self.replaced_edges: set[tuple[str, str]] = set()
         self._logged: dict[str, int] = {}
         self.log_time = 0   # [ns] of the input being processed: the stamp of every output
+        self.timers: list = []   # [period ns, next ns or None, callback]: a node's timers
+
+    def add_timer(self, period_s: float, callback) -> None:
+        """callback() every period_s of log time, the first a period after the first message
+        (as a node's timer fires a period after it is created)."""
+        self.timers.append([max(1, int(round(period_s * 1e9))), None, callback])
+
+    def _fire_timers(self, log_time: int) -> None:
+        for timer in self.timers:
+            period, due, callback = timer
+            if due is None:
+                timer[1] = log_time + period
+                continue
+            while due <= log_time:
+                self.log_time = due
+                callback()
+                due += period
+            timer[1] = due
+        self.log_time = log_time
 
     # --- wiring -------------------------------------------------------------------------------
     def subscribe(self, topic: str, callback) -> None:
@@ -252,6 +273,8 @@ class _Session:
     # --- input --------------------------------------------------------------------------------
     def feed(self, connection, log_time: int, raw: bytes) -> None:
         topic = connection.topic
+        if self.timers:
+            self._fire_timers(log_time)
         self.log_time = log_time
         self.result.messages_read += 1
         if topic in self.replaced_topics:
@@ -371,8 +394,8 @@ def _replay_detector(config, session: _Session) -> None:
 
 
 def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
-    """The filter never restarts (parameters do not change during a replay) and its
-    diagnostics, timer-driven, are not re-made."""
+    """The filter never restarts (parameters do not change during a replay); its diagnostics
+    come at diagnostics_rate on the log time."""
     posts, map_source = None, ''
     if config.map_file:
         try:
@@ -392,11 +415,14 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
                              map_source)
     replayed = _Replayed('ekf', session, {ODOMETRY_EKF: (ODOMETRY_T, qos.DEFAULT),
                                           TF: (TF_T, qos.TF),
-                                          ekf.HYPOTHESES: (ekf.POSE_ARRAY_T, qos.DEFAULT)})
+                                          ekf.HYPOTHESES: (ekf.POSE_ARRAY_T, qos.DEFAULT),
+                                          DIAGNOSTICS: (ekf.DIAGNOSTIC_ARRAY_T, qos.DEFAULT)})
+    now = lambda: session.log_time * 1e-9   # noqa: E731 (the node's clock: the log time)
     replayed.wire(POSTS, processor.on_posts)
-    replayed.wire(ODOMETRY, processor.on_odometry)
-    replayed.wire(LANDMARKS, processor.on_landmarks)
-    session.replaced_topics.add(DIAGNOSTICS)
+    replayed.wire(ODOMETRY, lambda msg: processor.on_odometry(msg, now()))
+    replayed.wire(LANDMARKS, lambda msg: processor.on_landmarks(msg, now()))
+    session.add_timer(1.0 / config.diagnostics_rate, lambda: session.publish(
+        DIAGNOSTICS, ekf.DIAGNOSTIC_ARRAY_T, processor.diagnostics(now()), qos.DEFAULT))
     child = config.odom_frame if config.publish_map_to_odom else config.ekf_frame
     session.replaced_edges.add((_frame(config.map_frame), _frame(child)))
 

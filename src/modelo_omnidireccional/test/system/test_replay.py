@@ -185,7 +185,8 @@ def read_bag(path):
                    '/robot/odometry_ekf': 'nav_msgs/msg/Odometry',
                    '/tf': 'tf2_msgs/msg/TFMessage', '/tf_static': 'tf2_msgs/msg/TFMessage',
                    '/landmarks': 'robmovil_msgs/msg/LandmarkArray',
-                   '/landmarks/markers': 'visualization_msgs/msg/MarkerArray'}.get(topic)
+                   '/landmarks/markers': 'visualization_msgs/msg/MarkerArray',
+                   '/ekf/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}.get(topic)
         if msgtype:
             msgs.setdefault(topic, []).append((ns, bags.deserialize(store, raw, msgtype)))
     return rows, msgs
@@ -351,6 +352,39 @@ def test_detector_and_ekf_replay_see_the_posts_and_track_the_true_pose(course_ba
     assert result.replaced['/robot/odometry_ekf'] == 1
     assert any('default world' in note for note in result.notes)
     assert any('laser pose from TF' in note for note in result.notes)
+
+
+def test_ekf_replay_remakes_the_diagnostics_on_the_log_time(course_bag, tmp_path):
+    """The node's diagnostics, from the processor that builds them for the node: one every
+    1 / diagnostics_rate of log time from the first message, stamped with it, the recorded
+    ones dropped."""
+    bag, _ = course_bag
+    params = tmp_path / 'params.yaml'
+    params.write_text('ekf_localizer:\n  ros__parameters:\n    diagnostics_rate: 10.0\n')
+    replay_bag(bag, tmp_path / 'out', 'odometry,detector,ekf', params_file=str(params),
+               log=quiet)
+    raw, msgs = read_bag(tmp_path / 'out')
+    diagnostics = msgs['/ekf/diagnostics']
+    inputs = [log_ns for topic, log_ns, _ in raw if topic != '/ekf/diagnostics']
+    first, last = min(inputs), max(inputs)
+    period = 100_000_000
+    assert [log_ns for log_ns, _ in diagnostics] == \
+        list(range(first + period, last + 1, period))
+    for log_ns, msg in diagnostics:
+        assert stamp_of(msg.header) == log_ns
+        (status,) = msg.status
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.name == 'ekf_localizer'
+        assert (values['state'], status.level) in (('LOCALIZED', 0), ('DEGRADED', 1)), values
+        assert values['initialised'] == 'true' and values['posts'] == '16'
+    assert diagnostics[-1][1].status[0].level == 0     # localized by the end
+    accepted = [int({kv.key: kv.value for kv in m.status[0].values}['accepted'])
+                for _, m in diagnostics]
+    assert accepted == sorted(accepted) and accepted[-1] > 0
+    final = {kv.key: kv.value for kv in diagnostics[-1][1].status[0].values}
+    k = round((float(final['stamp']) - T0) / DT)
+    np.testing.assert_allclose([float(final['x']), float(final['y'])], true_pose_map(k)[:2],
+                               atol=0.01)
 
 
 def test_replay_is_deterministic(course_bag, tmp_path):
