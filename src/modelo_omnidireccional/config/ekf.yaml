@@ -74,6 +74,10 @@ ekf_localizer:
     scan_timing: stamp
     # Odometry and scans kept for late scans [s]
     buffer_duration: 1.0
+    # Q is multiplied by a factor learned from the scans (never below 1, at most this), so
+    #   odometry noisier than noise_density / noise_per_distance assume does not make the
+    #   covariance too small; 1: Q as configured [-]
+    max_process_noise_scale: 100.0
     # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
     #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, x [m/s^2]
     interpolation_accel_std_x: 1.0

@@ -15,6 +15,9 @@ Cells (sensor/layout/motion):
               wander     15 minutes (``--quick``: 150 s) as a differential-drive robot moves
                          (vy = 0, up to 0.3 m/s), with blind stretches of 30-120 s (``--quick``:
                          32-40 s) in which the camera sees no landmark (experiments/wander.py)
+    odometry (course LiDAR and camera_r, default layout, both motions): noisy_odometry, the
+              wheels' random slip three times the course scene's (densities x3, variances
+              x9) while the EKF keeps its defaults: another robot's odometry
     map errors (course LiDAR, default layout, both motions): moved_post (world post 7 is
               0.3 m from where the map has it), missing_post (post 7 is in the map but not
               in the world), unmapped_object (a 0.1 m post-like cylinder at (1.2, 3.2) that
@@ -78,6 +81,8 @@ SENSORS = ('lidar', 'lidar360', 'camera', 'camera_r')
 LAYOUTS = ('default', 'clusters', 'sparse')
 MOTIONS = ('square', 'wander')
 MAP_ERRORS = ('moved_post', 'missing_post', 'unmapped_object')
+NOISY_ODOMETRY = 'noisy_odometry'
+SLIP_FACTOR = 3.0                # noisy_odometry: the slip densities times this
 CHANGED_POST = 7                 # the post moved or removed by the map errors
 MOVE = (0.3, 0.0)                # [m] of moved_post
 UNMAPPED_OBJECT = (1.2, 3.2, 0.1)   # [m] x, y, diameter of unmapped_object
@@ -159,6 +164,13 @@ def world_and_map(layout: str) -> tuple:
     """(SimConfig of the world, the EKF's map (P, 2), world_to_map (W,)): the map is the
     world's posts except for the map errors; world_to_map gives each world post's index in
     the map, -1 for a post the map has in the wrong place (the oracle skips it)."""
+    if layout == NOISY_ODOMETRY:
+        base, posts, world_to_map = world_and_map('default')
+        slip = base.slip
+        slip = dataclasses.replace(slip, sigma_x=slip.sigma_x * SLIP_FACTOR,
+                                   sigma_y=slip.sigma_y * SLIP_FACTOR,
+                                   sigma_yaw=slip.sigma_yaw * SLIP_FACTOR)
+        return dataclasses.replace(base, slip=slip), posts, world_to_map
     if layout in MAP_ERRORS:
         base = _layout_world('default')
         posts = base.world.post_array
@@ -195,6 +207,8 @@ def with_sensor(base: SimConfig, sensor: str) -> SimConfig:
 def cells() -> list:
     """(name, sensor, layout, motion) of every cell of the table."""
     out = [(f'{s}/{l}/{m}', s, l, m) for s in SENSORS for l in LAYOUTS for m in MOTIONS]
+    out += [(f'{s}/{NOISY_ODOMETRY}/{m}', s, NOISY_ODOMETRY, m) for s in ('lidar', 'camera_r')
+            for m in MOTIONS]
     out += [(f'lidar/{e}/{m}', 'lidar', e, m) for e in MAP_ERRORS for m in MOTIONS]
     return out
 

@@ -80,7 +80,8 @@ TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_den
                  'interpolation_accel_std': 'interpolation_accel_std'}
 SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
                  'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
-                 'scan_timing', 'buffer_duration', 'reacquire_after_scans')
+                 'scan_timing', 'buffer_duration', 'reacquire_after_scans',
+                 'max_process_noise_scale')
 
 
 def _triple(prefix: str, values, description: str, units: tuple, value_range) -> list[Param]:
@@ -318,6 +319,10 @@ PARAMS = [
           'latest state on arrival', choices=SCAN_TIMINGS),
     Param('buffer_duration', float(_D.buffer_duration),
           'Odometry and scans kept for late scans [s]', (0.0, 60.0)),
+    Param('max_process_noise_scale', float(_D.max_process_noise_scale),
+          'Q is multiplied by a factor learned from the scans (never below 1, at most this), '
+          'so odometry noisier than noise_density / noise_per_distance assume does not make '
+          'the covariance too small; 1: Q as configured [-]', (1.0, 1e6)),
     *_triple('interpolation_accel_std', _D.interpolation_accel_std,
              'Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is '
              'applied at the interpolated pose with noise a T^2 f (1 - f) / 2 common to its '

@@ -788,7 +788,7 @@ def test_scans_inside_an_odometry_gap_through_a_stop_and_go():
     common to the scan's detections and is not kept in the state; the estimate stays where
     the robot is and inside its 3-sigma ellipse. Interpolating without that noise leaves
     the interpolation error in the state (the odometry then continues from the interpolated
-    pose): outside 3 sigma."""
+    pose): outside 3 sigma (with Q as configured; the learned factor on Q would cover it)."""
     posts = np.array([[0.0, 4.0], [-4.0, 2.0], [-1.0, 0.0], [1.0, 3.0], [3.0, -2.0]])
     dt, pose, path = 0.005, np.zeros(3), {}
     for k in range(1, 401):
@@ -819,7 +819,10 @@ def test_scans_inside_an_odometry_gap_through_a_stop_and_go():
 
     error, d2 = worst(EkfConfig())
     assert error < 0.003 and d2 < 1.0
-    error, d2 = worst(EkfConfig(interpolation_accel_std=(0.0, 0.0, 0.0)))
+    # The contrast, with the learned factor on Q off (it would widen the covariance to the
+    # error the missing interpolation noise leaves, which is its job, not this model's).
+    error, d2 = worst(EkfConfig(interpolation_accel_std=(0.0, 0.0, 0.0),
+                                max_process_noise_scale=1.0))
     assert error > 0.008 and d2 > 9.0
 
 

@@ -177,7 +177,7 @@ def test_global_start_localizes_without_false_confidence(cell, goal):
 def test_the_quick_form_reports_every_cell(tmp_path):
     m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True)
     names = {name for name, *_ in robustness.cells()}
-    assert set(m['cells']) == names and len(names) == 30
+    assert set(m['cells']) == names and len(names) == 34
     assert set(m['global_start']) == {f'{s}/{l}' for s in robustness.SENSORS
                                       for l in robustness.LAYOUTS}
     for name, cell in m['cells'].items():

@@ -6,6 +6,7 @@ filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer a
     association.py       one detection's post (chi^2-gated nearest neighbour, or the seed's L1)
     joint.py             the scan's joint association with clutter (the default), close posts
     filter.py            LandmarkEkf: predict, update (Joseph form), a scan's updates
+    adaptive.py          the factor on Q learned from the scans (odometry noisier than Q)
     timeline.py          EkfLocalizer: odometry and scans applied in stamp order (late ones
                          rewind)
     search/              the global search from one scan, and the models it shares with the

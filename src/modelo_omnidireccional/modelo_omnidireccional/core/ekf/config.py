@@ -61,6 +61,12 @@ class EkfConfig:
     # covers what the scale model misses; 0.15x the values that covered unestimated scales
     # (0.03, 0.10, 0.10). Measured on 20 runs: NEES 2.49 with it, 2.71 without.
     noise_per_distance: tuple = (0.0045, 0.015, 0.015)
+    # Learn a factor on Q (adaptive.ProcessNoiseScale): another robot's odometry is noisier
+    # than the densities above (measured on the course scene), and a filter that assumes too
+    # little noise publishes ellipses that miss the truth after every stretch without
+    # landmarks. Q is multiplied by the factor, never below 1, up to max_process_noise_scale
+    # (1: off) [-].
+    max_process_noise_scale: float = 100.0
 
     # --- odometry scale estimation ------------------------------------------------------------
     # Augment the state with the odometry's scale factors (s_x, s_y, s_theta): see the module doc.
@@ -157,6 +163,9 @@ class EkfConfig:
                                          low_open=False))
         object.__setattr__(self, 'buffer_duration',
                            _check_scalar('buffer_duration', self.buffer_duration, 0.0))
+        object.__setattr__(self, 'max_process_noise_scale',
+                           _check_scalar('max_process_noise_scale', self.max_process_noise_scale,
+                                         1.0, 1e6, low_open=False))
         if (isinstance(self.reacquire_after_scans, (bool, np.bool_))
                 or not isinstance(self.reacquire_after_scans, (int, np.integer))
                 or self.reacquire_after_scans < 0):
@@ -187,7 +196,8 @@ class EkfConfig:
                       initial_covariance_diagonal=(0.01, 0.01, 0.01),
                       scan_timing='arrival', buffer_duration=1.0,
                       interpolation_accel_std=(1.0, 1.0, 1.0),
-                      reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05))
+                      reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05),
+                      max_process_noise_scale=1.0)
         values.update(overrides)
         return cls(**values)
 

@@ -11,8 +11,10 @@ import numpy as np
 from ..errors import ConfigError
 from ..geometry import wrap_angle
 from . import joint
+from .adaptive import ProcessNoiseScale
 from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, Association, associate
 from .config import EkfConfig
+from .search.scoring import predict_measurements
 from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms, motion_terms,
                      range_bearing, velocity_increment)
 
@@ -162,6 +164,8 @@ class LandmarkEkf:
         self.posts: Optional[np.ndarray] = None
         if posts is not None:
             self.set_posts(posts)
+        # The learned factor on Q (adaptive.py): a property of the robot, kept over resets.
+        self.noise = ProcessNoiseScale(config.max_process_noise_scale)
         self.reset(initial_pose, initial_covariance)
 
     # --- state ------------------------------------------------------------------------------
@@ -194,7 +198,7 @@ class LandmarkEkf:
                 full[:3, :3] = P
                 P = full
         x[2] = wrap_angle(x[2])
-        self.set_state(x, P)
+        self.set_state(x, P, np.zeros((n, n)))
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.F = np.eye(n)
@@ -208,10 +212,30 @@ class LandmarkEkf:
         self.scan_informed = False      # the last update_scan changed the state
         self.scan_densities = None      # {detection: density under the prior} of that scan
 
-    def set_state(self, x, P) -> None:
-        """Overwrite the mean and covariance (used to rewind; no validation on purpose)."""
+    def set_state(self, x, P, q_acc=None) -> None:
+        """Overwrite the mean and covariance (used to rewind; no validation on purpose), and
+        the process noise accumulated since the last informative scan when given."""
         self.x = np.array(x, dtype=float)
         self.P = np.array(P, dtype=float)
+        if q_acc is not None:
+            self.q_acc = np.array(q_acc, dtype=float)
+
+    def learn_process_noise(self, x_prior, P_prior, q_acc, detections, updates) -> bool:
+        """Feed an informative scan to the learned factor on Q (adaptive.py): its accepted
+        detections' innovations at the prior (x_prior, P_prior, with q_acc the noise
+        accumulated before it). True when the factor changed."""
+        rows = [(i, u.post) for i, u in enumerate(updates)
+                if u.status == ACCEPTED and u.post is not None and u.post >= 0]
+        if not rows or not self.noise.enabled or self.posts is None:
+            return False
+        z = np.array([[float(detections[i][0]), float(detections[i][1])] for i, _ in rows])
+        h, H = predict_measurements(x_prior[:3], self.posts[[post for _, post in rows]])
+        nu = z - h
+        nu[:, 1] = np.remainder(nu[:, 1] + math.pi, 2.0 * math.pi) - math.pi
+        k = len(rows)
+        R = np.kron(np.eye(k), self._R_config)
+        return self.noise.observe(nu.reshape(-1), H.reshape(2 * k, 3), R, P_prior[:3, :3],
+                                  q_acc[:3, :3])
 
     def inflate_pose(self, variances) -> None:
         """Add diag(variances) (x [m^2], y [m^2], theta [rad^2]) to the pose covariance."""
@@ -294,11 +318,14 @@ class LandmarkEkf:
             Q[3, 3], Q[4, 4], Q[5, 5] = sqx * dt, sqy * dt, sqt * dt
             x_new = np.array((x_0, x_1, x_2, sx, sy, st))
         # ndarray.dot: the same BLAS product as @, with half its call overhead on these sizes.
-        P = F.dot(self.P).dot(F.T) + Q
+        scale = self.noise.value
+        P = F.dot(self.P).dot(F.T) + (Q if scale == 1.0 else scale * Q)
         P = 0.5 * (P + P.T)
         if not positive_definite(P):
             return PredictResult(False, 'covariance would overflow')
-        self.F, self.Q = F, Q
+        if self.noise.enabled:
+            self.q_acc = F.dot(self.q_acc).dot(F.T) + Q
+        self.F, self.Q = F, (Q if scale == 1.0 else scale * Q)
         self.x = x_new
         self.P = P
         self.x_prior, self.P_prior = x_new.copy(), P.copy()

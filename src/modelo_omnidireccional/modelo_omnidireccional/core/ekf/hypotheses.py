@@ -263,6 +263,7 @@ class HypothesisBank:
         self._scale_state = np.ones(dim - 3)
         self._scale_covariance = ekf_config.initial_covariance[3:, 3:].copy()
         self._scale_source: Optional[Hypothesis] = None
+        self._noise = None        # the learned factor on Q of the last source that left
 
     def __len__(self) -> int:
         return len(self.hypotheses)
@@ -386,6 +387,10 @@ class HypothesisBank:
             localizer = EkfLocalizer(self.ekf_config, x, P, posts=self.posts)
         except ConfigError:
             return None
+        # The learned factor on Q is the robot's, like its scales.
+        noise = source.localizer.filter.noise if source is not None else self._noise
+        if noise is not None:
+            localizer.filter.noise.copy_from(noise)
         localizer.on_odometry(t_anchor, odom_pose, twist)
         for later in list(self._odometry)[anchor + 1:]:
             localizer.on_odometry(*later)
@@ -403,6 +408,7 @@ class HypothesisBank:
             if filt.dim > 3:
                 self._scale_state = filt.x[3:].copy()
                 self._scale_covariance = filt.P[3:, 3:].copy()
+            self._noise = filt.noise
             self._scale_source = None
 
     # --- inputs -----------------------------------------------------------------------------

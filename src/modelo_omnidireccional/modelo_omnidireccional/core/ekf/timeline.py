@@ -92,6 +92,7 @@ class _Checkpoint(NamedTuple):
     twist: np.ndarray       # latest odometry twist (base_link)
     lost: int = 0           # consecutive scans with posts seen but none accepted
     odom_stamp: float = math.nan   # stamp of the odometry message before (or at) `stamp`
+    q_acc: Optional[np.ndarray] = None   # process noise since the last informative scan
 
 
 class _Event:
@@ -247,7 +248,7 @@ class EkfLocalizer:
             self._seq += 1
             self._base_key = (t, _ODOMETRY, self._seq)
             self._base = _Checkpoint(t, self._start[0], self._start[1], pose_array, twist_array,
-                                     odom_stamp=t)
+                                     odom_stamp=t, q_acc=np.zeros_like(self._start[1]))
             self._now = self._base
             self._newest_odometry = t
             self._counts['odometry_accepted'] += 1
@@ -351,7 +352,7 @@ class EkfLocalizer:
         start = min(index, self._applied)
         if start < end:
             checkpoint = self._events[start - 1].after if start > 0 else self._base
-            self.filter.set_state(checkpoint.x, checkpoint.P)
+            self.filter.set_state(checkpoint.x, checkpoint.P, checkpoint.q_acc)
             self._now = checkpoint
             for position in range(start, end):
                 self._process(position)
@@ -396,13 +397,22 @@ class EkfLocalizer:
                 odom_pose = compose(odom_pose, delta)
                 pose_noise = self._interpolation_variances(odom_stamp, event.key[0],
                                                            following.key[0])
+            x_prior, q_acc = ekf.x, ekf.q_acc    # replaced, not changed, by the update
             updates = self._update_scan(event, pose_noise)
+            if ekf.scan_informed:
+                # The factor on Q learns from each scan once (not again when replayed), with
+                # the prior the scan was applied with (widened by the interpolation's noise);
+                # the accumulated noise is spent.
+                if new:
+                    ekf.learn_process_noise(x_prior, self._scan_prior_P, q_acc,
+                                            event.detections, updates)
+                ekf.q_acc = np.zeros_like(ekf.q_acc)
             self._account(event, updates, new)
             lost = self._lost_after(now.lost, updates, new)
             if new:
                 self._first_applied.append((event.key[0], tuple(updates)))
         self._now = _Checkpoint(event.key[0], ekf.x.copy(), ekf.P.copy(), odom_pose, twist,
-                                lost, odom_stamp)
+                                lost, odom_stamp, ekf.q_acc.copy())
         event.after = self._now
         event.applied = True
 
@@ -431,6 +441,7 @@ class EkfLocalizer:
             G = Cov(e, z) Cov(z)^-1,  pose = u - G (z_post - z_prior),
             P = T P_z T^T + [Cov(e) - G Cov(z, e)] on the pose block,  T = [[I - G], [0 I]]."""
         ekf = self.filter
+        self._scan_prior_P = ekf.P     # the prior the updates see (the factor on Q reads it)
         if pose_noise is None:
             return ekf.update_scan(event.detections, event.covariances)
         x_prior, P_prior = ekf.x.copy(), ekf.P.copy()
@@ -440,6 +451,7 @@ class EkfLocalizer:
         n = ekf.dim
         widened = P_prior.copy()
         widened[:3, :3] += noise
+        self._scan_prior_P = widened
         ekf.set_state(x_prior, widened)
         updates = ekf.update_scan(event.detections, event.covariances)
         if not ekf.scan_informed:

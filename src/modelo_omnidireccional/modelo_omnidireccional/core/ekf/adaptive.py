@@ -1,0 +1,97 @@
+"""The factor on the process noise Q, learned from the scans (an innovation-based adaptive
+estimate, by maximum likelihood on a grid).
+
+Between two scans that inform the filter, the prior covariance is linear in Q:
+P_prior = Phi P_post Phi^T + alpha Q_acc, with Q_acc = sum of Phi_k Q_k Phi_k^T the process
+noise accumulated since the last informative scan (LandmarkEkf.q_acc, propagated with the
+same F). So the scan's accepted innovations nu (stacked, at the prior, with their stacked H
+and R) have the likelihood N(nu; 0, H (P_prior + (a - alpha) Q_acc) H^T + R) under any other
+factor a, known in closed form. The log-likelihood of each factor of a grid (1 to the
+configured maximum in steps of x1.5) is summed over the scans with exponential forgetting
+(FORGETTING per scan, a memory of about 50 informative scans), and the factor used is the
+QUANTILE of the posterior this gives (a flat prior on the grid): erring towards too much
+noise, which widens the ellipses, rather than too little, which makes them miss. A scan says something about Q only when Q_acc is a fair part of its innovation
+covariance (after a stretch without landmarks, or on a sparse sensor): scans where it is
+not (MIN_SHARE) are skipped, so a tracking filter pays nothing.
+
+Never below 1: the configured Q is a floor (a robot whose odometry is better than configured
+keeps a somewhat pessimistic covariance, which is the safe side). Numpy only.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+FORGETTING = 0.98       # per informative scan [-]
+MIN_SHARE = 0.05        # trace(S^-1 H alpha Q_acc H^T) / dim below this: not informative [-]
+STEP = 1.5              # ratio between two factors of the grid [-]
+QUANTILE = 0.9          # of the factor's posterior, the factor used [-]
+
+
+def grid(maximum: float) -> np.ndarray:
+    """The factors tried: 1, 1.5, 2.25, ... up to maximum (inclusive of 1 only when 1)."""
+    if maximum <= 1.0:
+        return np.ones(1)
+    n = int(math.floor(math.log(maximum) / math.log(STEP) + 1e-9)) + 1
+    return STEP ** np.arange(n)
+
+
+class ProcessNoiseScale:
+    """See the module doc. ``value`` is the factor to use; ``observe`` takes one scan."""
+
+    def __init__(self, maximum: float):
+        self.factors = grid(maximum)
+        self.loglik = np.zeros(len(self.factors))
+        self.value = 1.0
+        self.scans = 0           # informative scans taken
+
+    @property
+    def enabled(self) -> bool:
+        return len(self.factors) > 1
+
+    def copy_from(self, other: 'ProcessNoiseScale') -> None:
+        if len(other.factors) == len(self.factors):
+            self.loglik = other.loglik.copy()
+            self.value, self.scans = other.value, other.scans
+
+    def observe(self, nu, H, R, P_prior, q_acc) -> bool:
+        """One scan: nu (2k,) the accepted detections' innovations at the prior, H (2k, 3)
+        their Jacobians on the pose, R (2k, 2k) their noise, P_prior (3, 3) the pose block of
+        the prior (made with the current value), q_acc (3, 3) the pose block of the process
+        noise accumulated since the last informative scan. True when the value changed."""
+        if not self.enabled or len(nu) == 0:
+            return False
+        HQH = H.dot(q_acc).dot(H.T)
+        HPH = H.dot(P_prior).dot(H.T)
+        S_used = HPH + R
+        try:       # the accumulated noise's share of the innovation covariance, unitless
+            share = self.value * float(np.trace(np.linalg.solve(S_used, HQH))) / len(nu)
+        except np.linalg.LinAlgError:
+            return False
+        if not share >= MIN_SHARE:
+            return False
+        base = HPH - self.value * HQH + R          # the prior without the accumulated Q
+        loglik = np.empty(len(self.factors))
+        for k, a in enumerate(self.factors.tolist()):
+            S = base + a * HQH
+            sign, log_det = np.linalg.slogdet(S)
+            if sign <= 0:
+                loglik[k] = -math.inf
+                continue
+            loglik[k] = -0.5 * (float(nu.dot(np.linalg.solve(S, nu))) + log_det)
+        if not np.isfinite(loglik).any():
+            return False
+        loglik -= np.max(loglik[np.isfinite(loglik)])
+        self.loglik = FORGETTING * self.loglik + np.where(np.isfinite(loglik), loglik, -1e6)
+        self.scans += 1
+        # The factor at the QUANTILE of its posterior (flat prior on the grid), not its
+        # maximum: a factor too small publishes ellipses that miss the truth, one a little
+        # too large only ellipses a little too wide.
+        posterior = np.exp(self.loglik - self.loglik.max())
+        cdf = np.cumsum(posterior) / posterior.sum()
+        value = float(self.factors[min(int(np.searchsorted(cdf, QUANTILE)),
+                                       len(self.factors) - 1)])
+        changed = value != self.value
+        self.value = value
+        return changed
