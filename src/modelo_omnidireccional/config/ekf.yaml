@@ -209,8 +209,8 @@ ekf_localizer:
     # YAML map used until /posts arrives: a list of [x, y], or a world file (its
     #   posts.positions); empty: wait for /posts
     map_file: ''
-    # REP 105: publish map -> odom (the correction) instead of map -> ekf_frame; off because the
-    #   course scene publishes map -> odom
+    # REP 105: also publish map -> odom (the correction), beside map -> ekf_frame; off because
+    #   the course scene publishes map -> odom
     publish_map_to_odom: false
     # Fixed frame of the posts and of the estimate
     map_frame: map

@@ -1,5 +1,5 @@
 """ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf and /tf
-(map -> ekf_frame, or map -> odom), with the initial pose from TF or a parameter, the header
+(map -> ekf_frame, and map -> odom in REP 105 mode), with the initial pose from TF or a parameter, the header
 stamps kept exactly, /tf once per stamp, the filter's restart on new parameters and the
 counters of the node's whole life. Diagnostics (timer-driven, node clock) stay in the node.
 
@@ -30,8 +30,8 @@ from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose
 from ..sim.config import DEFAULT_INITIAL_POSE
-from .messages import (Step, all_finite, covariance_3x3, odometry_msg, pose2d_of, set_pose,
-                       stamp_msg, stamp_to_seconds, tf_msg)
+from .messages import (Step, all_finite, covariance_3x3, odometry_msg, pose2d_of,
+                       pose_with_covariance_of, set_pose, stamp_msg, stamp_to_seconds, tf_msg)
 from .params import Param
 
 NODE_NAME = 'ekf_localizer'
@@ -40,6 +40,7 @@ CONFIG_FILE = 'ekf.yaml'   # config/: its defaults, generated from PARAMS
 
 ODOMETRY_EKF, TF = '/robot/odometry_ekf', '/tf'
 HYPOTHESES = '/ekf/hypotheses'   # geometry_msgs/PoseArray of every hypothesis, for viewers
+POSE = '/ekf/pose'   # geometry_msgs/PoseWithCovarianceStamped: the estimate, as AMCL's amcl_pose
 INITIAL_POSE = '/initialpose'    # geometry_msgs/PoseWithCovarianceStamped (RViz, AMCL's)
 POSE_ARRAY_T, POSE_T = 'geometry_msgs/msg/PoseArray', 'geometry_msgs/msg/Pose'
 # Diagnostic level of each state (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs/DiagnosticStatus).
@@ -327,7 +328,7 @@ PARAMS = [
           'YAML map used until /posts arrives: a list of [x, y], or a world file (its '
           'posts.positions); empty: wait for /posts', read_only=True),
     Param('publish_map_to_odom', False,
-          'REP 105: publish map -> odom (the correction) instead of map -> ekf_frame; off '
+          'REP 105: also publish map -> odom (the correction), beside map -> ekf_frame; off '
           'because the course scene publishes map -> odom'),
     Param('map_frame', 'map', 'Fixed frame of the posts and of the estimate', read_only=True),
     Param('odom_frame', 'odom', 'Frame of the odometry pose', read_only=True),
@@ -923,13 +924,15 @@ class EkfProcessor:
         if self.last_odom is not None:
             odom.twist = self.last_odom.twist_msg
         step.publish(ODOMETRY_EKF, odom)
+        step.publish(POSE, pose_with_covariance_of(self.messages, odom))
         # A late scan corrects an older stamp: /tf waits for a newer one, so TF listeners never
         # see a stamp twice; /robot/odometry_ekf carries every estimate.
         if t > self._last_tf_stamp:
             self._last_tf_stamp = t
-            if cfg.publish_map_to_odom:
-                step.publish(TF, tf_msg(self.messages, cfg.map_frame, cfg.odom_frame,
-                                        localizer.map_to_odom(), stamp))
-            else:
-                step.publish(TF, tf_msg(self.messages, cfg.map_frame, cfg.ekf_frame, pose, stamp))
+            tf = tf_msg(self.messages, cfg.map_frame, cfg.ekf_frame, pose, stamp)
+            if cfg.publish_map_to_odom:   # REP 105 as well: odom and base_link where we say
+                tf.transforms = list(tf_msg(self.messages, cfg.map_frame, cfg.odom_frame,
+                                            localizer.map_to_odom(), stamp).transforms) \
+                    + list(tf.transforms)
+            step.publish(TF, tf)
 

@@ -12,6 +12,7 @@ import numpy as np
 from ..core.geometry import quaternion_to_yaw, yaw_to_quaternion
 
 ODOMETRY_T = 'nav_msgs/msg/Odometry'
+POSE_WITH_COVARIANCE_T = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 TF_T = 'tf2_msgs/msg/TFMessage'
 TRANSFORM_T = 'geometry_msgs/msg/TransformStamped'
 TIME_T = 'builtin_interfaces/msg/Time'
@@ -215,6 +216,16 @@ def odometry_msg(messages, stamp, frame: str, child: str, pose2d, covariance):
     set_pose(odom.pose.pose, pose2d)
     odom.pose.covariance = covariance_array(covariance)
     return odom
+
+
+def pose_with_covariance_of(messages, odometry):
+    """geometry_msgs/PoseWithCovarianceStamped of a nav_msgs/Odometry: its header, pose and
+    pose covariance. What AMCL publishes on amcl_pose, and what RViz and the Foxglove-family
+    3D panels draw with its covariance ellipse (some of them draw no Odometry)."""
+    msg = messages.new(POSE_WITH_COVARIANCE_T)
+    msg.header = odometry.header
+    msg.pose = odometry.pose
+    return msg
 
 
 def tf_msg(messages, parent: str, child: str, pose2d, stamp, z: float = 0.0):

@@ -1,6 +1,6 @@
 """omni_odometry_node's logic: its parameters and configuration, and its processor: Twist ->
-wheel commands (with the command timeout), encoder ticks -> /robot/odometry and
-odom -> base_link. Times are node-clock nanoseconds, passed in."""
+wheel commands (with the command timeout), encoder ticks -> /robot/odometry (and its pose
+with covariance on /robot/odometry/pose, for viewers) and odom -> base_link. Times are node-clock nanoseconds, passed in."""
 from __future__ import annotations
 
 import math
@@ -11,8 +11,8 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES, MecanumGeometry, feasible_wheel_speeds
 from ..core.odometry import INTEGRATIONS, MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
-from .messages import (Step, all_finite, covariance_array, odometry_msg, stamp_to_seconds,
-                       tf_msg)
+from .messages import (Step, all_finite, covariance_array, odometry_msg, pose_with_covariance_of,
+                       stamp_to_seconds, tf_msg)
 from .params import Param
 
 NODE_NAME = 'omni_odometry'
@@ -83,6 +83,7 @@ def build_config(v: dict) -> OdometryNodeConfig:
                               v['publish_tf'])
 
 ODOMETRY, TF = '/robot/odometry', '/tf'
+POSE = '/robot/odometry/pose'   # geometry_msgs/PoseWithCovarianceStamped: the pose of ODOMETRY
 WHEEL_TOPICS = tuple(f'/robot/{name}_wheel/cmd_vel' for name in WHEEL_NAMES)
 FLOAT64_T = 'std_msgs/msg/Float64'
 
@@ -182,6 +183,7 @@ class OdometryProcessor:
         odom.twist.twist.angular.z = float(result.twist[2])
         odom.twist.covariance = covariance_array(result.twist_covariance)
         step.publish(ODOMETRY, odom)
+        step.publish(POSE, pose_with_covariance_of(self.messages, odom))
         if cfg.publish_tf:
             step.publish(TF, tf_msg(self.messages, cfg.odom_frame, cfg.base_frame, result.pose,
                                     stamp))

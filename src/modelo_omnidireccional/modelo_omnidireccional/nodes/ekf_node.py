@@ -9,10 +9,12 @@ Subscribes  /robot/odometry (nav_msgs/Odometry: pose of base_link in odom, twist
               Estimate"): reset the filter to that pose, as AMCL does
 Service     ~/reinitialize_global_localization (std_srvs/srv/Empty): forget the pose and find
               it again from the scans (AMCL's name)
-Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_map_to_odom
+Publishes   /tf: map -> base_link_ekf (ekf_frame), and map -> odom with publish_map_to_odom
             /robot/odometry_ekf (nav_msgs/Odometry in map, child ekf_frame: the estimate, its 3x3
               covariance in the (x, y, yaw) block of the 6x6 pose covariance, twist = the
               latest odometry twist)
+            /ekf/pose (geometry_msgs/PoseWithCovarianceStamped in map: the same estimate and
+              covariance, as AMCL's amcl_pose; RViz and the Foxglove-family 3D panels draw it)
             /ekf/diagnostics (diagnostic_msgs/DiagnosticArray, diagnostics_rate on the node
               clock): one status 'ekf_localizer' with the filter's counters and last NIS, and
               with estimate_odometry_scale the scale estimates scale_x/_y/_yaw and their std;
@@ -23,9 +25,9 @@ Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_m
             /ekf/hypotheses (geometry_msgs/PoseArray in map): every pose hypothesis, after each
               scan (several while AMBIGUOUS)
 
-Nothing goes out on /robot/odometry_ekf or /tf while the state is INITIALIZING, AMBIGUOUS or
-LOST (initialization 'global' before the pose is confirmed, a kidnapping being resolved): the
-follower then stops as on a stale pose, and resumes when the pose returns.
+Nothing goes out on /robot/odometry_ekf, /ekf/pose or /tf while the state is INITIALIZING,
+AMBIGUOUS or LOST (initialization 'global' before the pose is confirmed, a kidnapping being
+resolved): the follower then stops as on a stale pose, and resumes when the pose returns.
 
 The filter is core.ekf.timeline.EkfLocalizer (core.ekf.LandmarkEkf): odometry predicts, each scan
 updates at its stamp (rewinding over newer odometry when late). The estimate is published
@@ -40,10 +42,13 @@ Initial pose (never the origin by default): with initial_pose_source 'tf' it is
 throttled warning, until map -> odom is known (the course scene and omni_sim_node publish it);
 with 'parameter' it is initial_pose [x, y, yaw], whose default is the course scene's start.
 
-REP 105 mode (publish_map_to_odom true): the node publishes the correction map -> odom
-(EkfLocalizer.map_to_odom()) instead of map -> base_link_ekf. The course scene already
-publishes map -> odom, so the default is false; use it with a source that does not (e.g.
-omni_sim_node publish_map_to_odom:=false) and initial_pose_source:=parameter.
+REP 105 mode (publish_map_to_odom true): the node also publishes the correction map -> odom
+(EkfLocalizer.map_to_odom()), in the same /tf message as map -> base_link_ekf, so odom,
+base_link and the sensors hanging off it are where the filter says, in any viewer, and
+base_link_ekf stays for those that follow it. The course scene already publishes map -> odom,
+so the default is false; use it with a source that does not (omni_sim_node
+publish_map_to_odom:=false: `./omni up --map-to-odom ekf`, the launch file's
+map_to_odom:=ekf) and initial_pose_source:=parameter.
 
 Map: /posts replaces the map whenever it changes; an empty or invalid /posts is refused and the
 previous map kept. Until /posts arrives, map_file (if set) is the map: a YAML holding either a
@@ -74,8 +79,8 @@ from tf2_msgs.msg import TFMessage
 
 from ..core.errors import ConfigError
 from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, HYPOTHESES, INITIAL_POSE,
-                             NODE_NAME, ODOMETRY_EKF, PARAMS, STATE_LEVELS, TF, EkfNodeConfig,
-                             EkfProcessor, build_config, load_map_file)
+                             NODE_NAME, ODOMETRY_EKF, PARAMS, POSE, STATE_LEVELS, TF,
+                             EkfNodeConfig, EkfProcessor, build_config, load_map_file)
 from ..nodelogic.messages import RclpyMessages
 from ..ros import qos
 from ..ros.node_main import run
@@ -112,11 +117,13 @@ class EkfNode(Node):
         self.last_accept_time = None          # node-clock Time of the last accepted landmark
 
         self.odom_pub = self.create_publisher(Odometry, ODOMETRY_EKF, qos.DEFAULT)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, POSE, qos.DEFAULT)
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/ekf/diagnostics',
                                                      qos.DEFAULT)
         self.hypotheses_pub = self.create_publisher(PoseArray, HYPOTHESES, qos.DEFAULT)
         self.emit = StepPublisher(self.get_logger(), {ODOMETRY_EKF: self.odom_pub,
+                                                        POSE: self.pose_pub,
                                                         TF: self.tf_pub,
                                                         HYPOTHESES: self.hypotheses_pub})
         self.create_subscription(Odometry, '/robot/odometry', self.on_odometry, qos.DEFAULT)

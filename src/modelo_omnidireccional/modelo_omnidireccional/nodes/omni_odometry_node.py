@@ -4,11 +4,13 @@ Subscribes  /robot/cmd_vel (geometry_msgs/Twist, base_link)
             /robot/encoders (robmovil_msgs/MultiEncoderTicks, absolute ticks FL FR RL RR)
 Publishes   /robot/{front_left,front_right,rear_left,rear_right}_wheel/cmd_vel (std_msgs/Float64, rad/s)
             /robot/odometry (nav_msgs/Odometry: pose in odom, twist in base_link, covariances)
+            /robot/odometry/pose (geometry_msgs/PoseWithCovarianceStamped: the same pose and
+              covariance, which RViz and the Foxglove-family 3D panels draw)
             /tf (odom -> base_link, stamped with the encoder header stamp)
 """
 from __future__ import annotations
 
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from robmovil_msgs.msg import MultiEncoderTicks
@@ -16,7 +18,7 @@ from std_msgs.msg import Float64
 from tf2_msgs.msg import TFMessage
 
 from ..nodelogic.messages import RclpyMessages
-from ..nodelogic.odometry import (NODE_NAME, ODOMETRY, PARAMS, TF, WHEEL_TOPICS,
+from ..nodelogic.odometry import (NODE_NAME, ODOMETRY, PARAMS, POSE, TF, WHEEL_TOPICS,
                                   OdometryNodeConfig, OdometryProcessor, build_config)
 from ..ros import qos
 from ..ros.node_main import run
@@ -35,9 +37,10 @@ class OmniOdometryNode(Node):
         self.wheel_pubs = [self.create_publisher(Float64, topic, qos.DEFAULT)
                            for topic in WHEEL_TOPICS]
         self.odom_pub = self.create_publisher(Odometry, ODOMETRY, qos.DEFAULT)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, POSE, qos.DEFAULT)
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
         self.emit = StepPublisher(self.get_logger(), {
-            ODOMETRY: self.odom_pub, TF: self.tf_pub, **dict(zip(WHEEL_TOPICS, self.wheel_pubs))})
+            ODOMETRY: self.odom_pub, POSE: self.pose_pub, TF: self.tf_pub, **dict(zip(WHEEL_TOPICS, self.wheel_pubs))})
         self.create_subscription(Twist, '/robot/cmd_vel', self.on_cmd_vel, qos.DEFAULT)
         self.create_subscription(MultiEncoderTicks, '/robot/encoders', self.on_encoders,
                                  qos.DEFAULT)

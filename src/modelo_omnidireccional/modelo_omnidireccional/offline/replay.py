@@ -10,12 +10,13 @@ message (bytes untouched) except what a replayed node produces, plus the new out
 stamped with the log time of the input message that produced it.
 
     node      consumes                         produces (recorded copies are dropped)
-    odometry  /robot/encoders                  /robot/odometry; /tf odom -> base_link
+    odometry  /robot/encoders                  /robot/odometry; /robot/odometry/pose;
+                                               /tf odom -> base_link
     detector  /robot/front_laser/scan; TF      /landmarks; /landmarks/markers
-    ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /tf map -> base_link_ekf
-              /posts; TF (map -> odom)         (or map -> odom with publish_map_to_odom);
-                                               /ekf/hypotheses; /ekf/diagnostics is dropped,
-                                               not re-made
+    ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /ekf/pose; /tf map ->
+              /posts; TF (map -> odom)         base_link_ekf (and map -> odom with
+                                               publish_map_to_odom); /ekf/hypotheses;
+                                               /ekf/diagnostics is dropped, not re-made
 
 A replayed node's input that another replayed node produces comes from that node only (the
 recorded copy is dropped): `--nodes odometry,ekf` runs the EKF on the new odometry. Not
@@ -47,7 +48,7 @@ from ..launching import config_path
 from ..nodelogic import detector, ekf, odometry
 from ..nodelogic.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
 from ..nodelogic.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
-from ..nodelogic.messages import ODOMETRY_T, TF_T, RosbagsMessages
+from ..nodelogic.messages import ODOMETRY_T, POSE_WITH_COVARIANCE_T, TF_T, RosbagsMessages
 from ..nodelogic.odometry import ODOMETRY, TF, OdometryProcessor
 from ..ros import qos
 from ..nodelogic.params import checked_value, defaults
@@ -358,7 +359,8 @@ class _Replayed:
 
 def _replay_odometry(config, session: _Session) -> None:
     processor = OdometryProcessor(config, RosbagsMessages(session.store))
-    outputs = {ODOMETRY: (ODOMETRY_T, qos.DEFAULT), TF: (TF_T, qos.TF)}
+    outputs = {ODOMETRY: (ODOMETRY_T, qos.DEFAULT), TF: (TF_T, qos.TF),
+               odometry.POSE: (POSE_WITH_COVARIANCE_T, qos.DEFAULT)}
     _Replayed('odometry', session, outputs).wire(ENCODERS, processor.on_encoders)
     if config.publish_tf:
         session.replaced_edges.add((_frame(config.odom_frame), _frame(config.base_frame)))
@@ -391,14 +393,16 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
     processor = EkfProcessor(config, RosbagsMessages(session.store), session.tf, posts,
                              map_source)
     replayed = _Replayed('ekf', session, {ODOMETRY_EKF: (ODOMETRY_T, qos.DEFAULT),
+                                          ekf.POSE: (POSE_WITH_COVARIANCE_T, qos.DEFAULT),
                                           TF: (TF_T, qos.TF),
                                           ekf.HYPOTHESES: (ekf.POSE_ARRAY_T, qos.DEFAULT)})
     replayed.wire(POSTS, processor.on_posts)
     replayed.wire(ODOMETRY, processor.on_odometry)
     replayed.wire(LANDMARKS, processor.on_landmarks)
     session.replaced_topics.add(DIAGNOSTICS)
-    child = config.odom_frame if config.publish_map_to_odom else config.ekf_frame
-    session.replaced_edges.add((_frame(config.map_frame), _frame(child)))
+    session.replaced_edges.add((_frame(config.map_frame), _frame(config.ekf_frame)))
+    if config.publish_map_to_odom:
+        session.replaced_edges.add((_frame(config.map_frame), _frame(config.odom_frame)))
 
 
 

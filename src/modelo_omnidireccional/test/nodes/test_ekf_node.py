@@ -13,7 +13,7 @@ import pytest
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from robmovil_msgs.msg import Landmark, LandmarkArray
@@ -102,9 +102,12 @@ class Probe:
         self.posts_pub = n.create_publisher(PoseArray, '/posts', qos.LATCHED)
         self.tf_static_pub = n.create_publisher(TFMessage, '/tf_static', qos.TF_STATIC)
         self.ekf = []
+        self.pose = []
         self.tf = []
         self.diagnostics = []
         n.create_subscription(Odometry, '/robot/odometry_ekf', self.ekf.append, qos.DEFAULT)
+        n.create_subscription(PoseWithCovarianceStamped, '/ekf/pose', self.pose.append,
+                              qos.DEFAULT)
         self.tf_sub = n.create_subscription(TFMessage, '/tf', self.tf.append, qos.TF)
         n.create_subscription(DiagnosticArray, '/ekf/diagnostics', self.diagnostics.append,
                               qos.DEFAULT)
@@ -161,6 +164,7 @@ def start(ros, **overrides):
                           and probe.posts_pub.get_subscription_count() > 0
                           and probe.tf_static_pub.get_subscription_count() > 0
                           and node.odom_pub.get_subscription_count() > 0
+                          and node.pose_pub.get_subscription_count() > 0
                           and node.diagnostics_pub.get_subscription_count() > 0
                           and probe.tf_sub.get_publisher_count() > 0)
     return node, probe
@@ -263,6 +267,11 @@ def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
         assert tf.header.frame_id == 'map' and tf.header.stamp == msg.header.stamp
         np.testing.assert_allclose(pose2d_of_transform(tf.transform), pose2d_of(msg.pose.pose),
                                    atol=1e-9)
+    # /ekf/pose: every estimate again, as PoseWithCovarianceStamped (AMCL's amcl_pose).
+    assert ros.spin_until(lambda: len(probe.pose) == len(probe.ekf))
+    for pose, msg in zip(probe.pose, probe.ekf):
+        assert pose.header == msg.header and pose.pose.pose == msg.pose.pose
+        np.testing.assert_array_equal(pose.pose.covariance, msg.pose.covariance)
 
 
 def test_diagnostics_count_accepted_and_rejected(ros):
@@ -403,7 +412,10 @@ def test_rep105_mode_publishes_map_to_odom_consistent_with_the_estimate(ros):
     # on /robot/odometry_ekf, not on /tf).
     assert ros.spin_until(lambda: len(probe.transforms('odom'))
                           == len({stamp_to_seconds(m.header.stamp) for m in probe.ekf}))
-    assert probe.transforms('base_link_ekf') == []
+    # map -> base_link_ekf goes on beside it, in the same /tf message, for what follows it.
+    for m in probe.tf:
+        assert [t.child_frame_id for t in m.transforms] == ['odom', 'base_link_ekf']
+        assert m.transforms[0].header == m.transforms[1].header
     estimates = {}   # the first estimate at each stamp: the one /tf carries
     for m in probe.ekf:
         estimates.setdefault(stamp_to_seconds(m.header.stamp), pose2d_of(m.pose.pose))
@@ -411,6 +423,9 @@ def test_rep105_mode_publishes_map_to_odom_consistent_with_the_estimate(ros):
     for tf in probe.transforms('odom'):
         t = stamp_to_seconds(tf.header.stamp)
         assert tf.header.frame_id == 'map'
+        np.testing.assert_allclose(pose2d_of_transform(
+            next(b for m in probe.tf for b in m.transforms[1:] if b.header == tf.header).transform),
+            estimates[t], atol=1e-12)
         if t in sent:      # at odometry stamps: (map -> base_link_ekf) o (odom -> base_link)^-1
             np.testing.assert_allclose(pose2d_of_transform(tf.transform),
                                        compose(estimates[t], inverse(sent[t])), atol=1e-9)

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from robmovil_msgs.msg import MultiEncoderTicks
@@ -34,8 +34,11 @@ class Probe:
             n.create_subscription(Float64, f'/robot/{name}_wheel/cmd_vel',
                                   lambda m, k=name: self.wheels[k].append(m.data), qos.DEFAULT)
         self.odom = []
+        self.pose = []
         self.tf = []
         n.create_subscription(Odometry, '/robot/odometry', self.odom.append, qos.DEFAULT)
+        n.create_subscription(PoseWithCovarianceStamped, '/robot/odometry/pose', self.pose.append,
+                              qos.DEFAULT)
         n.create_subscription(TFMessage, '/tf', self.tf.append, qos.TF)
 
     def twist(self, vx, vy, wz):
@@ -63,6 +66,7 @@ def start(ros, **overrides):
     assert ros.spin_until(lambda: probe.cmd.get_subscription_count() > 0
                           and probe.enc.get_subscription_count() > 0
                           and node.odom_pub.get_subscription_count() > 0
+                          and node.pose_pub.get_subscription_count() > 0
                           and node.tf_pub.get_subscription_count() > 0
                           and all(p.get_subscription_count() > 0 for p in node.wheel_pubs))
     return node, probe
@@ -145,6 +149,12 @@ def test_encoder_sequence_gives_odometry_and_tf_matching_the_core(ros):
         np.testing.assert_allclose(covariance_3x3(msg.twist.covariance), exp.twist_covariance,
                                    atol=1e-12)
     assert np.linalg.norm(expected[-1].pose[:2]) > 0.1   # it really moved
+    # The same pose and covariance as PoseWithCovarianceStamped, for viewers.
+    assert ros.spin_until(lambda: len(probe.pose) >= len(expected))
+    assert len(probe.pose) == len(expected)
+    for pose, msg in zip(probe.pose, probe.odom):
+        assert pose.header == msg.header and pose.pose.pose == msg.pose.pose
+        np.testing.assert_array_equal(pose.pose.covariance, msg.pose.covariance)
 
 
 @pytest.mark.parametrize('count', [0, 3, 5])
