@@ -30,10 +30,11 @@ omni_sim:
     step_period: 0.01
     # Rate of /robot/ground_truth (true pose in map) [Hz]
     ground_truth_rate: 50.0
-    # Rate of the TF odom -> base_link_gt [Hz]
+    # Rate of the TF odom -> base_link_gt (map -> base_link_gt without map -> odom) [Hz]
     ground_truth_tf_rate: 20.0
     # Publish map -> odom (the start pose) on /tf_static, as the course scene does; turn off
-    #   when the EKF publishes it (REP 105 mode)
+    #   when the EKF publishes it (REP 105 mode): the truth is then published as map ->
+    #   base_link_gt, odom being the EKF's
     publish_map_to_odom: true
     # World frame
     map_frame: map

@@ -2,7 +2,7 @@
 
     ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
         [use_sim_time:=true|false] [pose_source:=odom|ekf] [params_file:=FILE]
-        [real_time_factor:=X|max] [sync:=true|false] [rviz:=true]
+        [real_time_factor:=X|max] [sync:=true|false] [rviz:=true] [map_to_odom:=static|ekf]
 
 - use_sim (default true): start omni_sim_node, the stand-in for the course's CoppeliaSim scene.
   With use_sim:=false the scene or a robot provides the topics.
@@ -20,6 +20,13 @@
   on wall time.
 - rviz (default false): also start RViz with config/omni_ekf.rviz (refused where rviz2 is not
   installed).
+- map_to_odom (default static): who publishes map -> odom. static: the start pose on
+  /tf_static, from the simulator, as the course scene publishes it (odom -> base_link is the
+  drifting odometry, so base_link and the laser drift in map; the EKF's pose is
+  map -> base_link_ekf). ekf: the EKF publishes the REP-105 correction map -> odom on /tf (and
+  map -> base_link_ekf beside it), starting from its initial_pose parameter, and the simulator
+  none: base_link and the laser are where the filter says in any viewer; the simulator's truth
+  is then map -> base_link_gt. Refused without the simulator (the scene publishes its own).
 
 It fails loudly: arguments that cannot run are refused in one line before any process starts
 (the checks of `./omni up`, one table: modelo_omnidireccional.launching.CHECKS), and `ros2
@@ -37,8 +44,9 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 # The system's tables, one home for them: the package's (launching.py, from nodelogic/).
-from modelo_omnidireccional.launching import (CONFIG_FILES, NODE_NAMES, PACKAGE,  # noqa: E402
-                                              POSE_SOURCES, RVIZ_CONFIG, RVIZ_PACKAGE,
+from modelo_omnidireccional.launching import (CONFIG_FILES, MAP_TO_ODOM,  # noqa: E402
+                                              NODE_NAMES, PACKAGE, POSE_SOURCES,
+                                              RVIZ_CONFIG, RVIZ_PACKAGE,
                                               SIMULATOR, LaunchError, node_overrides,
                                               options_from_launch_arguments, system_executables)
 
@@ -53,6 +61,9 @@ ARGUMENTS = {
     'real_time_factor': ('', "simulator's real-time factor, X or max (empty: its default)"),
     'sync': ('true', 'lock-step simulation (false: the simulator on wall time)'),
     'rviz': ('false', 'also start RViz (refused where rviz2 is not installed)'),
+    'map_to_odom': ('static', 'who publishes map -> odom: ' + ' or '.join(MAP_TO_ODOM)
+                              + ' (static: the start pose, from the simulator as the course '
+                                'scene does; ekf: the EKF, REP 105)'),
 }
 
 

@@ -48,6 +48,10 @@ LOGIC = {module.EXECUTABLE: module for module in (sim, odometry, detector, ekf, 
 NODE_NAMES = {exe: module.NODE_NAME for exe, module in LOGIC.items()}
 CONFIG_FILES = {exe: module.CONFIG_FILE for exe, module in LOGIC.items()}
 POSE_SOURCES = follower.POSE_SOURCES
+# Who publishes map -> odom: 'static', the start pose on /tf_static, from the simulator as the
+# course scene publishes it (the default tree); 'ekf', the EKF's correction on /tf (REP 105: odom,
+# base_link and the laser are where the filter says; the simulator then publishes none).
+MAP_TO_ODOM = ('static', 'ekf')
 # Nodes that take pose_source; the simulator is the clock and never runs on sim time.
 POSE_SOURCE_NODES = (follower.EXECUTABLE,)
 
@@ -77,6 +81,7 @@ class SystemOptions:
     params_file: str | None = None          # applied to every node after its defaults
     sync: bool = True                       # the simulator in lock-step with the nodes
     rviz: bool = False                      # also RViz (the launch file)
+    map_to_odom: str = 'static'             # who publishes map -> odom (MAP_TO_ODOM)
 
     @property
     def sim_time(self) -> bool:
@@ -116,6 +121,16 @@ CHECKS: tuple[Check, ...] = (
           lambda o: o.pose_source is not None and o.pose_source not in POSE_SOURCES,
           '{opt[pose_source]} must be one of ' + ', '.join(POSE_SOURCES)
           + ', got {o.pose_source!r}'),
+    Check('map_to_odom',
+          lambda o: o.map_to_odom not in MAP_TO_ODOM,
+          '{opt[map_to_odom]} must be one of ' + ', '.join(MAP_TO_ODOM)
+          + ', got {o.map_to_odom!r}'),
+    Check('map_to_odom_ekf_needs_sim',
+          lambda o: o.map_to_odom == 'ekf' and not o.use_sim,
+          '{opt[map_to_odom]} ekf needs the simulator: the course scene publishes map -> odom '
+          'itself, and two publishers of one transform disagree (for a robot that publishes '
+          'none, set publish_map_to_odom and initial_pose_source parameter on ekf_localizer in '
+          'a parameters file)'),
     Check('params_file',
           lambda o: o.params_file is not None and not os.path.isfile(o.params_file),
           '{opt[params_file]} {o.params_file} does not exist'),
@@ -139,10 +154,12 @@ CHECKS: tuple[Check, ...] = (
 )
 
 # How each front end names the options in its reasons.
-UP_SPELLING = {'pose_source': '--pose-source', 'params_file': 'parameters file',
+UP_SPELLING = {'pose_source': '--pose-source', 'map_to_odom': '--map-to-odom',
+               'params_file': 'parameters file',
                'real_time_factor': 'the real-time factor (--rtf)', 'no_sim': '--no-sim',
                'no_sync': '--no-sync', 'no_sim_time': '--no-sim-time', 'rviz': '--rviz'}
-LAUNCH_SPELLING = {'pose_source': 'pose_source', 'params_file': 'params_file',
+LAUNCH_SPELLING = {'pose_source': 'pose_source', 'map_to_odom': 'map_to_odom',
+                   'params_file': 'params_file',
                    'real_time_factor': 'real_time_factor', 'no_sim': 'use_sim:=false',
                    'no_sync': 'sync:=false', 'no_sim_time': 'use_sim_time:=false',
                    'rviz': 'rviz:=true'}
@@ -196,7 +213,8 @@ def options_from_launch_arguments(args: Mapping[str, str]) -> SystemOptions:
         use_sim=flag('use_sim', True), use_sim_time=flag('use_sim_time', None),
         pose_source=text('pose_source') or None, real_time_factor=real_time_factor,
         params_file=os.path.abspath(params_file) if params_file else None,
-        sync=flag('sync', True), rviz=flag('rviz', False))
+        sync=flag('sync', True), rviz=flag('rviz', False),
+        map_to_odom=text('map_to_odom') or 'static')
     check_options(options, LAUNCH_SPELLING)
     return options
 
@@ -210,7 +228,8 @@ def node_overrides(options: SystemOptions, executable: str,
                    sync_nodes: Sequence[str]) -> dict[str, object]:
     """The parameters a run sets on one executable over its parameters files: the simulator's
     pace and lock-step (waiting for `sync_nodes`), every other node's use_sim_time, the
-    follower's pose_source."""
+    follower's pose_source, and with map_to_odom 'ekf' who publishes map -> odom (the EKF,
+    from its initial_pose parameter, since no start pose is then on TF; not the simulator)."""
     overrides: dict[str, object] = {}
     if executable == SIMULATOR:
         # The simulator is the clock: it always runs on wall time.
@@ -225,6 +244,12 @@ def node_overrides(options: SystemOptions, executable: str,
         overrides['use_sim_time'] = True
     if options.pose_source is not None and executable in POSE_SOURCE_NODES:
         overrides['pose_source'] = options.pose_source
+    if options.map_to_odom == 'ekf':
+        if executable == SIMULATOR:
+            overrides['publish_map_to_odom'] = False
+        elif executable == ekf.EXECUTABLE:
+            overrides['publish_map_to_odom'] = True
+            overrides['initial_pose_source'] = 'parameter'
     return overrides
 
 
@@ -295,6 +320,7 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
                  real_time_factor: float | None = None, params_file: str | None = None,
                  executables: Iterable[str] | None = None, sync: bool = True,
                  sync_extra: Sequence[str] = (), use_sim_time: bool | None = None,
+                 map_to_odom: str = 'static',
                  spelling: Mapping[str, str] = UP_SPELLING) -> list[ProcessSpec]:
     """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
     every node but the simulator when use_sim (use_sim_time: True or False sets it either way,
@@ -303,11 +329,12 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
     0: as fast as the nodes answer, sync only); params_file applies to every node after its
     defaults. `executables` restricts the set (default: all). With sync (and use_sim) the
     simulator runs lock-step and waits for every node started here, and for the nodes named in
-    sync_extra (e.g. an experiment's recorder). Options that cannot run are refused by CHECKS,
-    before anything starts."""
+    sync_extra (e.g. an experiment's recorder). map_to_odom 'ekf': the EKF publishes map -> odom
+    (REP 105), the simulator none. Options that cannot run are refused by CHECKS, before
+    anything starts."""
     options = SystemOptions(use_sim=use_sim, use_sim_time=use_sim_time, pose_source=pose_source,
                             real_time_factor=real_time_factor, params_file=params_file,
-                            sync=sync)
+                            sync=sync, map_to_odom=map_to_odom)
     check_options(options, spelling)
     chosen = system_executables(options)
     if executables is not None:

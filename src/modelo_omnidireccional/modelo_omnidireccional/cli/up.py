@@ -17,12 +17,18 @@ import argparse
 import sys
 
 POSE_SOURCES = ('odom', 'ekf')   # as launching.POSE_SOURCES; kept here so --help stays light
+MAP_TO_ODOM = ('static', 'ekf')  # as launching.MAP_TO_ODOM
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--pose-source', choices=POSE_SOURCES, default=None,
                         help='pose the trajectory follower closes its loop on (default: the '
                              "parameters files', odom)")
+    parser.add_argument('--map-to-odom', choices=MAP_TO_ODOM, default='static',
+                        help='who publishes map -> odom: static (default), the start pose from '
+                             'the simulator, as the course scene does (base_link is the '
+                             'drifting odometry); ekf, the EKF (REP 105: base_link and the laser '
+                             'where the filter says, in any viewer)')
     from .experiment import real_time_factor
     parser.add_argument('--rtf', type=real_time_factor, default=None, metavar='X|max',
                         help="simulator's real-time factor: at most X simulated seconds per "
@@ -52,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
                          real_time_factor=args.rtf, params_file=args.params, sync=args.sync,
-                         use_sim_time=args.use_sim_time)
+                         use_sim_time=args.use_sim_time, map_to_odom=args.map_to_odom)
     from .view import viewing
     nodes = NodeSet(specs)
     with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop, \

@@ -63,11 +63,13 @@ PARAMS = [
     Param('ground_truth_rate', 50.0, 'Rate of /robot/ground_truth (true pose in map) [Hz]',
           (1.0, 1000.0), read_only=True),
     # Every /tf subscriber receives this one too, so it is kept at the encoder rate.
-    Param('ground_truth_tf_rate', 20.0, 'Rate of the TF odom -> base_link_gt [Hz]',
+    Param('ground_truth_tf_rate', 20.0,
+          'Rate of the TF odom -> base_link_gt (map -> base_link_gt without map -> odom) [Hz]',
           (1.0, 1000.0), read_only=True),
     Param('publish_map_to_odom', True,
           'Publish map -> odom (the start pose) on /tf_static, as the course scene does; '
-          'turn off when the EKF publishes it (REP 105 mode)', read_only=True),
+          'turn off when the EKF publishes it (REP 105 mode): the truth is then published as '
+          'map -> base_link_gt, odom being the EKF\'s', read_only=True),
     Param('map_frame', 'map', 'World frame', read_only=True),
     Param('odom_frame', 'odom', 'Odometry frame (its origin is the start pose)', read_only=True),
     Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
@@ -145,7 +147,9 @@ class SimMessages:
 
     def truth(self, gt, odometry: bool, transform: bool) -> list:
         """(topic, message) of the ground truth at its stamp: /robot/ground_truth (Odometry in
-        map, child base_link_gt) and/or the TF odom -> base_link_gt."""
+        map, child base_link_gt) and/or the TF odom -> base_link_gt, or map -> base_link_gt
+        when this simulator does not publish map -> odom (odom is then the EKF's, which moves
+        with its corrections: the truth hung off it would not be the truth)."""
         f = self.config.frames
         out = []
         if odometry:
@@ -159,8 +163,10 @@ class SimMessages:
             msg.twist.twist.angular.z = float(gt.twist_body[2])
             out.append((GROUND_TRUTH, msg))
         if transform:
-            out.append((TF, tf_msg(self.messages, f['odom_frame'], f['ground_truth_frame'],
-                                   gt.pose_odom, stamp_msg(self.messages, gt.stamp))))
+            parent, pose = ((f['odom_frame'], gt.pose_odom) if self.config.publish_map_to_odom
+                            else (f['map_frame'], gt.pose_map))
+            out.append((TF, tf_msg(self.messages, parent, f['ground_truth_frame'], pose,
+                                   stamp_msg(self.messages, gt.stamp))))
         return out
 
     def static_transforms(self, laser_pose, map_to_odom):

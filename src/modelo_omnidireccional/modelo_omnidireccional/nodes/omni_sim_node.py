@@ -9,6 +9,7 @@ Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
             /posts (geometry_msgs/PoseArray in map, transient-local)
             /robot/ground_truth (nav_msgs/Odometry in map, child base_link_gt, 50 Hz)
             /tf: odom -> base_link_gt;  /tf_static: map -> odom, base_link -> front_laser
+              (publish_map_to_odom false: no map -> odom, and the truth is map -> base_link_gt)
             /clock (rosgraph_msgs/Clock): the simulation time, for nodes run with use_sim_time
 
 This node is the clock; it runs on wall time itself. Two ways to move the clock:

@@ -25,6 +25,10 @@ MISSING_FILE = '/nonexistent/omni-launch-test/params.yaml'
 # where ./omni up has no such option or argparse refuses it first). Every check needs one.
 EXAMPLES = {
     'pose_source': ({'pose_source': 'gps'}, {'pose_source': 'gps'}, None),
+    'map_to_odom': ({'map_to_odom': 'gps'}, {'map_to_odom': 'gps'}, None),
+    'map_to_odom_ekf_needs_sim': ({'map_to_odom': 'ekf', 'use_sim': False},
+                                  {'map_to_odom': 'ekf', 'use_sim': 'false'},
+                                  ('--map-to-odom', 'ekf', '--no-sim')),
     'params_file': ({'params_file': MISSING_FILE}, {'params_file': MISSING_FILE},
                     ('--params', MISSING_FILE)),
     'real_time_factor_needs_sim': ({'real_time_factor': 2.0, 'use_sim': False},
@@ -80,7 +84,8 @@ def test_the_runs_the_readme_names_pass_every_check(tmp_path):
                    {'real_time_factor': 4.0, 'sync': False},
                    {'use_sim_time': False, 'sync': False},
                    {'use_sim': False, 'use_sim_time': True, 'pose_source': 'ekf'},
-                   {'use_sim': False, 'params_file': str(params)}):
+                   {'use_sim': False, 'params_file': str(params)},
+                   {'map_to_odom': 'ekf', 'pose_source': 'ekf'}):
         assert launching.refusal(launching.SystemOptions(**fields)) is None, fields
 
 
@@ -91,6 +96,7 @@ def test_launch_arguments_as_options():
     assert (scene.use_sim, scene.sim_time, scene.pose_source) == (False, True, 'ekf')
     assert parse({'use_sim': 'false'}).sim_time is False
     assert parse({'real_time_factor': 'MAX'}).real_time_factor == 0.0
+    assert parse({'map_to_odom': 'ekf'}).map_to_odom == 'ekf'
     for arguments, words in (({'use_sim': 'maybe'}, 'use_sim must be true or false'),
                              ({'real_time_factor': 'fast'}, 'must be a number or max')):
         with pytest.raises(launching.LaunchError, match=words):
@@ -111,6 +117,21 @@ def test_use_sim_time_reaches_every_node_but_the_simulator():
     assert all('use_sim_time' not in o for o in overrides(use_sim=False).values())
     assert all(o.get('use_sim_time') is not True
                for o in overrides(use_sim_time=False, sync=False).values())
+
+
+def test_map_to_odom_ekf_moves_map_to_odom_from_the_simulator_to_the_ekf():
+    def overrides(**fields):
+        options = launching.SystemOptions(**fields)
+        return {exe: launching.node_overrides(options, exe, [])
+                for exe in launching.system_executables(options)}
+    rep105 = overrides(map_to_odom='ekf')
+    assert rep105[launching.SIMULATOR]['publish_map_to_odom'] is False
+    ekf = rep105['ekf_node']
+    assert ekf['publish_map_to_odom'] is True and ekf['initial_pose_source'] == 'parameter'
+    assert not any('publish_map_to_odom' in o or 'initial_pose_source' in o
+                   for o in overrides().values())   # the default tree: the parameters files'
+    assert all(set(rep105[exe]) == set(overrides()[exe])
+               for exe in rep105 if exe not in (launching.SIMULATOR, 'ekf_node'))
 
 
 @needs_every_node
