@@ -6,12 +6,21 @@ ros2msg schema (the installed .msg files when the bag has none, as course-scene 
 log time = the bag's timestamp. The server advertises `time` (it follows the bag's clock) and
 `playbackControl` over the bag's span, so Foxglove shows a playback bar that pauses, changes
 speed and seeks. Playback starts when the first client subscribes to a channel, so the app
-sees the bag from its beginning. Latched topics are re-sent to clients that subscribe after
-they were played. At the end the stream pauses (a seek plays it again) unless `loop`.
+sees the bag from its beginning. At the end the stream pauses (a seek plays it again) unless
+`loop`.
+
+Latched (transient-local) topics (/tf_static, /posts, the waypoints: sent once by their
+publishers) are what a late DDS subscriber would still get, so the stream gives them the same
+way: to a client that subscribes after they were played, and at every restart of the playback
+(a loop or a seek) the ones stamped before the restart, which playing from there would skip.
+A restart first moves the client's clock (a `time` back to the restart: Foxglove-family
+clients take a clock that goes back as a seek, reset their panels and drop what they had
+queued) and sends the first message RESTART_GAP of wall time later, so that the latched state
+arrives after the reset and not before it (it was lost otherwise: the 3D panel emptied, with
+"Missing transform from frame <front_laser> to frame <map>", at each loop).
 """
 from __future__ import annotations
 
-import collections
 import threading
 import time
 from typing import Callable
@@ -20,8 +29,9 @@ from ..offline.bags import open_bag, summarize_qos
 from . import server as servers
 from .schema import DefinitionNotFound, ros2msg_schema
 
-LATCHED_KEEP = 100   # latched messages kept per topic for late subscribers
+LATCHED_KEEP = 100   # latched messages re-sent per topic (the newest before the time)
 WAIT_STEP = 0.05     # [s] longest sleep before a stop, pause or seek is seen
+RESTART_GAP = 0.25   # [s] of wall time between a restart's `time` and its first message
 
 
 def schema_text(connection) -> str | None:
@@ -55,7 +65,7 @@ class BagStream:
         self.context = None
         self.channel_of: dict[int, object] = {}      # connection id -> channel
         self.topic_of: dict[int, str] = {}           # channel id -> topic
-        self.latched: dict[str, collections.deque] = {}
+        self.latched: dict[str, list] = {}           # topic -> every (log time, raw), in order
         self.played = 0
 
     def make_channels(self, context) -> None:
@@ -74,19 +84,38 @@ class BagStream:
                 self.topic_of[channel.id()] = connection.topic
             offered = getattr(connection.ext, 'offered_qos_profiles', None) or []
             if summarize_qos(connection.topic, offered).transient_local:
-                self.latched.setdefault(connection.topic, collections.deque(maxlen=LATCHED_KEEP))
+                self.latched.setdefault(connection.topic, [])
             self.channel_of[connection.id] = by_key[key]
+        # The latched messages, read once (publishers send them once or seldom).
+        latched = [c for c in self.reader.connections if c.topic in self.latched]
+        if latched:
+            for connection, t, raw in self.reader.messages(connections=latched):
+                self.latched[connection.topic].append((int(t), bytes(raw)))
+
+    def latched_before(self, t_ns: int, topic: str | None = None) -> list:
+        """(channel, log time, raw) of the latched messages stamped before t_ns (on `topic`, or
+        every latched topic), the newest LATCHED_KEEP per topic, oldest first."""
+        out = []
+        for name, messages in self.latched.items():
+            if topic is None or name == topic:
+                channel = self.channel_by_topic[name]
+                out += [(channel, t, raw) for t, raw in messages if t < t_ns][-LATCHED_KEEP:]
+        out.sort(key=lambda item: item[1])
+        return out
+
+    @property
+    def channel_by_topic(self) -> dict:
+        return {self.topic_of[c.id()]: c for c in self.channel_of.values()}
 
     # --- foxglove-sdk listener (its threads) --------------------------------------------------
     def on_subscribe(self, client, channel) -> None:
         self.subscribed.set()
         topic = self.topic_of.get(channel.id)
-        cache = self.latched.get(topic)
-        if cache:
+        if topic in self.latched and self.played:   # before the first play: it sends them
             # The bridge's subscription exists before this call, so these reach the new client
             # (and, the Python API having no per-client send, the others again: harmless).
-            target = next(c for c in self.channel_of.values() if c.id() == channel.id)
-            for t, raw in list(cache):
+            # Those at the current time itself are about to be played, or were just played.
+            for target, t, raw in self.latched_before(self.current_ns + 1, topic):
                 target.log(raw, log_time=t)
 
     def on_unsubscribe(self, client, channel) -> None:
@@ -124,8 +153,7 @@ class BagStream:
             if self.stop.is_set():
                 return
             if ended and self.loop:
-                self.server.clear_session()   # clients drop what they buffered
-                t_from = self.start_ns
+                t_from = self.start_ns        # a restart: see the module doc
                 continue
             if ended:
                 with self.lock:
@@ -139,10 +167,19 @@ class BagStream:
                                         else self.seek_to), None
 
     def _play_from(self, t_from: int) -> bool:
-        """Plays from t_from to the end (True), or until a stop or a seek (False)."""
+        """Plays from t_from to the end (True), or until a stop or a seek (False): first the
+        client's clock and, RESTART_GAP later, the latched state before t_from."""
         throttle = servers.TimeThrottle()
         with self.lock:
-            self.clock.seek(t_from, time.monotonic())
+            self.clock.seek(t_from, time.monotonic() + RESTART_GAP)
+        self.current_ns = t_from
+        self.server.broadcast_time(t_from)
+        throttle.due(t_from)
+        if self.stop.wait(RESTART_GAP):
+            return False
+        for channel, t, raw in self.latched_before(t_from):
+            channel.log(raw, log_time=t)
+            self.played += 1
         for connection, t, raw in self.reader.messages(start=t_from):
             while True:
                 if self.stop.is_set():
@@ -159,9 +196,6 @@ class BagStream:
             channel = self.channel_of.get(connection.id)
             channel.log(bytes(raw), log_time=t)
             self.played += 1
-            cache = self.latched.get(connection.topic)
-            if cache is not None:
-                cache.append((t, bytes(raw)))
             if throttle.due(t):
                 self.server.broadcast_time(t)
         return True

@@ -27,9 +27,25 @@ def test_the_3d_panel_is_in_map_with_the_posts_scan_poses_and_covariance():
     config = json.loads(SOURCE.read_text())['configById']['3D!omni3d']
     assert config['followTf'] == 'map'
     topics = config['topics']
-    assert {'/posts', '/robot/front_laser/scan', '/robot/ground_truth', '/robot/odometry',
-            '/robot/odometry_ekf'} <= set(topics)
-    assert topics['/robot/odometry_ekf']['showCovariance'] is True
+    # The poses as PoseWithCovarianceStamped, which every Foxglove-family client draws (some
+    # draw no nav_msgs/Odometry).
+    assert {'/posts', '/robot/front_laser/scan', '/robot/ground_truth', '/robot/odometry/pose',
+            '/ekf/pose'} <= set(topics)
+    assert topics['/ekf/pose']['showCovariance'] is True
+    assert all(topics[t]['visible'] for t in ('/ekf/pose', '/robot/odometry/pose'))
+
+
+def test_every_panel_has_its_title_for_both_clients():
+    # The Foxglove app reads foxglovePanelTitle, Lichtblick lichtblickPanelTitle.
+    for panel, config in json.loads(SOURCE.read_text())['configById'].items():
+        assert config['foxglovePanelTitle'] == config['lichtblickPanelTitle'] != '', panel
+
+
+def test_the_user_script_reads_ros2_times_as_either_client_gives_them():
+    # {sec, nsec} in Lichtblick, {sec, nanosec} elsewhere: the script must not assume one.
+    script = next(iter(json.loads(SOURCE.read_text())['userNodes'].values()))['sourceCode']
+    assert 'stamp.nsec ?? stamp.nanosec' in script
+    assert '.header.stamp.nanosec' not in script and '.header.stamp.nsec' not in script
 
 
 def test_the_plots_show_the_ekf_error_and_the_wheel_commands():
