@@ -28,6 +28,8 @@ class Session:
     times: list = field(default_factory=list)              # broadcast times [ns]
     statuses: list = field(default_factory=list)
     unadvertised: list = field(default_factory=list)       # channel ids
+    # Both kinds of frame in the order they came: (topic, log time) or ('time', broadcast time).
+    timeline: list = field(default_factory=list)
 
     def count(self, topic: str) -> int:
         return len(self.messages.get(topic, ()))
@@ -58,8 +60,10 @@ async def collect(url: str, topics: Iterable[str] | None, done: Callable[[Sessio
                     if topic is not None:
                         session.messages.setdefault(topic, []).append(
                             (log_time, frame[13:], clock()))
+                        session.timeline.append((topic, log_time))
                 elif frame[0] == TIME:
                     session.times.append(struct.unpack_from('<Q', frame, 1)[0])
+                    session.timeline.append(('time', session.times[-1]))
                 continue
             message = json.loads(frame)
             op = message.get('op')

@@ -93,3 +93,43 @@ def test_a_port_in_use_is_one_clear_error():
             start('second', '127.0.0.1', server.port)
     finally:
         server.stop()
+
+
+def test_a_looping_bag_sends_its_latched_messages_again_after_the_clock_went_back(tmp_path):
+    """At every loop the client's clock goes back to the start first (a Foxglove-family client
+    then resets its panels, as on a seek), and /tf_static, sent once by its publisher, comes
+    again after that: the 3D panel keeps its transforms from one loop to the next."""
+    path = tmp_path / 'bag'
+    write_bag(path, StoragePlugin.MCAP)
+    stop, ports, lines = Flag(), [], []
+    ready = threading.Event()
+    thread = threading.Thread(target=bagstream.run, args=(path, '127.0.0.1', 0, stop),
+                              kwargs=dict(rate=4.0, loop=True, say=lines.append,
+                                          on_ready=lambda p: (ports.append(p), ready.set())))
+    thread.start()
+    loops = 3
+    try:
+        assert ready.wait(20), lines
+        session = asyncio.run(collect(
+            f'ws://127.0.0.1:{ports[0]}', {'/chatter', '/tf_static'}, timeout=30,
+            done=lambda s: s.count('/chatter') >= loops * len(CHATTER_AT)))
+    finally:
+        stop.value = True
+        thread.join(10)
+    assert not thread.is_alive()
+    assert session.count('/chatter') >= loops * len(CHATTER_AT)
+    # Cut the timeline at each /tf_static: every loop brings one, after a time back at T0 and
+    # before that loop's first /chatter.
+    timeline = session.timeline
+    statics = [i for i, (topic, _) in enumerate(timeline) if topic == '/tf_static']
+    assert len(statics) >= loops, timeline
+    for i in statics:
+        assert timeline[i][1] == T0
+        before = [entry for entry in timeline[:i] if entry[0] != '/tf_static']
+        assert before[-1] == ('time', T0), timeline[:i + 1]
+    chatter_starts = [i for i, entry in enumerate(timeline) if entry == ('/chatter', T0)]
+    assert len(chatter_starts) >= loops
+    for start in chatter_starts:
+        assert any(s < start for s in statics)
+        last_static = max(s for s in statics if s < start)
+        assert all(entry[0] != '/chatter' for entry in timeline[last_static:start])
