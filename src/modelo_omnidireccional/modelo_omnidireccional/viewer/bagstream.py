@@ -17,7 +17,10 @@ A restart first moves the client's clock (a `time` back to the restart: Foxglove
 clients take a clock that goes back as a seek, reset their panels and drop what they had
 queued) and sends the first message RESTART_GAP of wall time later, so that the latched state
 arrives after the reset and not before it (it was lost otherwise: the 3D panel emptied, with
-"Missing transform from frame <front_laser> to frame <map>", at each loop).
+"Missing transform from frame <front_laser> to frame <map>", at each loop). A client that
+renders slowly (Lichtblick on a software rasterizer: a frame can take longer than the gap)
+may still take the reset and the state in one frame and drop the state, so the latched state
+goes once more LATCHED_AGAIN later.
 """
 from __future__ import annotations
 
@@ -31,7 +34,8 @@ from .schema import DefinitionNotFound, ros2msg_schema
 
 LATCHED_KEEP = 100   # latched messages re-sent per topic (the newest before the time)
 WAIT_STEP = 0.05     # [s] longest sleep before a stop, pause or seek is seen
-RESTART_GAP = 0.25   # [s] of wall time between a restart's `time` and its first message
+RESTART_GAP = 0.5    # [s] of wall time between a restart's `time` and its first message
+LATCHED_AGAIN = 2.0  # [s] of wall time after that, the latched state once more
 
 
 def schema_text(connection) -> str | None:
@@ -177,9 +181,8 @@ class BagStream:
         throttle.due(t_from)
         if self.stop.wait(RESTART_GAP):
             return False
-        for channel, t, raw in self.latched_before(t_from):
-            channel.log(raw, log_time=t)
-            self.played += 1
+        self._send_latched(t_from)
+        again_at = time.monotonic() + LATCHED_AGAIN
         for connection, t, raw in self.reader.messages(start=t_from):
             while True:
                 if self.stop.is_set():
@@ -189,6 +192,9 @@ class BagStream:
                         return False
                     paused, due = self.clock.paused, self.clock.due(t)
                 delay = due - time.monotonic()
+                if again_at is not None and time.monotonic() >= again_at:
+                    again_at = None
+                    self._send_latched(self.current_ns + 1)   # all played so far, too
                 if not paused and delay <= 0:
                     break
                 self.stop.wait(WAIT_STEP if paused else min(delay, WAIT_STEP))
@@ -199,6 +205,11 @@ class BagStream:
             if throttle.due(t):
                 self.server.broadcast_time(t)
         return True
+
+    def _send_latched(self, t_ns: int) -> None:
+        for channel, t, raw in self.latched_before(t_ns):
+            channel.log(raw, log_time=t)
+            self.played += 1
 
 
 def run(bag, host: str, port: int, stop, rate: float = 1.0, loop: bool = False,
