@@ -1,7 +1,8 @@
-"""ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf and /tf
-(map -> ekf_frame, and map -> odom in REP 105 mode), with the initial pose from TF or a parameter, the header
-stamps kept exactly, /tf once per stamp, the filter's restart on new parameters and the
-counters of the node's whole life. Diagnostics (timer-driven, node clock) stay in the node.
+"""ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf, /ekf/pose
+and /tf (map -> ekf_frame, and map -> odom in REP 105 mode), with the initial pose from TF or a
+parameter, the header stamps kept exactly, /tf once per stamp, the filter's restart on new
+parameters and the counters of the node's whole life. Diagnostics (timer-driven, node clock)
+stay in the node.
 
 The filter runs inside core.ekf.global_localizer.GlobalLocalizer (except with preset 'seed',
 whose filter stays the seed's, exactly): initialization 'known' starts one confirmed

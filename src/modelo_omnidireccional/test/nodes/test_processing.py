@@ -42,8 +42,8 @@ def test_processors_run_on_rosbags_messages_with_rclpy_unimportable():
                           timeout=60)
     assert done.returncode == 0, done.stderr
     expected_x = round(10 * 2 * 3.141592653589793 / 500 * 0.05, 12)
-    assert done.stdout.split() == ["['/robot/odometry',", "'/tf']", str(expected_x), 'odom',
-                                   'False']
+    assert done.stdout.split() == ["['/robot/odometry',", "'/robot/odometry/pose',", "'/tf']",
+                                   str(expected_x), 'odom', 'False']
 
 
 class _Logger:
