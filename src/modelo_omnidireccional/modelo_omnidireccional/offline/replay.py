@@ -10,12 +10,14 @@ message (bytes untouched) except what a replayed node produces, plus the new out
 stamped with the log time of the input message that produced it.
 
     node      consumes                         produces (recorded copies are dropped)
-    odometry  /robot/encoders                  /robot/odometry; /tf odom -> base_link
+    odometry  /robot/encoders                  /robot/odometry; /robot/odometry/pose;
+                                               /tf odom -> base_link
     detector  /robot/front_laser/scan; TF      /landmarks; /landmarks/markers
-    ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /tf map -> base_link_ekf
-              /posts; TF (map -> odom)         (or map -> odom with publish_map_to_odom);
-                                               /ekf/hypotheses; /ekf/diagnostics at
-                                               diagnostics_rate on the bag's log time
+    ekf       /robot/odometry; /landmarks;     /robot/odometry_ekf; /ekf/pose; /tf map ->
+              /posts; TF (map -> odom)         base_link_ekf (and map -> odom with
+                                               publish_map_to_odom); /ekf/hypotheses;
+                                               /ekf/diagnostics at diagnostics_rate on the
+                                               bag's log time
 
 A replayed node's input that another replayed node produces comes from that node only (the
 recorded copy is dropped): `--nodes odometry,ekf` runs the EKF on the new odometry. Not
@@ -49,7 +51,7 @@ from ..launching import config_path
 from ..nodelogic import detector, ekf, odometry
 from ..nodelogic.detector import LANDMARKS, LANDMARKS_T, MARKERS, MARKERS_T, DetectorProcessor
 from ..nodelogic.ekf import ODOMETRY_EKF, EkfProcessor, load_map_file
-from ..nodelogic.messages import ODOMETRY_T, TF_T, RosbagsMessages
+from ..nodelogic.messages import ODOMETRY_T, POSE_WITH_COVARIANCE_T, TF_T, RosbagsMessages
 from ..nodelogic.odometry import ODOMETRY, TF, OdometryProcessor
 from ..ros import qos
 from ..nodelogic.params import checked_value, defaults
@@ -381,7 +383,8 @@ class _Replayed:
 
 def _replay_odometry(config, session: _Session) -> None:
     processor = OdometryProcessor(config, RosbagsMessages(session.store))
-    outputs = {ODOMETRY: (ODOMETRY_T, qos.DEFAULT), TF: (TF_T, qos.TF)}
+    outputs = {ODOMETRY: (ODOMETRY_T, qos.DEFAULT), TF: (TF_T, qos.TF),
+               odometry.POSE: (POSE_WITH_COVARIANCE_T, qos.DEFAULT)}
     _Replayed('odometry', session, outputs).wire(ENCODERS, processor.on_encoders)
     if config.publish_tf:
         session.replaced_edges.add((_frame(config.odom_frame), _frame(config.base_frame)))
@@ -414,6 +417,7 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
     processor = EkfProcessor(config, RosbagsMessages(session.store), session.tf, posts,
                              map_source)
     replayed = _Replayed('ekf', session, {ODOMETRY_EKF: (ODOMETRY_T, qos.DEFAULT),
+                                          ekf.POSE: (POSE_WITH_COVARIANCE_T, qos.DEFAULT),
                                           TF: (TF_T, qos.TF),
                                           ekf.HYPOTHESES: (ekf.POSE_ARRAY_T, qos.DEFAULT),
                                           DIAGNOSTICS: (ekf.DIAGNOSTIC_ARRAY_T, qos.DEFAULT)})
@@ -423,8 +427,9 @@ def _replay_ekf(config, session: _Session, bag_has_posts: bool) -> None:
     replayed.wire(LANDMARKS, lambda msg: processor.on_landmarks(msg, now()))
     session.add_timer(1.0 / config.diagnostics_rate, lambda: session.publish(
         DIAGNOSTICS, ekf.DIAGNOSTIC_ARRAY_T, processor.diagnostics(now()), qos.DEFAULT))
-    child = config.odom_frame if config.publish_map_to_odom else config.ekf_frame
-    session.replaced_edges.add((_frame(config.map_frame), _frame(child)))
+    session.replaced_edges.add((_frame(config.map_frame), _frame(config.ekf_frame)))
+    if config.publish_map_to_odom:
+        session.replaced_edges.add((_frame(config.map_frame), _frame(config.odom_frame)))
 
 
 
