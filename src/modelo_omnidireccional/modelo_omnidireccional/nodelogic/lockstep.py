@@ -25,6 +25,12 @@ published by then (its `baseline`): it cannot have received what came before it 
 Start: before the first instant every expected node must have acknowledged, every publisher
 of a topic must be matched with every subscription to it among them (and the reverse), and
 the latched messages already published (the map of posts, /tf_static) must have been taken.
+
+Who takes part: the expected nodes are named (fully qualified), or the coordinator is told how
+many participants to wait for (`participants`): then every node that acknowledges before the
+first instant is expected, whatever its name or namespace (each acknowledgement carries the
+node's fully qualified name), and the run starts once at least that many have. Nodes heard
+from only after the start are not waited for, as an unnamed node is not.
 """
 from __future__ import annotations
 
@@ -98,10 +104,18 @@ class Coordinator:
     """Which acknowledgements the simulator still waits for; see the module doc.
 
     `own(subscriptions, publishers, matched_publishers, matched_subscriptions)` gives the
-    simulator's own counters (always current); `receive(ack)` each acknowledgement."""
+    simulator's own counters (always current); `receive(ack)` each acknowledgement; `start()`
+    when the first instant goes out. `expected`: the nodes waited for, by fully qualified
+    name; `participants` > 0: also every node that answers before the start, at least that
+    many in all (see the module doc)."""
 
-    def __init__(self, expected: Iterable[str]):
+    def __init__(self, expected: Iterable[str] = (), participants: int = 0):
+        if participants < 0:
+            raise ValueError(f'participants must be 0 or more, got {participants}')
         self.expected = frozenset(node_key(n) for n in expected)
+        self.participants = participants
+        if not self.expected and not participants:
+            raise ValueError('a lock-step run needs expected nodes or a participant count')
         self.awaited = set(self.expected)          # expected and not dropped
         self.acks: dict[str, Ack] = {}
         self.started = False
@@ -126,6 +140,9 @@ class Coordinator:
         old = self.acks.get(ack.node)
         if old is not None:
             self._count(old, -1)
+        elif self.participants and not self.started and ack.node not in self.expected:
+            self.expected |= {ack.node}            # a participant announcing itself
+            self.awaited.add(ack.node)
         self.acks[ack.node] = ack
         self._count(ack, 1)
         self._baseline_new(ack)
@@ -217,10 +234,18 @@ class Coordinator:
                 missing.append((topic, owed))
         return missing
 
+    def start(self) -> None:
+        """The first instant goes out: from now on nobody joins by answering."""
+        self.started = True
+
     def start_blockers(self) -> list[str]:
         """Why the first instant cannot start yet (empty: it can): nodes not heard from,
         publishers and subscriptions not matched yet, latched messages not taken yet."""
         lines = [f'{name} has not answered' for name in sorted(self.expected - set(self.acks))]
+        if len(self.acks) < self.participants:
+            heard = ', '.join(sorted(self.acks)) or 'none'
+            lines.append(f'{len(self.acks)} of {self.participants} participants have answered '
+                         f'({heard})')
         if lines:
             return lines
         members = [self._own] + [self.acks[n] for n in sorted(self.awaited)]

@@ -23,6 +23,37 @@ def test_node_names_are_fully_qualified():
     assert Coordinator(['a', '/b']).expected == {'/a', '/b'}
 
 
+def test_a_count_of_participants_waits_for_whoever_answers_first():
+    c = Coordinator(participants=2)
+    c.own((), ((CLOCK, 0),), (), (2,))
+    assert c.start_blockers() == ['0 of 2 participants have answered (none)']
+    c.receive(ack('/r2/omni_odometry', 0, subs=((CLOCK, 0),), matched_pubs=(1,)))
+    assert c.start_blockers() == ['1 of 2 participants have answered (/r2/omni_odometry)']
+    c.receive(ack('/r3/anything', 0, subs=((CLOCK, 0),), matched_pubs=(1,)))
+    assert c.start_blockers() == []
+    # A third before the start is waited for too (the count is the least); after it, nobody
+    # joins by answering.
+    c.receive(ack('/late_but_before', 0))
+    c.start()
+    c.receive(ack('/after_the_start', 0))
+    assert c.expected == c.awaited == {'/r2/omni_odometry', '/r3/anything', '/late_but_before'}
+    for name in sorted(c.expected):
+        assert not c.settled(50)
+        c.receive(ack(name, 50))
+    assert c.settled(50)
+
+
+def test_named_nodes_and_a_count_combine_and_one_of_them_is_needed():
+    c = Coordinator(['/r2/ekf_localizer'], participants=2)
+    c.receive(ack('/r2/other', 0))
+    c.receive(ack('/r2/third', 0))
+    assert c.start_blockers() == ['/r2/ekf_localizer has not answered']
+    with pytest.raises(ValueError, match='participant count'):
+        Coordinator([])
+    with pytest.raises(ValueError, match='0 or more'):
+        Coordinator(['a'], participants=-1)
+
+
 def test_settled_needs_every_awaited_node_at_the_clock():
     c = Coordinator(['a', 'b'])
     c.own((), ((CLOCK, 1),))
@@ -188,10 +219,10 @@ class Graph:
     one at a time in an order the scheduler picks; acknowledgements are snapshots that
     travel to the coordinator with arbitrary delays (in order per node, as DDS keeps them)."""
 
-    def __init__(self, rng, n_nodes: int, n_topics: int):
+    def __init__(self, rng, n_nodes: int, n_topics: int, namespace: str = ''):
         self.rng = rng
-        self.names = [f'n{i}' for i in range(n_nodes)]
-        topics = [f'/t{k}' for k in range(n_topics)]
+        self.names = [f'{namespace}/n{i}' for i in range(n_nodes)]
+        self.topics = topics = [f'{namespace}/t{k}' for k in range(n_topics)]
         # Each node subscribes to some topics and, on taking one, publishes on some others
         # (acyclic: a node only publishes on topics of higher index than the one it took).
         self.subs = {n: sorted(rng.choice(topics, rng.integers(1, 3), replace=False))
@@ -227,21 +258,29 @@ class Graph:
         return any(self.queues.values())
 
 
+@pytest.mark.parametrize('named', [True, False], ids=['named', 'counted'])
 @pytest.mark.parametrize('seed', range(40))
-def test_settled_never_says_yes_while_a_message_is_on_its_way(seed):
+def test_settled_never_says_yes_while_a_message_is_on_its_way(seed, named):
+    """named: the coordinator knows the nodes; counted: only how many, each announcing its
+    fully qualified name (namespaced here) with its first acknowledgement."""
     rng = np.random.default_rng(seed)
-    graph = Graph(rng, n_nodes=int(rng.integers(2, 6)), n_topics=int(rng.integers(3, 7)))
-    coordinator = Coordinator(graph.names)
+    graph = Graph(rng, n_nodes=int(rng.integers(2, 6)), n_topics=int(rng.integers(3, 7)),
+                  namespace='' if named else '/r2')
+    coordinator = Coordinator(graph.names) if named \
+        else Coordinator(participants=len(graph.names))
     clock = 0
     for node in graph.names:
         coordinator.receive(graph.snapshot(node, clock))
+    assert coordinator.start_blockers() == []
+    coordinator.start()
+    assert coordinator.awaited == {node_key(n) for n in graph.names}
     settled_seen = 0
     for instant in range(1, 30):
         clock = instant * 50
         for node in graph.names:                 # the clock reaches every node
             graph.in_flight_acks[node].append(graph.snapshot(node, clock))
         for _ in range(int(rng.integers(1, 4))):  # the simulator publishes a batch
-            graph.publish('sim', str(rng.choice(['/t0', '/t1', '/t2'])))
+            graph.publish('sim', str(rng.choice(graph.topics[:3])))
         coordinator.own((), sorted(graph.published['sim'].items()))
         for _ in range(10_000):
             choice = rng.random()
