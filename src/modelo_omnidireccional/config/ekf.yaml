@@ -2,8 +2,9 @@
 # gives the seed's filter).
 # Generated from the node's parameter table (nodelogic): edit the table, then run
 #   ./omni exec python -m modelo_omnidireccional.nodelogic
-# `ros2 param describe` gives each parameter's range.
-ekf_localizer:
+# `ros2 param describe` gives each parameter's range. Keyed /**/<node name>: the node in
+# any namespace (a bare name would match it at the root only).
+/**/ekf_localizer:
   ros__parameters:
     # 'seed': the seed's filter (EkfConfig.seed(): velocity model, per-step Q, L1 association,
     #   update on arrival, R 0.1 m / 5 deg, three states), overriding the parameters it differs
@@ -220,6 +221,9 @@ ekf_localizer:
     base_frame: base_link
     # Child frame of the published estimate
     ekf_frame: base_link_ekf
+    # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
+    #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
+    frame_prefix: ''
     # Rate of /ekf/diagnostics, on the node clock [Hz]
     diagnostics_rate: 1.0
     # Diagnostics turn WARN when no landmark was accepted for this long (node clock) [s]

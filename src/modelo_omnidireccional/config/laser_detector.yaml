@@ -1,8 +1,9 @@
 # laser_detector_node: LiDAR scans -> posts as range/bearing (the seed's values).
 # Generated from the node's parameter table (nodelogic): edit the table, then run
 #   ./omni exec python -m modelo_omnidireccional.nodelogic
-# `ros2 param describe` gives each parameter's range.
-laser_detector:
+# `ros2 param describe` gives each parameter's range. Keyed /**/<node name>: the node in
+# any namespace (a bare name would match it at the root only).
+/**/laser_detector:
   ros__parameters:
     # Post centre estimate: fixed-radius least-squares circle fit, or the seed's centroid
     #   (biased about pi/4 * post_radius towards the sensor) (one of: circle_fit, centroid)
@@ -31,6 +32,9 @@ laser_detector:
     residual_floor: 0.005
     # Robot body frame: the frame of the published landmarks
     base_frame: base_link
+    # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
+    #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
+    frame_prefix: ''
     # The laser mount (base_frame -> scan frame) is static: read it from /tf_static only, as REP
     #   105 robots publish sensor mounts (the node then handles no /tf message of the robot's
     #   motion); false: also from /tf, for a mount that moves

@@ -1,8 +1,9 @@
 # omni_odometry_node: Twist -> wheel commands, encoder ticks -> odometry (the seed's platform).
 # Generated from the node's parameter table (nodelogic): edit the table, then run
 #   ./omni exec python -m modelo_omnidireccional.nodelogic
-# `ros2 param describe` gives each parameter's range.
-omni_odometry:
+# `ros2 param describe` gives each parameter's range. Keyed /**/<node name>: the node in
+# any namespace (a bare name would match it at the root only).
+/**/omni_odometry:
   ros__parameters:
     # Wheel radius r [m]
     wheel_radius: 0.05
@@ -33,5 +34,8 @@ omni_odometry:
     odom_frame: odom
     # Robot body frame
     base_frame: base_link
+    # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
+    #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
+    frame_prefix: ''
     # Publish odom -> base_link on /tf
     publish_tf: true

@@ -2,8 +2,9 @@
 # walls, motors, slip, LiDAR, faults) is in the world file, worlds/*.yaml.
 # Generated from the node's parameter table (nodelogic): edit the table, then run
 #   ./omni exec python -m modelo_omnidireccional.nodelogic
-# `ros2 param describe` gives each parameter's range.
-omni_sim:
+# `ros2 param describe` gives each parameter's range. Keyed /**/<node name>: the node in
+# any namespace (a bare name would match it at the root only).
+/**/omni_sim:
   ros__parameters:
     # World file (YAML); empty: the default course-scene stand-in
     world: ''
@@ -15,8 +16,14 @@ omni_sim:
     # Lock-step: advance the clock only once the nodes of sync_nodes have processed everything
     #   published up to it (see README, "Lock-step simulation")
     sync: false
-    # Nodes a lock-step run waits for (names, as ros2 node list shows them)
+    # Nodes a lock-step run waits for, when sync_participants is 0: fully qualified names, or
+    #   relative ones resolved in this node's namespace (omni_odometry under /r2:
+    #   /r2/omni_odometry)
     sync_nodes: [omni_odometry, laser_detector, ekf_localizer, trajectory_follower]
+    # Lock-step: wait for this many participants, whatever their names and namespaces (each
+    #   announces its fully qualified name when it acknowledges): every node that answers before
+    #   the first instant is waited for, and sync_nodes is not used; 0: the nodes of sync_nodes
+    sync_participants: 0
     # Lock-step: wall time to wait for the graph to settle before naming the nodes that did not
     #   answer [s]
     sync_timeout: 10.0
@@ -45,3 +52,6 @@ omni_sim:
     ground_truth_frame: base_link_gt
     # Frame of the LiDAR scans
     laser_frame: front_laser
+    # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
+    #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
+    frame_prefix: ''

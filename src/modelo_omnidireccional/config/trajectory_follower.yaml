@@ -1,8 +1,9 @@
 # trajectory_follower_node: the square of waypoints, per-axis P control.
 # Generated from the node's parameter table (nodelogic): edit the table, then run
 #   ./omni exec python -m modelo_omnidireccional.nodelogic
-# `ros2 param describe` gives each parameter's range.
-trajectory_follower:
+# `ros2 param describe` gives each parameter's range. Keyed /**/<node name>: the node in
+# any namespace (a bare name would match it at the root only).
+/**/trajectory_follower:
   ros__parameters:
     # Control loop rate, on the node clock (follows use_sim_time) [Hz]
     control_rate: 20.0
@@ -15,6 +16,9 @@ trajectory_follower:
     base_frame: base_link
     # Robot frame of the EKF (pose_source ekf)
     ekf_frame: base_link_ekf
+    # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
+    #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
+    frame_prefix: ''
     # A pose older than this (node clock now - TF stamp) stops the robot [s]
     pose_timeout: 0.5
     # HALF side of the square, corners (+-h, +-h) in map; 2.0 = the seed, 1.0 = the course

@@ -11,6 +11,7 @@ from ..core.detector import (DEFAULT_LASER_POSE, METHODS, DetectorConfig, PostDe
                              validate_scan)
 from ..core.errors import ConfigError
 from .messages import Step, all_finite
+from .names import frame_prefix_param, prefixed
 from .params import Param
 
 NODE_NAME = 'laser_detector'
@@ -53,6 +54,7 @@ PARAMS = [
           'Floor of the accepted RMS fit residual [m]', (0.0, 1.0)),
     Param('base_frame', 'base_link', 'Robot body frame: the frame of the published landmarks',
           read_only=True),
+    frame_prefix_param(),
     Param('static_laser_mount', True,
           'The laser mount (base_frame -> scan frame) is static: read it from /tf_static only, '
           'as REP 105 robots publish sensor mounts (the node then handles no /tf message of '
@@ -89,7 +91,8 @@ def build_config(v: dict) -> LaserDetectorNodeConfig:
     laser_pose = (v['laser_x'], v['laser_y'], v['laser_yaw'])
     if not all_finite(laser_pose):
         raise ConfigError(f'laser_x, laser_y, laser_yaw must be finite, got {laser_pose}')
-    return LaserDetectorNodeConfig(detector, v['base_frame'], laser_pose,
+    base_frame = prefixed({'base_frame': v['base_frame']}, v['frame_prefix'])['base_frame']
+    return LaserDetectorNodeConfig(detector, base_frame, laser_pose,
                                    v['static_laser_mount'])
 
 

@@ -32,6 +32,7 @@ from ..core.geometry import compose
 from ..sim.config import DEFAULT_INITIAL_POSE
 from .messages import (Step, all_finite, covariance_3x3, odometry_msg, pose2d_of, set_pose,
                        stamp_msg, stamp_to_seconds, tf_msg)
+from .names import frame_prefix_param, prefixed
 from .params import Param
 
 NODE_NAME = 'ekf_localizer'
@@ -334,6 +335,7 @@ PARAMS = [
     Param('base_frame', 'base_link', 'Robot body frame of the odometry and the landmarks',
           read_only=True),
     Param('ekf_frame', 'base_link_ekf', 'Child frame of the published estimate', read_only=True),
+    frame_prefix_param(),
     Param('diagnostics_rate', 1.0, 'Rate of /ekf/diagnostics, on the node clock [Hz]',
           (0.01, 100.0), read_only=True),
     Param('landmark_timeout', 5.0,
@@ -391,6 +393,7 @@ def build_config(v: dict) -> EkfNodeConfig:
     for name, frame in frames.items():
         if not frame:
             raise ConfigError(f'{name} must not be empty')
+    frames = prefixed(frames, v['frame_prefix'])
     names = list(frames)
     for i, name in enumerate(names):
         for other in names[:i]:

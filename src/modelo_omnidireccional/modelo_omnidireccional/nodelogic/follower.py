@@ -13,6 +13,7 @@ from ..core.control import (DONE, HOLDING, REJECTED, STALE_POSE, ControlOutput, 
 from ..core.errors import ConfigError
 from ..core.trajectory import DIRECTIONS, SquareConfig
 from .messages import Step, set_pose, stamp_msg
+from .names import frame_prefix_param, prefixed
 from .params import Param
 
 NODE_NAME = 'trajectory_follower'
@@ -39,6 +40,7 @@ PARAMS = [
           read_only=True),
     Param('ekf_frame', 'base_link_ekf', 'Robot frame of the EKF (pose_source ekf)',
           read_only=True),
+    frame_prefix_param(),
     Param('pose_timeout', _F.pose_timeout,
           'A pose older than this (node clock now - TF stamp) stops the robot [s]', (0.0, 3600.0)),
     Param('half_side', _S.half_side,
@@ -96,8 +98,10 @@ def build_config(v: dict) -> FollowerNodeConfig:
     for name in ('base_frame', 'ekf_frame'):
         if v[name] == v['map_frame']:
             raise ConfigError(f'{name} must differ from map_frame {v["map_frame"]!r}')
+    frames = prefixed({name: v[name] for name in ('map_frame', 'base_frame', 'ekf_frame')},
+                      v['frame_prefix'])
     return FollowerNodeConfig(square, follower, v['control_rate'], v['pose_source'],
-                              v['map_frame'], v['base_frame'], v['ekf_frame'])
+                              frames['map_frame'], frames['base_frame'], frames['ekf_frame'])
 
 
 class FollowerProcessor:

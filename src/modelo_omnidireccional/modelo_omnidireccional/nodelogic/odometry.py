@@ -13,6 +13,7 @@ from ..core.kinematics import WHEEL_NAMES, MecanumGeometry, feasible_wheel_speed
 from ..core.odometry import INTEGRATIONS, MOTOR_SPEED_LIMIT, OdometryConfig, WheelOdometry
 from .messages import (Step, all_finite, covariance_array, odometry_msg, stamp_to_seconds,
                        tf_msg)
+from .names import frame_prefix_param, prefixed
 from .params import Param
 
 NODE_NAME = 'omni_odometry'
@@ -50,6 +51,7 @@ PARAMS = [
           'period, and applies cmd_timeout [Hz]', (0.1, 1000.0), read_only=True),
     Param('odom_frame', 'odom', 'Frame of the odometry pose', read_only=True),
     Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
+    frame_prefix_param(),
     Param('publish_tf', True, 'Publish odom -> base_link on /tf', read_only=True),
 ]
 
@@ -78,8 +80,10 @@ def build_config(v: dict) -> OdometryNodeConfig:
     for name in ('odom_frame', 'base_frame'):
         if not v[name]:
             raise ConfigError(f'{name} must not be empty')
+    frames = prefixed({name: v[name] for name in ('odom_frame', 'base_frame')},
+                      v['frame_prefix'])
     return OdometryNodeConfig(odometry, v['max_wheel_speed'], v['cmd_timeout'],
-                              v['command_rate'], v['odom_frame'], v['base_frame'],
+                              v['command_rate'], frames['odom_frame'], frames['base_frame'],
                               v['publish_tf'])
 
 ODOMETRY, TF = '/robot/odometry', '/tf'

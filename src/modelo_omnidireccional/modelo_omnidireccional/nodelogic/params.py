@@ -115,12 +115,14 @@ def _yaml_value(value) -> str:
 
 
 def render_yaml(node_name: str, specs: Sequence[Param], title: str) -> str:
-    """config/<node>.yaml: the table's defaults, each with its description."""
+    """config/<node>.yaml: the table's defaults, each with its description, keyed
+    `/**/node_name` (rcl matches it to the node of that name in any namespace)."""
     lines = textwrap.wrap(title, 98, initial_indent='# ', subsequent_indent='# ') + [
              '# Generated from the node\'s parameter table (nodelogic): edit the '
              'table, then run', '#   ./omni exec python -m modelo_omnidireccional.nodelogic',
-             '# `ros2 param describe` gives each parameter\'s range.', f'{node_name}:',
-             '  ros__parameters:']
+             '# `ros2 param describe` gives each parameter\'s range. Keyed /**/<node name>: '
+             'the node in', '# any namespace (a bare name would match it at the root only).',
+             f'/**/{node_name}:', '  ros__parameters:']
     for spec in specs:
         lines += textwrap.wrap(spec.text, 96, initial_indent='    # ', subsequent_indent='    #   ')
         lines.append(f'    {spec.name}: {_yaml_value(spec.default)}')

@@ -14,6 +14,7 @@ from ..sim.world import default_world_path
 from . import detector, ekf, follower, odometry
 from .lockstep import node_key
 from .messages import ODOMETRY_T, set_pose, stamp_msg, tf_msg
+from .names import frame_prefix_param, prefixed
 from .params import Param
 
 NODE_NAME = 'omni_sim'
@@ -43,8 +44,14 @@ PARAMS = [
           'everything published up to it (see README, "Lock-step simulation")',
           read_only=True),
     Param('sync_nodes', list(SYSTEM_NODES),
-          'Nodes a lock-step run waits for (names, as ros2 node list shows them)',
-          read_only=True),
+          'Nodes a lock-step run waits for, when sync_participants is 0: fully qualified '
+          'names, or relative ones resolved in this node\'s namespace (omni_odometry under '
+          '/r2: /r2/omni_odometry)', read_only=True),
+    Param('sync_participants', 0,
+          'Lock-step: wait for this many participants, whatever their names and namespaces '
+          '(each announces its fully qualified name when it acknowledges): every node that '
+          'answers before the first instant is waited for, and sync_nodes is not used; 0: '
+          'the nodes of sync_nodes', (0, 10_000), read_only=True),
     Param('sync_timeout', 10.0,
           'Lock-step: wall time to wait for the graph to settle before naming the nodes that '
           'did not answer [s]', (0.1, 3600.0)),
@@ -73,6 +80,7 @@ PARAMS = [
     Param('base_frame', 'base_link', 'Robot body frame', read_only=True),
     Param('ground_truth_frame', 'base_link_gt', 'Frame of the true body pose', read_only=True),
     Param('laser_frame', 'front_laser', 'Frame of the LiDAR scans', read_only=True),
+    frame_prefix_param(),
 ]
 
 
@@ -82,7 +90,8 @@ class SimNodeConfig:
     seed: int
     real_time_factor: float      # 0: unpaced (sync only)
     sync: bool
-    sync_nodes: tuple
+    sync_nodes: tuple            # as given: relative names resolve in the node's namespace
+    sync_participants: int       # > 0: wait for this many, whoever they are
     sync_timeout: float
     sync_start_timeout: float
     sync_timeout_action: str
@@ -99,19 +108,22 @@ def build_config(v: dict) -> SimNodeConfig:
     for name, frame in frames.items():
         if not frame:
             raise ConfigError(f'{name} must not be empty')
+    frames = prefixed(frames, v['frame_prefix'])
     rtf = v['real_time_factor']
     if not (math.isfinite(rtf) and rtf >= 0):
         raise ConfigError(f'real_time_factor must be positive (or 0 / max with sync), got {rtf!r}')
     if rtf == 0 and not v['sync']:
         raise ConfigError('real_time_factor 0 (max: as fast as the nodes answer) needs sync: '
                           'true; without it the clock follows the wall')
-    nodes = tuple(node_key(n) for n in v['sync_nodes'] if n.strip())
-    if v['sync'] and not nodes:
-        raise ConfigError('sync needs at least one node in sync_nodes')
-    if len(set(nodes)) != len(nodes):
-        raise ConfigError(f'sync_nodes names a node twice: {list(nodes)}')
+    participants = v['sync_participants']
+    nodes = tuple(n.strip() for n in v['sync_nodes'] if n.strip()) if not participants else ()
+    if v['sync'] and not nodes and not participants:
+        raise ConfigError('sync needs at least one node in sync_nodes, or sync_participants')
+    keys = [node_key(n) for n in nodes]
+    if len(set(keys)) != len(keys):
+        raise ConfigError(f'sync_nodes names a node twice: {keys}')
     return SimNodeConfig(v['world'] or str(default_world_path()), v['seed'], rtf, v['sync'],
-                         nodes, v['sync_timeout'], v['sync_start_timeout'],
+                         nodes, participants, v['sync_timeout'], v['sync_start_timeout'],
                          v['sync_timeout_action'], v['step_period'],
                          v['ground_truth_rate'], v['ground_truth_tf_rate'],
                          v['publish_map_to_odom'], frames)

@@ -23,6 +23,10 @@ Publishes   /tf: map -> base_link_ekf (ekf_frame), or map -> odom with publish_m
             /ekf/hypotheses (geometry_msgs/PoseArray in map): every pose hypothesis, after each
               scan (several while AMBIGUOUS)
 
+Topics are relative, named here as they resolve at the root namespace (under /r2:
+/r2/robot/...); /tf, /tf_static and /clock are global. frame_prefix (e.g. r2/) prefixes every
+frame of the node but map (nodelogic/names.py).
+
 Nothing goes out on /robot/odometry_ekf or /tf while the state is INITIALIZING, AMBIGUOUS or
 LOST (initialization 'global' before the pose is confirmed, a kidnapping being resolved): the
 follower then stops as on a stale pose, and resumes when the pose returns.
@@ -77,6 +81,7 @@ from ..nodelogic.ekf import (AXES, COUNTER_KEYS, FILTER_PARAMS, HYPOTHESES, INIT
                              NODE_NAME, ODOMETRY_EKF, PARAMS, STATE_LEVELS, TF, EkfNodeConfig,
                              EkfProcessor, build_config, load_map_file)
 from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.names import relative
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, ParameterError
@@ -111,19 +116,21 @@ class EkfNode(Node):
         self.initialised_at = None            # node-clock Time of the filter's start
         self.last_accept_time = None          # node-clock Time of the last accepted landmark
 
-        self.odom_pub = self.create_publisher(Odometry, ODOMETRY_EKF, qos.DEFAULT)
+        self.odom_pub = self.create_publisher(Odometry, relative(ODOMETRY_EKF), qos.DEFAULT)
         self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/ekf/diagnostics',
-                                                     qos.DEFAULT)
-        self.hypotheses_pub = self.create_publisher(PoseArray, HYPOTHESES, qos.DEFAULT)
+        self.diagnostics_pub = self.create_publisher(
+            DiagnosticArray, relative('/ekf/diagnostics'), qos.DEFAULT)
+        self.hypotheses_pub = self.create_publisher(PoseArray, relative(HYPOTHESES), qos.DEFAULT)
         self.emit = StepPublisher(self.get_logger(), {ODOMETRY_EKF: self.odom_pub,
                                                         TF: self.tf_pub,
                                                         HYPOTHESES: self.hypotheses_pub})
-        self.create_subscription(Odometry, '/robot/odometry', self.on_odometry, qos.DEFAULT)
-        self.create_subscription(LandmarkArray, '/landmarks', self.on_landmarks, qos.DEFAULT)
-        self.create_subscription(PoseArray, '/posts', self.on_posts, qos.LATCHED)
-        self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE, self.on_initial_pose,
+        self.create_subscription(Odometry, relative('/robot/odometry'), self.on_odometry,
                                  qos.DEFAULT)
+        self.create_subscription(LandmarkArray, relative('/landmarks'), self.on_landmarks,
+                                 qos.DEFAULT)
+        self.create_subscription(PoseArray, relative('/posts'), self.on_posts, qos.LATCHED)
+        self.create_subscription(PoseWithCovarianceStamped, relative(INITIAL_POSE),
+                                 self.on_initial_pose, qos.DEFAULT)
         self.create_service(Empty, '~/reinitialize_global_localization', self.on_reinitialize)
         self.create_timer(1.0 / cfg.diagnostics_rate, self.publish_diagnostics)
 

@@ -8,6 +8,10 @@ Publishes   /landmarks (robmovil_msgs/LandmarkArray: range [m] and bearing [rad]
             /landmarks/markers (visualization_msgs/MarkerArray: a DELETEALL, then one CYLINDER
             per post at its centre in base_link)
 
+Topics are relative, named here as they resolve at the root namespace (under /r2:
+/r2/robot/...); /tf, /tf_static and /clock are global. frame_prefix (e.g. r2/) prefixes every
+frame of the node but map (nodelogic/names.py).
+
 The laser pose comes from TF (base_link -> the scan's header.frame_id, as the course scene
 publishes on /tf_static); where no such transform is known, the laser_x/laser_y/laser_yaw
 parameters supply it. Which of the two is used is logged once, and again whenever it changes.
@@ -22,6 +26,7 @@ from visualization_msgs.msg import MarkerArray
 from ..nodelogic.detector import (LANDMARKS, MARKERS, NODE_NAME, PARAMS, DetectorProcessor,
                                   LaserDetectorNodeConfig, build_config)
 from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.names import relative
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters
@@ -36,14 +41,15 @@ class LaserDetectorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters_changed)
         self.tf = TransformCache(self, dynamic=not self.params.config.static_laser_mount)
-        self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)
-        self.markers_pub = self.create_publisher(MarkerArray, MARKERS, qos.DEFAULT)
+        self.landmarks_pub = self.create_publisher(LandmarkArray, relative(LANDMARKS), qos.DEFAULT)
+        self.markers_pub = self.create_publisher(MarkerArray, relative(MARKERS), qos.DEFAULT)
         self.processor = DetectorProcessor(
             self.params.config, RclpyMessages(), self.tf,
             markers_wanted=lambda: self.markers_pub.get_subscription_count() > 0)
         self.emit = StepPublisher(self.get_logger(), {LANDMARKS: self.landmarks_pub,
                                                         MARKERS: self.markers_pub})
-        self.create_subscription(LaserScan, '/robot/front_laser/scan', self.on_scan, qos.SENSOR)
+        self.create_subscription(LaserScan, relative('/robot/front_laser/scan'), self.on_scan,
+                                 qos.SENSOR)
 
     # The processor's state, read by tests and tools as the node's.
     detector = property(lambda self: self.processor.detector)

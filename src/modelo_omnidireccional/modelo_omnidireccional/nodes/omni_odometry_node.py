@@ -5,6 +5,10 @@ Subscribes  /robot/cmd_vel (geometry_msgs/Twist, base_link)
 Publishes   /robot/{front_left,front_right,rear_left,rear_right}_wheel/cmd_vel (std_msgs/Float64, rad/s)
             /robot/odometry (nav_msgs/Odometry: pose in odom, twist in base_link, covariances)
             /tf (odom -> base_link, stamped with the encoder header stamp)
+
+Topics are relative, named here as they resolve at the root namespace (under /r2:
+/r2/robot/...); /tf, /tf_static and /clock are global. frame_prefix (e.g. r2/) prefixes every
+frame of the node but map (nodelogic/names.py).
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from std_msgs.msg import Float64
 from tf2_msgs.msg import TFMessage
 
 from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.names import relative
 from ..nodelogic.odometry import (NODE_NAME, ODOMETRY, PARAMS, TF, WHEEL_TOPICS,
                                   OdometryNodeConfig, OdometryProcessor, build_config)
 from ..ros import qos
@@ -32,14 +37,14 @@ class OmniOdometryNode(Node):
         cfg = self.params.config
         self.processor = OdometryProcessor(cfg, RclpyMessages())
 
-        self.wheel_pubs = [self.create_publisher(Float64, topic, qos.DEFAULT)
+        self.wheel_pubs = [self.create_publisher(Float64, relative(topic), qos.DEFAULT)
                            for topic in WHEEL_TOPICS]
-        self.odom_pub = self.create_publisher(Odometry, ODOMETRY, qos.DEFAULT)
-        self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
+        self.odom_pub = self.create_publisher(Odometry, relative(ODOMETRY), qos.DEFAULT)
+        self.tf_pub = self.create_publisher(TFMessage, relative(TF), qos.TF)
         self.emit = StepPublisher(self.get_logger(), {
             ODOMETRY: self.odom_pub, TF: self.tf_pub, **dict(zip(WHEEL_TOPICS, self.wheel_pubs))})
-        self.create_subscription(Twist, '/robot/cmd_vel', self.on_cmd_vel, qos.DEFAULT)
-        self.create_subscription(MultiEncoderTicks, '/robot/encoders', self.on_encoders,
+        self.create_subscription(Twist, relative('/robot/cmd_vel'), self.on_cmd_vel, qos.DEFAULT)
+        self.create_subscription(MultiEncoderTicks, relative('/robot/encoders'), self.on_encoders,
                                  qos.DEFAULT)
         self.create_timer(1.0 / cfg.command_rate, self.on_command_timer)
 

@@ -11,13 +11,18 @@ Publishes   /robot/encoders (robmovil_msgs/MultiEncoderTicks, 20 Hz)
             /tf: odom -> base_link_gt;  /tf_static: map -> odom, base_link -> front_laser
             /clock (rosgraph_msgs/Clock): the simulation time, for nodes run with use_sim_time
 
+Topics are relative, named here as they resolve at the root namespace (under /r2:
+/r2/robot/...); /tf, /tf_static, /clock and /lockstep/* are global. frame_prefix (e.g. r2/) prefixes every
+frame of the node but map (nodelogic/names.py).
+
 This node is the clock; it runs on wall time itself. Two ways to move the clock:
 - wall time (sync false): a wall timer steps the simulator so that sim time runs
   real_time_factor times faster than wall time, whether or not the nodes keep up;
 - lock-step (sync true): the simulator publishes the /clock of an instant (with the
   ground-truth samples since the last one), waits until the graph has settled
-  (nodelogic.lockstep: every node of sync_nodes has acknowledged it and taken every message
-  sent to it), publishes the encoder reading of that instant, waits again, publishes the
+  (nodelogic.lockstep: every node waited for (sync_participants of them, whoever answers
+  before the first instant, or those named in sync_nodes) has acknowledged it and taken every
+  message sent to it), publishes the encoder reading of that instant, waits again, publishes the
   scan, waits again, and only then steps the physics to the next instant at which something happens: a
   reading, a scan, or the earliest timer of a node. The run is then the same whatever the
   machine's speed or load. real_time_factor paces it at most that fast; 0 (or 'max') not at
@@ -45,6 +50,7 @@ from ..core.errors import ConfigError
 from ..core.kinematics import WHEEL_NAMES
 from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator
 from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.names import relative, resolve_node
 from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, LANDMARKS, NODE_NAME, PARAMS, POSTS,
                              SCAN, TF, TF_STATIC, SimMessages, SimNodeConfig, build_config)
 from ..ros import qos
@@ -78,25 +84,27 @@ class OmniSimNode(Node):
         self.sim = Simulator(sim_config, seed=None if cfg.seed < 0 else cfg.seed)
         self.ns_per_step = 1e9 / sim_config.physics_rate
         self.build = SimMessages(cfg, RclpyMessages(), _float32_array)
-        self.clock_pub = self.create_publisher(Clock, CLOCK, qos.DEFAULT)
-        self.encoder_pub = self.create_publisher(MultiEncoderTicks, ENCODERS, qos.DEFAULT)
-        self.scan_pub = self.create_publisher(LaserScan, SCAN, qos.DEFAULT)
+        self.clock_pub = self.create_publisher(Clock, relative(CLOCK), qos.DEFAULT)
+        self.encoder_pub = self.create_publisher(MultiEncoderTicks, relative(ENCODERS), qos.DEFAULT)
+        self.scan_pub = self.create_publisher(LaserScan, relative(SCAN), qos.DEFAULT)
         # The world's landmark sensor, when it has one: its detections straight on /landmarks
         # (what a landmark detector publishes), after the scan of the same instant.
         self.landmarks_pub = None
         if sim_config.landmark_sensor.enabled:
-            self.landmarks_pub = self.create_publisher(LandmarkArray, LANDMARKS, qos.DEFAULT)
-        self.truth_pub = self.create_publisher(Odometry, GROUND_TRUTH, qos.DEFAULT)
-        self.posts_pub = self.create_publisher(PoseArray, POSTS, qos.LATCHED)
-        self.tf_pub = self.create_publisher(TFMessage, TF, qos.TF)
-        self.tf_static_pub = self.create_publisher(TFMessage, TF_STATIC, qos.TF_STATIC)
+            self.landmarks_pub = self.create_publisher(LandmarkArray, relative(LANDMARKS),
+                                                       qos.DEFAULT)
+        self.truth_pub = self.create_publisher(Odometry, relative(GROUND_TRUTH), qos.DEFAULT)
+        self.posts_pub = self.create_publisher(PoseArray, relative(POSTS), qos.LATCHED)
+        self.tf_pub = self.create_publisher(TFMessage, relative(TF), qos.TF)
+        self.tf_static_pub = self.create_publisher(TFMessage, relative(TF_STATIC), qos.TF_STATIC)
         for index, name in enumerate(WHEEL_NAMES):
-            self.create_subscription(Float64, f'/robot/{name}_wheel/cmd_vel',
+            self.create_subscription(Float64, relative(f'/robot/{name}_wheel/cmd_vel'),
                                      lambda msg, i=index: self.on_wheel_command(i, msg),
                                      qos.DEFAULT)
         self.lockstep = None
         if cfg.sync:
-            self.lockstep = Coordinator(cfg.sync_nodes)
+            self.lockstep = Coordinator([resolve_node(n, self.get_namespace())
+                                         for n in cfg.sync_nodes], cfg.sync_participants)
             self.create_subscription(LockstepAck, ACK_TOPIC, self.on_ack, ACK_QOS)
             self.instant_pub = self.create_publisher(Clock, INSTANT_TOPIC, ACK_QOS)
             # Our own messages, counted from here on, the latched ones below included.
@@ -118,7 +126,9 @@ class OmniSimNode(Node):
             self.create_timer(cfg.step_period, self.on_step_timer)
         rate = 'as fast as the nodes answer' if cfg.real_time_factor == 0 \
             else f'real-time factor {cfg.real_time_factor:g}'
-        mode = f'lock-step with {", ".join(cfg.sync_nodes)}, ' if cfg.sync else ''
+        waited = ', '.join(sorted(self.lockstep.expected)) if cfg.sync_nodes \
+            else f'{cfg.sync_participants} participants'
+        mode = f'lock-step with {waited}, ' if cfg.sync else ''
         self.get_logger().info(
             f'world {cfg.world}, seed {self.sim.seed}, {len(self.sim.posts)} posts, '
             f'{mode}{rate}')
@@ -209,8 +219,10 @@ class OmniSimNode(Node):
         if self._phase == 'joining':
             if self.lockstep.start_blockers():
                 return
-            self.lockstep.started = True
-            self.get_logger().info('lock-step: every node answered; the clock starts')
+            self.lockstep.start()
+            self.get_logger().info('lock-step: every node answered ('
+                                   + ', '.join(sorted(self.lockstep.expected))
+                                   + '); the clock starts')
             self._batches = []
             self._publish_clock_now()
             self._own_counts()
@@ -329,7 +341,7 @@ class OmniSimNode(Node):
                                    f'without what is missing: {blockers}')
             self.lockstep.drop(absent, self._clock_ns)
             self.lockstep.forgive()
-            self.lockstep.started = True
+            self.lockstep.start()
             self._publish_clock_now()
             self._sync_check()
             return

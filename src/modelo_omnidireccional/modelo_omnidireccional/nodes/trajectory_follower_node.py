@@ -10,6 +10,10 @@ Publishes   /robot/cmd_vel (geometry_msgs/Twist, base_link), every control perio
             /trajectory/waypoints_reached (std_msgs/Int32; latched): the count so far, whenever
               it changes
 
+Topics are relative, named here as they resolve at the root namespace (under /r2:
+/r2/robot/...); /tf, /tf_static and /clock are global. frame_prefix (e.g. r2/) prefixes every
+frame of the node but map (nodelogic/names.py).
+
 Control runs at control_rate on the node clock (so it follows /clock with use_sim_time). The lap
 starts at the waypoint nearest the first fresh pose (core.control.WaypointFollower). A pose that
 is missing, older than pose_timeout or stamped more than pose_timeout in the future (clocks that
@@ -36,6 +40,7 @@ from std_msgs.msg import Int32
 from ..nodelogic.follower import (CMD_VEL, GOAL, NODE_NAME, PARAMS, REACHED, WAYPOINTS,
                                   FollowerNodeConfig, FollowerProcessor, build_config)
 from ..nodelogic.messages import RclpyMessages
+from ..nodelogic.names import relative
 from ..ros import qos
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters
@@ -52,10 +57,10 @@ class TrajectoryFollowerNode(Node):
         cfg = self.params.config
         self.tf = TransformCache(self)
         self.processor = FollowerProcessor(cfg, RclpyMessages(), self.tf)
-        self.cmd_pub = self.create_publisher(Twist, CMD_VEL, qos.DEFAULT)
-        self.waypoints_pub = self.create_publisher(PoseArray, WAYPOINTS, qos.LATCHED)
-        self.goal_pub = self.create_publisher(PoseStamped, GOAL, qos.LATCHED)
-        self.reached_pub = self.create_publisher(Int32, REACHED, qos.LATCHED)
+        self.cmd_pub = self.create_publisher(Twist, relative(CMD_VEL), qos.DEFAULT)
+        self.waypoints_pub = self.create_publisher(PoseArray, relative(WAYPOINTS), qos.LATCHED)
+        self.goal_pub = self.create_publisher(PoseStamped, relative(GOAL), qos.LATCHED)
+        self.reached_pub = self.create_publisher(Int32, relative(REACHED), qos.LATCHED)
         self.emit = StepPublisher(self.get_logger(), {
             CMD_VEL: self.cmd_pub, WAYPOINTS: self.waypoints_pub, GOAL: self.goal_pub,
             REACHED: self.reached_pub})

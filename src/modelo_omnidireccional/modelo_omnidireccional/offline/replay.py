@@ -103,7 +103,8 @@ def _file_values(path: str, node_name: str) -> tuple[dict, dict]:
     sections = []
     if '/**' in document:
         sections.append('/**')
-    own = [key for key in document if str(key).lstrip('/') == node_name]
+    own = [key for key in document
+           if str(key).lstrip('/') == node_name or str(key) == f'/**/{node_name}']
     values = []
     for keys in (sections, own):
         found = {}

@@ -27,15 +27,17 @@ PROBE_RATE = 30.0   # [Hz] not a divisor of the encoder rate: its instants are i
 class Probe:
     """A node that takes the encoders and, on a 30 Hz sim-time timer, commands the wheels."""
 
-    def __init__(self, ros, name='lockstep_probe', timer=True):
+    def __init__(self, ros, name='lockstep_probe', timer=True, namespace=None):
         self.ros = ros
-        self.node = ros.add(rclpy.create_node(name, context=ros.context, parameter_overrides=[
-            Parameter('use_sim_time', value=True)]))
+        self.node = ros.add(rclpy.create_node(name, context=ros.context, namespace=namespace,
+                                              parameter_overrides=[
+                                                  Parameter('use_sim_time', value=True)]))
         n = self.node
         self.encoders, self.clock, self.ticks = [], [], []
-        n.create_subscription(MultiEncoderTicks, '/robot/encoders', self.encoders.append, DEEP)
+        # Relative names, as the system's nodes use them: in the probe's namespace.
+        n.create_subscription(MultiEncoderTicks, 'robot/encoders', self.encoders.append, DEEP)
         n.create_subscription(Clock, '/clock', self.clock.append, DEEP)
-        self.wheels = [n.create_publisher(Float64, f'/robot/{w}_wheel/cmd_vel', 10)
+        self.wheels = [n.create_publisher(Float64, f'robot/{w}_wheel/cmd_vel', 10)
                        for w in WHEEL_NAMES]
         if timer:
             n.create_timer(1.0 / PROBE_RATE, self.on_timer)
@@ -69,10 +71,10 @@ class Probe:
         return 0 if c is None else c.sec * 1_000_000_000 + c.nanosec
 
 
-def start_sim(ros, **overrides):
+def start_sim(ros, namespace=None, **overrides):
     values = {'sync': True, 'sync_nodes': ['lockstep_probe'], 'real_time_factor': 0.0}
     values.update(overrides)
-    return ros.add(OmniSimNode(context=ros.context, parameter_overrides=[
+    return ros.add(OmniSimNode(context=ros.context, namespace=namespace, parameter_overrides=[
         Parameter(k, value=v) for k, v in values.items()]))
 
 
@@ -159,9 +161,53 @@ def test_stop_on_timeout_sets_the_exit_status(ros):
     assert sim._phase == 'stopped' and probe.clock_ns() == 0
 
 
+def test_in_a_namespace_the_run_waits_for_a_count_of_participants_whatever_their_names(ros):
+    """The simulator and the probes in /r2, the simulator told only how many to wait for: it
+    does not start with one of two, starts when a second probe (another name) answers, and
+    then waits for both; the topics are the namespace's, the protocol's stay global."""
+    sim = start_sim(ros, namespace='/r2', sync_participants=2)
+    first = Probe(ros, name='any_name', namespace='/r2')
+    for _ in range(50):
+        first.spin_until(lambda: False, timeout=0.0)
+    assert sim._phase == 'joining' and first.clock_ns() == 0
+    assert sim.lockstep.start_blockers() == [
+        '1 of 2 participants have answered (/r2/any_name)']
+    second = Probe(ros, name='another_name', namespace='/r2', timer=False)
+    assert first.spin_until(lambda: first.clock_ns() >= 500_000_000)
+    assert sim.lockstep.expected == {'/r2/any_name', '/r2/another_name'}
+    assert first.encoders and len(second.encoders) >= len(first.encoders) - 1
+    subscriptions, publishers = sim.counter.counts()
+    assert {topic for topic, _ in subscriptions} >= {
+        f'/r2/robot/{w}_wheel/cmd_vel' for w in WHEEL_NAMES}
+    assert {'/r2/robot/encoders', '/clock', '/tf', '/tf_static'} <= {t for t, _ in publishers}
+    # Every wheel command the probe sent was taken before the clock moved on.
+    taken = sum(n for topic, n in subscriptions if topic.endswith('_wheel/cmd_vel'))
+    assert taken >= 4 * (len(first.ticks) - 1)
+    second.participant.pause()           # both are waited for: the clock stops
+    at = first.clock_ns()
+    for _ in range(50):
+        first.spin_until(lambda: False, timeout=0.0)
+    assert first.clock_ns() <= at + 50_000_000
+
+
+def test_relative_sync_nodes_resolve_in_the_simulators_namespace(ros):
+    sim = start_sim(ros, namespace='/r2', sync_nodes=['lockstep_probe'])
+    assert sim.lockstep.expected == {'/r2/lockstep_probe'}
+    elsewhere = Probe(ros)               # /lockstep_probe: not the one it waits for
+    for _ in range(50):
+        elsewhere.spin_until(lambda: False, timeout=0.0)
+    assert sim._phase == 'joining'
+    assert sim.lockstep.start_blockers() == ['/r2/lockstep_probe has not answered']
+    ours = Probe(ros, namespace='/r2')
+    assert ours.spin_until(lambda: ours.clock_ns() >= 200_000_000)
+
+
 def test_sync_parameters_are_checked(ros):
     for overrides, reason in (({'sync': False, 'real_time_factor': 0.0}, 'needs sync'),
                               ({'sync': True, 'sync_nodes': ['a', '/a']}, 'twice'),
+                              ({'sync': True, 'sync_nodes': [''], 'sync_participants': 0},
+                               'sync_participants'),
+                              ({'sync': True, 'sync_participants': -1}, 'range'),
                               ({'sync': True, 'sync_timeout_action': 'pause'}, 'one of')):
         with pytest.raises(ParameterError, match=reason):
             OmniSimNode(context=ros.context, parameter_overrides=[
