@@ -2,7 +2,8 @@
 
     ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
         [use_sim_time:=true|false] [pose_source:=odom|ekf] [params_file:=FILE]
-        [real_time_factor:=X|max] [sync:=true|false] [rviz:=true]
+        [real_time_factor:=X|max] [sync:=true|false] [rviz:=true] [namespace:=NS]
+        [frame_prefix:=PREFIX/]
 
 - use_sim (default true): start omni_sim_node, the stand-in for the course's CoppeliaSim scene.
   With use_sim:=false the scene or a robot provides the topics.
@@ -19,7 +20,12 @@
   only once they have processed everything up to it; README, "Lock-step simulation"); false:
   on wall time.
 - rviz (default false): also start RViz with config/omni_ekf.rviz (refused where rviz2 is not
-  installed).
+  installed, and with a namespace or a frame prefix: its layout shows the root's names).
+- namespace (default: the root): every node in it (r2: /r2/omni_odometry, /r2/robot/odometry,
+  ...); /tf, /tf_static, /clock and the lock-step topics stay global.
+- frame_prefix (default: the namespace's, r2/ for r2; none at the root): prepended to every
+  robot frame (r2/odom, r2/base_link, r2/front_laser, r2/base_link_ekf), map stays shared, so
+  robots share one TF tree.
 
 It fails loudly: arguments that cannot run are refused in one line before any process starts
 (the checks of `./omni up`, one table: modelo_omnidireccional.launching.CHECKS), and `ros2
@@ -37,7 +43,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 # The system's tables, one home for them: the package's (launching.py, from nodelogic/).
-from modelo_omnidireccional.launching import (CONFIG_FILES, NODE_NAMES, PACKAGE,  # noqa: E402
+from modelo_omnidireccional.launching import (CONFIG_FILES, PACKAGE,  # noqa: E402
                                               POSE_SOURCES, RVIZ_CONFIG, RVIZ_PACKAGE,
                                               SIMULATOR, LaunchError, node_overrides,
                                               options_from_launch_arguments, system_executables)
@@ -53,6 +59,9 @@ ARGUMENTS = {
     'real_time_factor': ('', "simulator's real-time factor, X or max (empty: its default)"),
     'sync': ('true', 'lock-step simulation (false: the simulator on wall time)'),
     'rviz': ('false', 'also start RViz (refused where rviz2 is not installed)'),
+    'namespace': ('', 'namespace of every node, e.g. r2 (empty: the root)'),
+    'frame_prefix': ('', "prefix of every robot frame, e.g. r2/ (empty: the namespace's, "
+                         "none at the root)"),
 }
 
 
@@ -77,7 +86,7 @@ def _nodes(context, *args, **kwargs):
         {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS})
     share = get_package_share_directory(PACKAGE)
     chosen = system_executables(options)
-    sync_nodes = [NODE_NAMES[exe] for exe in chosen if exe != SIMULATOR]
+    participants = sum(1 for exe in chosen if exe != SIMULATOR)
     actions = []
     for executable in chosen:
         parameters = []
@@ -86,11 +95,12 @@ def _nodes(context, *args, **kwargs):
             parameters.append(defaults)
         if options.params_file:
             parameters.append(options.params_file)
-        overrides = node_overrides(options, executable, sync_nodes)
+        overrides = node_overrides(options, executable, participants)
         if overrides:
             parameters.append(overrides)
         actions.append(Node(package=PACKAGE, executable=executable, output='screen',
                             emulate_tty=True, parameters=parameters,
+                            namespace=options.ros_namespace,
                             on_exit=_on_exit(executable)))
     if options.rviz:
         actions.append(Node(package=RVIZ_PACKAGE, executable='rviz2', output='screen',

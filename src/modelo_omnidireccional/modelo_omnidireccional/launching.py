@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import IO, Callable, Iterable, Mapping, Sequence
 
 from .core.errors import OmniError
-from .nodelogic import detector, ekf, follower, odometry, sim
+from .nodelogic import detector, ekf, follower, names, odometry, sim
 
 PACKAGE = 'modelo_omnidireccional'
 
@@ -77,11 +77,25 @@ class SystemOptions:
     params_file: str | None = None          # applied to every node after its defaults
     sync: bool = True                       # the simulator in lock-step with the nodes
     rviz: bool = False                      # also RViz (the launch file)
+    namespace: str = '/'                    # of every node ('r2' or '/r2'; '/' the root)
+    frame_prefix: str | None = None         # of every robot frame; None: from the namespace
 
     @property
     def sim_time(self) -> bool:
         """Whether the nodes (not the simulator: it is the clock) run on /clock."""
         return self.use_sim if self.use_sim_time is None else self.use_sim_time
+
+    @property
+    def ros_namespace(self) -> str:
+        """The namespace as ROS writes it: '/r2', or '/' for the root (checked by CHECKS)."""
+        return names.namespace(self.namespace)
+
+    @property
+    def frames_prefix(self) -> str:
+        """The frame prefix the nodes get: as given, else the namespace's ('/r2': 'r2/')."""
+        if self.frame_prefix is not None:
+            return self.frame_prefix
+        return names.frame_prefix_for(self.namespace)
 
 
 def rviz_installed() -> bool:
@@ -103,6 +117,31 @@ class Check:
     name: str
     refuses: Callable[[SystemOptions], bool]
     reason: str
+
+
+def _refused_by(check: Callable[[str], object], value) -> bool:
+    try:
+        check(value)
+    except OmniError:
+        return True
+    return False
+
+
+def _bare_keys_in_a_namespace(o: SystemOptions) -> bool:
+    """The parameters file keys entries by one of the system's node names alone ('ekf_localizer:'
+    or '/ekf_localizer:'), which rcl matches at the root only: in a namespace the node would
+    silently not read them."""
+    if o.params_file is None or _refused_by(names.namespace, o.namespace) \
+            or names.namespace(o.namespace) == '/':
+        return False
+    import yaml
+    try:
+        with open(o.params_file, encoding='utf-8') as f:
+            document = yaml.safe_load(f)
+    except (OSError, yaml.YAMLError):
+        return False     # the node says why when it reads the file
+    ours = set(NODE_NAMES.values())
+    return isinstance(document, dict) and any(str(k).lstrip('/') in ours for k in document)
 
 
 def _bad_rtf(o: SystemOptions) -> bool:
@@ -132,6 +171,24 @@ CHECKS: tuple[Check, ...] = (
           lambda o: o.use_sim and o.sync and o.use_sim_time is False,
           '{opt[no_sim_time]} with the simulator in lock-step: the nodes would not follow its '
           'clock and it would wait for them (add {opt[no_sync]}, or drop {opt[no_sim_time]})'),
+    Check('namespace', lambda o: _refused_by(names.namespace, o.namespace),
+          '{opt[namespace]} must be names of letters, digits and underscores, not starting '
+          'with a digit, separated by single slashes (e.g. r2 or /fleet/r2), got '
+          '{o.namespace!r}'),
+    Check('frame_prefix',
+          lambda o: o.frame_prefix is not None
+          and _refused_by(names.check_frame_prefix, o.frame_prefix),
+          "{opt[frame_prefix]} must be empty or end with '/' and not start with one (tf2 "
+          "frame names have no leading slash), e.g. r2/, got {o.frame_prefix!r}"),
+    Check('params_file_in_a_namespace', _bare_keys_in_a_namespace,
+          '{opt[params_file]} {o.params_file} keys entries by bare node names, which the nodes '
+          'in namespace {o.namespace} do not read: key them /**/NAME (any namespace), or with '
+          'the namespace (/r2/ekf_localizer), or /** for every node'),
+    Check('rviz_root_namespace',
+          lambda o: o.rviz and (o.namespace not in ('', '/') or bool(o.frame_prefix)),
+          '{opt[rviz]} shows the root namespace\'s topics and frames (config/' + RVIZ_CONFIG
+          + '); with {opt[namespace]} {o.namespace!r} it would show nothing of this robot: '
+          'start RViz yourself with its topics and frames'),
     Check('rviz_installed',
           lambda o: o.rviz and not rviz_installed(),
           '{opt[rviz]} needs RViz, but package ' + RVIZ_PACKAGE + ' is not installed (no '
@@ -141,11 +198,12 @@ CHECKS: tuple[Check, ...] = (
 # How each front end names the options in its reasons.
 UP_SPELLING = {'pose_source': '--pose-source', 'params_file': 'parameters file',
                'real_time_factor': 'the real-time factor (--rtf)', 'no_sim': '--no-sim',
-               'no_sync': '--no-sync', 'no_sim_time': '--no-sim-time', 'rviz': '--rviz'}
+               'no_sync': '--no-sync', 'no_sim_time': '--no-sim-time', 'rviz': '--rviz',
+               'namespace': '--namespace', 'frame_prefix': '--frame-prefix'}
 LAUNCH_SPELLING = {'pose_source': 'pose_source', 'params_file': 'params_file',
                    'real_time_factor': 'real_time_factor', 'no_sim': 'use_sim:=false',
                    'no_sync': 'sync:=false', 'no_sim_time': 'use_sim_time:=false',
-                   'rviz': 'rviz:=true'}
+                   'rviz': 'rviz:=true', 'namespace': 'namespace', 'frame_prefix': 'frame_prefix'}
 
 
 def refusal(options: SystemOptions, spelling: Mapping[str, str] = UP_SPELLING) -> str | None:
@@ -196,7 +254,8 @@ def options_from_launch_arguments(args: Mapping[str, str]) -> SystemOptions:
         use_sim=flag('use_sim', True), use_sim_time=flag('use_sim_time', None),
         pose_source=text('pose_source') or None, real_time_factor=real_time_factor,
         params_file=os.path.abspath(params_file) if params_file else None,
-        sync=flag('sync', True), rviz=flag('rviz', False))
+        sync=flag('sync', True), rviz=flag('rviz', False),
+        namespace=text('namespace') or '/', frame_prefix=text('frame_prefix') or None)
     check_options(options, LAUNCH_SPELLING)
     return options
 
@@ -207,10 +266,11 @@ def system_executables(options: SystemOptions) -> list[str]:
 
 
 def node_overrides(options: SystemOptions, executable: str,
-                   sync_nodes: Sequence[str]) -> dict[str, object]:
+                   participants: int) -> dict[str, object]:
     """The parameters a run sets on one executable over its parameters files: the simulator's
-    pace and lock-step (waiting for `sync_nodes`), every other node's use_sim_time, the
-    follower's pose_source."""
+    pace and lock-step (waiting for `participants` nodes, whatever their names), every other
+    node's use_sim_time, the follower's pose_source, and every node's frame_prefix when
+    there is one."""
     overrides: dict[str, object] = {}
     if executable == SIMULATOR:
         # The simulator is the clock: it always runs on wall time.
@@ -218,14 +278,22 @@ def node_overrides(options: SystemOptions, executable: str,
             overrides['real_time_factor'] = float(options.real_time_factor)
         overrides['sync'] = bool(options.sync)
         if options.sync:
-            overrides['sync_nodes'] = list(sync_nodes)
+            overrides['sync_participants'] = int(participants)
     elif options.use_sim_time is not None:
         overrides['use_sim_time'] = bool(options.use_sim_time)
     elif options.use_sim:
         overrides['use_sim_time'] = True
     if options.pose_source is not None and executable in POSE_SOURCE_NODES:
         overrides['pose_source'] = options.pose_source
+    if options.frames_prefix:
+        overrides['frame_prefix'] = options.frames_prefix
     return overrides
+
+
+def namespace_arguments(options: SystemOptions) -> list[str]:
+    """The ROS arguments that put a node in the run's namespace (none at the root)."""
+    ns = options.ros_namespace
+    return [] if ns == '/' else ['-r', f'__ns:={ns}']
 
 
 # --- what to start ------------------------------------------------------------------------------
@@ -295,6 +363,7 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
                  real_time_factor: float | None = None, params_file: str | None = None,
                  executables: Iterable[str] | None = None, sync: bool = True,
                  sync_extra: Sequence[str] = (), use_sim_time: bool | None = None,
+                 namespace: str = '/', frame_prefix: str | None = None,
                  spelling: Mapping[str, str] = UP_SPELLING) -> list[ProcessSpec]:
     """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
     every node but the simulator when use_sim (use_sim_time: True or False sets it either way,
@@ -302,12 +371,13 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
     pose_source / real_time_factor override the parameters files only when given (a factor of
     0: as fast as the nodes answer, sync only); params_file applies to every node after its
     defaults. `executables` restricts the set (default: all). With sync (and use_sim) the
-    simulator runs lock-step and waits for every node started here, and for the nodes named in
-    sync_extra (e.g. an experiment's recorder). Options that cannot run are refused by CHECKS,
-    before anything starts."""
+    simulator runs lock-step and waits for as many participants as nodes are started here
+    plus those of sync_extra (e.g. an experiment's recorder), whatever their names. Every node
+    goes into `namespace` ('/' the root), with frame_prefix (default: the namespace's, 'r2/'
+    for '/r2'). Options that cannot run are refused by CHECKS, before anything starts."""
     options = SystemOptions(use_sim=use_sim, use_sim_time=use_sim_time, pose_source=pose_source,
                             real_time_factor=real_time_factor, params_file=params_file,
-                            sync=sync)
+                            sync=sync, namespace=namespace, frame_prefix=frame_prefix)
     check_options(options, spelling)
     chosen = system_executables(options)
     if executables is not None:
@@ -317,9 +387,10 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
             raise LaunchError(f'not part of the system: {", ".join(sorted(unknown))}')
         chosen = [exe for exe in chosen if exe in wanted]
     files = [os.path.abspath(params_file)] if params_file else []
-    sync_nodes = [NODE_NAMES[e] for e in chosen if e != SIMULATOR] + list(sync_extra)
+    participants = sum(1 for e in chosen if e != SIMULATOR) + len(sync_extra)
     return [node_spec(exe, params_files=files,
-                      overrides=node_overrides(options, exe, sync_nodes)) for exe in chosen]
+                      overrides=node_overrides(options, exe, participants),
+                      ros_args=namespace_arguments(options)) for exe in chosen]
 
 
 # --- supervision --------------------------------------------------------------------------------

@@ -2,9 +2,12 @@
 `ros2 launch modelo_omnidireccional omni_ekf.launch.py` starts them on a full ROS 2 install.
 
 Each child gets `--ros-args --params-file <its config/*.yaml> [--params-file FILE]
-[-p use_sim_time:=true|false] [-p pose_source:=...] [-p real_time_factor:=X]`, the simulator also
-`-p sync:=true -p sync_nodes:=[...]` (lock-step with the nodes started here; --no-sync: wall
-time); its output is prefixed with its name. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
+[-p use_sim_time:=true|false] [-p pose_source:=...] [-p real_time_factor:=X]
+[-p frame_prefix:=PREFIX/] [-r __ns:=/NS]`, the simulator also `-p sync:=true
+-p sync_participants:=N` (lock-step with the N nodes started here, whatever their names;
+--no-sync: wall time); its output is prefixed with its name. --namespace NS puts every node in
+NS (topics relative to it; /tf, /tf_static, /clock stay global) and, unless --frame-prefix
+says otherwise, prefixes the robot's frames with NS/. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
 bounded waits; a second Ctrl-C skips the waits). When a child exits on its own the others are
 stopped too. Exit status 0 when every node ran until asked to stop and stopped cleanly, 1
 otherwise (a node crashed, died early or had to be killed). Arguments that cannot run are
@@ -42,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='nodes on /clock (use_sim_time); default: with the simulator yes, '
                              'without it no. The course scene publishes /clock: --no-sim '
                              '--sim-time')
+    parser.add_argument('--namespace', default='/', metavar='NS',
+                        help='namespace of every node and of its topics, e.g. r2 (default: the '
+                             'root: the course names)')
+    parser.add_argument('--frame-prefix', default=None, metavar='PREFIX/',
+                        help="prefix of every robot frame but map, e.g. r2/ (default: the "
+                             "namespace's, none at the root; '' for none)")
     from .view import add_view_arguments
     add_view_arguments(parser)
 
@@ -52,7 +61,8 @@ def main(args: argparse.Namespace) -> int:
 
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
                          real_time_factor=args.rtf, params_file=args.params, sync=args.sync,
-                         use_sim_time=args.use_sim_time)
+                         use_sim_time=args.use_sim_time, namespace=args.namespace,
+                         frame_prefix=args.frame_prefix)
     from .view import viewing
     nodes = NodeSet(specs)
     with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop, \

@@ -126,9 +126,11 @@ class OmniSimNode(Node):
             self.create_timer(cfg.step_period, self.on_step_timer)
         rate = 'as fast as the nodes answer' if cfg.real_time_factor == 0 \
             else f'real-time factor {cfg.real_time_factor:g}'
-        waited = ', '.join(sorted(self.lockstep.expected)) if cfg.sync_nodes \
-            else f'{cfg.sync_participants} participants'
-        mode = f'lock-step with {waited}, ' if cfg.sync else ''
+        mode = ''
+        if cfg.sync:
+            waited = ', '.join(sorted(self.lockstep.expected)) if cfg.sync_nodes \
+                else f'{cfg.sync_participants} participants'
+            mode = f'lock-step with {waited}, '
         self.get_logger().info(
             f'world {cfg.world}, seed {self.sim.seed}, {len(self.sim.posts)} posts, '
             f'{mode}{rate}')

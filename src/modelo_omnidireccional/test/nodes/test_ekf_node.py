@@ -477,7 +477,7 @@ def test_map_file_as_a_list_or_a_world_file(ros, tmp_path):
 def test_config_yaml_holds_the_declared_defaults():
     path = os.path.join(os.path.dirname(__file__), '..', '..', 'config', 'ekf.yaml')
     with open(path) as f:
-        values = yaml.safe_load(f)['ekf_localizer']['ros__parameters']
+        values = yaml.safe_load(f)['/**/ekf_localizer']['ros__parameters']
     assert values == {p.name: p.default for p in PARAMS}
     config = EkfConfig()
     assert values['gate_probability'] == config.gate_probability

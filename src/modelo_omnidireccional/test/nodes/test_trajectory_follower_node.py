@@ -295,5 +295,5 @@ def test_closed_lap_with_an_ideal_kinematic_robot(ros):
 def test_config_yaml_holds_the_declared_defaults():
     path = os.path.join(os.path.dirname(__file__), '..', '..', 'config', 'trajectory_follower.yaml')
     with open(path) as f:
-        values = yaml.safe_load(f)['trajectory_follower']['ros__parameters']
+        values = yaml.safe_load(f)['/**/trajectory_follower']['ros__parameters']
     assert values == {p.name: p.default for p in PARAMS}

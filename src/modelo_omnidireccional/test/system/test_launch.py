@@ -16,10 +16,14 @@ from std_msgs.msg import Int32
 
 from modelo_omnidireccional import launching
 
-from .test_up import (SYSTEM, Graph, alive, children_of, graph, needs_every_node,  # noqa: F401
-                      node_names, omni_up, spawn, wait_until)
+from .test_up import (SYSTEM, Graph, Watch, alive, check_namespaced_graph,  # noqa: F401
+                      children_of, graph, needs_every_node, node_names, omni_up, spawn,
+                      wait_until)
 
 MISSING_FILE = '/nonexistent/omni-launch-test/params.yaml'
+# A parameters file keyed by a bare node name, as for the root namespace.
+BARE_KEYS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'data',
+                         'bare_node_keys.yaml')
 
 # Check name -> (SystemOptions fields, the launch file's arguments, ./omni up's arguments or None
 # where ./omni up has no such option or argparse refuses it first). Every check needs one.
@@ -37,6 +41,13 @@ EXAMPLES = {
                                         ('--rtf', 'max', '--no-sync')),
     'lockstep_needs_sim_time': ({'use_sim_time': False}, {'use_sim_time': 'false'},
                                 ('--no-sim-time',)),
+    'namespace': ({'namespace': '2r'}, {'namespace': '2r'}, ('--namespace', '2r')),
+    'frame_prefix': ({'frame_prefix': 'r2'}, {'frame_prefix': 'r2'}, ('--frame-prefix', 'r2')),
+    'params_file_in_a_namespace': ({'params_file': BARE_KEYS, 'namespace': 'r2'},
+                                   {'params_file': BARE_KEYS, 'namespace': 'r2'},
+                                   ('--params', BARE_KEYS, '--namespace', 'r2')),
+    'rviz_root_namespace': ({'rviz': True, 'namespace': 'r2'},
+                            {'rviz': 'true', 'namespace': 'r2'}, None),
     'rviz_installed': ({'rviz': True}, {'rviz': 'true'}, None),
 }
 CHECK_NAMES = [check.name for check in launching.CHECKS]
@@ -100,7 +111,7 @@ def test_launch_arguments_as_options():
 def test_use_sim_time_reaches_every_node_but_the_simulator():
     def overrides(**fields):
         options = launching.SystemOptions(**fields)
-        return {exe: launching.node_overrides(options, exe, [])
+        return {exe: launching.node_overrides(options, exe, 4)
                 for exe in launching.system_executables(options)}
     assert all(o['use_sim_time'] is True for exe, o in overrides().items()
                if exe != launching.SIMULATOR)
@@ -219,6 +230,29 @@ def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
     assert not [pid for pid in kids if alive(pid)]
     assert len(started_processes(stdout + stderr)) == len(SYSTEM)
     assert (stdout + stderr).count('process has finished cleanly') == len(SYSTEM)
+
+
+@needs_ros2_launch
+@needs_every_node
+@pytest.mark.system
+@pytest.mark.ros
+def test_ros2_launch_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_laps(
+        graph, launch):  # noqa: F811
+    """namespace:=r2 frame_prefix:=r2/ (given, as a user would): the five nodes in /r2, their
+    topics under it, frames r2/..., and the lap completes on the EKF's pose."""
+    watch = Watch(graph, '/r2/trajectory/waypoints_reached')
+    proc = launch('namespace:=r2', 'frame_prefix:=r2/', 'pose_source:=ekf',
+                  'real_time_factor:=max')
+    assert graph.spin_until(lambda: watch.lap_done() or proc.poll() is not None, 600.0), \
+        watch.reached[-1:]
+    assert proc.poll() is None, proc.communicate()
+    check_namespaced_graph(graph, '/r2', 'r2/')
+    assert graph.spin_until(lambda: {('r2/odom', 'r2/base_link'),
+                                     ('map', 'r2/base_link_ekf')} <= watch.edges['/tf'], 10.0)
+    assert watch.edges['/tf_static'] == {('r2/base_link', 'r2/front_laser'), ('map', 'r2/odom')}
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=40)
+    assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
 
 
 @needs_ros2_launch

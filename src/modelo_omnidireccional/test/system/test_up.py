@@ -158,6 +158,74 @@ def test_up_starts_every_node_and_a_signal_stops_them_all(graph, spawn, sig):
                for line in (stdout + stderr).splitlines())
 
 
+class Watch:
+    """What the probe sees of a run: /tf and /tf_static edges, and a latched Int32 topic."""
+
+    def __init__(self, graph, reached_topic: str):
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Int32
+        from tf2_msgs.msg import TFMessage
+        self.edges: dict[str, set] = {'/tf': set(), '/tf_static': set()}
+        self.reached: list[int] = []
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        graph.node.create_subscription(Int32, reached_topic,
+                                       lambda m: self.reached.append(m.data), latched)
+        for topic, qos in (('/tf', QoSProfile(depth=100)), ('/tf_static', QoSProfile(
+                depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL))):
+            graph.node.create_subscription(
+                TFMessage, topic, lambda m, t=topic: self.edges[t].update(
+                    (x.header.frame_id, x.child_frame_id) for x in m.transforms), qos)
+
+    def lap_done(self) -> bool:
+        return bool(self.reached) and self.reached[-1] >= 80
+
+
+GRAPH_WIDE = {'/tf', '/tf_static', '/clock', '/lockstep/ack', '/lockstep/instant', '/rosout',
+              '/parameter_events'}
+
+
+def check_namespaced_graph(graph, ns: str, prefix: str, executables=SYSTEM) -> None:
+    """Every node of the set in `ns`, every topic of theirs under it but the graph-wide ones,
+    every robot frame prefixed and map shared."""
+    nodes = set(graph.node.get_node_names_and_namespaces())
+    assert {(name, ns) for name in node_names(executables)} <= nodes, nodes
+    assert not node_names(executables) & {name for name, space in nodes if space != ns}
+    topics = {t for t, _ in graph.node.get_topic_names_and_types()}
+    assert not {t for t in topics - GRAPH_WIDE if not t.startswith(ns + '/')}, topics
+    for topic in ('robot/encoders', 'robot/front_laser/scan', 'robot/odometry', 'posts',
+                  'landmarks', 'robot/odometry_ekf', 'robot/cmd_vel', 'ekf/diagnostics',
+                  'trajectory/waypoints_reached', 'robot/front_left_wheel/cmd_vel'):
+        assert f'{ns}/{topic}' in topics, topic
+
+
+@needs_every_node
+def test_up_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_the_lap_completes(
+        graph, spawn):
+    """./omni up --namespace r2: the five nodes in /r2, their topics under /r2 (/tf,
+    /tf_static, /clock and the lock-step topics global), frames r2/..., map shared, the
+    lock-step run started without naming a node, and the EKF-driven lap completes."""
+    watch = Watch(graph, '/r2/trajectory/waypoints_reached')
+    proc = spawn(omni_up('--namespace', 'r2', '--rtf', 'max', '--pose-source', 'ekf'))
+    assert graph.spin_until(lambda: watch.lap_done() or proc.poll() is not None, 600.0), \
+        watch.reached[-1:]
+    assert proc.poll() is None, proc.communicate()
+    check_namespaced_graph(graph, '/r2', 'r2/')
+    assert graph.spin_until(lambda: {('r2/odom', 'r2/base_link'), ('map', 'r2/base_link_ekf'),
+                                     ('r2/odom', 'r2/base_link_gt')} <= watch.edges['/tf'],
+                            10.0), watch.edges
+    assert watch.edges['/tf_static'] == {('r2/base_link', 'r2/front_laser'), ('map', 'r2/odom')}
+    assert all(child.startswith('r2/') for edges in watch.edges.values() for _, child in edges)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=40)
+    assert proc.returncode == 0, stderr[-3000:]
+    lines = (stdout + stderr).splitlines()
+    assert any('lock-step with 4 participants' in line for line in lines)
+    assert any('every node answered (/r2/ekf_localizer, /r2/laser_detector, /r2/omni_odometry, '
+               '/r2/trajectory_follower)' in line for line in lines)
+
+
 @needs_every_node
 def test_up_stops_everything_and_fails_when_a_node_crashes(spawn, tmp_path):
     bad = tmp_path / 'bad.yaml'
@@ -248,6 +316,29 @@ def test_node_set_escalates_to_sigkill_and_says_so(tmp_path):
     assert not alive(nodes.pids['stubborn'])
 
 
+def test_node_specs_in_a_namespace_and_at_the_root():
+    """Every node of a namespaced set gets the namespace and the frame prefix (its own or the
+    namespace's); at the root neither; the simulator waits for a count, never for names."""
+    for kwargs, ns_args, prefix in (({}, [], None),
+                                    ({'namespace': 'r2'}, ['-r', '__ns:=/r2'], 'r2/'),
+                                    ({'namespace': '/fleet/r2', 'frame_prefix': 'x/'},
+                                     ['-r', '__ns:=/fleet/r2'], 'x/'),
+                                    ({'namespace': 'r2', 'frame_prefix': ''},
+                                     ['-r', '__ns:=/r2'], None)):
+        specs = launching.system_specs(executables=AVAILABLE, **kwargs)
+        for spec in specs:
+            argv = list(spec.argv)
+            assert argv[len(argv) - len(ns_args):] == ns_args or not ns_args, argv
+            assert ('-r' in argv) == bool(ns_args), argv
+            if prefix is None:
+                assert not any('frame_prefix' in a for a in argv), argv
+            else:
+                assert f'frame_prefix:={prefix}' in argv, argv
+        sim = next(list(s.argv) for s in specs if s.name == launching.SIMULATOR)
+        assert f'sync_participants:={len(AVAILABLE) - 1}' in sim
+        assert not any('sync_nodes' in a for a in sim)
+
+
 def test_node_specs_pass_defaults_then_the_extra_file_then_overrides(tmp_path):
     extra = tmp_path / 'extra.yaml'
     extra.write_text('/**:\n  ros__parameters: {}\n')
@@ -284,17 +375,18 @@ def test_launch_file_takes_the_packages_tables():
     tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
     imported = {alias.name for node in tree.body if isinstance(node, ast.ImportFrom)
                 and node.module == 'modelo_omnidireccional.launching' for alias in node.names}
-    assert {'CONFIG_FILES', 'NODE_NAMES', 'PACKAGE', 'SIMULATOR', 'node_overrides',
+    assert {'CONFIG_FILES', 'PACKAGE', 'SIMULATOR', 'node_overrides',
             'options_from_launch_arguments', 'system_executables'} <= imported
     c = _constants(LAUNCH_FILE)
     assert not {'NODES', 'SIMULATOR', 'NODE_NAMES', 'CHECKS', 'POSE_SOURCES'} & set(c), \
         'a table of its own'
     assert list(SYSTEM) == [launching.SIMULATOR, *launching.NODES]
-    # Parameters files that exist are keyed by the node's own name.
+    # Parameters files that exist are keyed by the node's own name, in any namespace.
     for exe, name in launching.CONFIG_FILES.items():
         path = PACKAGE_DIR / 'config' / name
         if path.exists():
-            assert launching.NODE_NAMES[exe] in yaml.safe_load(path.read_text()), path
+            assert list(yaml.safe_load(path.read_text())) == [
+                f'/**/{launching.NODE_NAMES[exe]}'], path
     rviz = yaml.safe_load((PACKAGE_DIR / 'config' / launching.RVIZ_CONFIG).read_text())
     assert rviz['Visualization Manager']['Global Options']['Fixed Frame'] == 'map'
 
