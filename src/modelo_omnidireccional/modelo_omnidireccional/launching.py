@@ -186,9 +186,10 @@ CHECKS: tuple[Check, ...] = (
           'the namespace (/r2/ekf_localizer), or /** for every node'),
     Check('rviz_root_namespace',
           lambda o: o.rviz and (o.namespace not in ('', '/') or bool(o.frame_prefix)),
-          '{opt[rviz]} shows the root namespace\'s topics and frames (config/' + RVIZ_CONFIG
-          + '); with {opt[namespace]} {o.namespace!r} it would show nothing of this robot: '
-          'start RViz yourself with its topics and frames'),
+          '{opt[rviz]} shows the root namespace\'s topics and unprefixed frames (config/'
+          + RVIZ_CONFIG + '); with {opt[namespace]} {o.namespace!r} and {opt[frame_prefix]} '
+          '{o.frames_prefix!r} it would show nothing of this robot: start RViz yourself with '
+          'its topics and frames'),
     Check('rviz_installed',
           lambda o: o.rviz and not rviz_installed(),
           '{opt[rviz]} needs RViz, but package ' + RVIZ_PACKAGE + ' is not installed (no '

@@ -39,7 +39,7 @@ def test_invalid_parameter_at_start_stops_with_one_line(processes, exe, name, va
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_domain_id, sig):
     # A namespace of its own tells this process's node from endpoints of earlier tests that
-    # discovery may still list; its topics are absolute, so they stay where they are.
+    # discovery may still list; its topics are relative, so they move there with it.
     namespace = f'/signal_test_{sig.name.lower()}'
     proc = processes('omni_odometry_node', '--ros-args', '-r', f'__ns:={namespace}')
     context = Context()
@@ -51,7 +51,8 @@ def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_
 
         def appeared():
             return any(info.node_namespace == namespace
-                       for info in probe.get_publishers_info_by_topic('/robot/odometry'))
+                       for info in probe.get_publishers_info_by_topic(
+                           f'{namespace}/robot/odometry'))
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and not appeared():
             executor.spin_once(timeout_sec=0.05)
