@@ -94,7 +94,7 @@ def tracking_cost(repeats: int = 3) -> dict:
         scans_at.setdefault(round(float(stamp), 6), []).append(z)
     best = {'ekf': [math.inf, math.inf], 'global': [math.inf, math.inf]}
     clock = time.process_time
-    searches = 0
+    searches = unpublished = scans = 0
     for _ in range(repeats):
         for name in ('ekf', 'global'):   # interleaved: both see the same load
             if name == 'ekf':
@@ -103,18 +103,20 @@ def tracking_cost(repeats: int = 3) -> dict:
                 localizer = GlobalLocalizer(GlobalLocalizerConfig(initialization='known'),
                                             config, posts, initial_pose=start)
             t_scan = t_odom = 0.0
-            n_scan = 0
+            n_scan = n_unpublished = 0
             for row, stamp in enumerate(trace.t):
                 started = clock()
                 localizer.on_odometry(stamp, trace.odom_pose[row], trace.odom_twist[row])
                 t_odom += clock() - started
                 for z in scans_at.get(round(float(stamp), 6), ()):
                     started = clock()
-                    localizer.on_landmarks(stamp, z)
+                    report = localizer.on_landmarks(stamp, z)
                     t_scan += clock() - started
                     n_scan += 1
+                    if name == 'global' and not report.published:
+                        n_unpublished += 1
             if name == 'global':
-                searches = localizer.searches
+                searches, unpublished, scans = localizer.searches, n_unpublished, n_scan
             best[name][0] = min(best[name][0], 1e6 * t_scan / max(n_scan, 1))
             best[name][1] = min(best[name][1], 1e6 * t_odom / max(len(trace.t), 1))
     return {'tracking_scan_us_ekf': best['ekf'][0], 'tracking_scan_us_global': best['global'][0],
@@ -122,7 +124,8 @@ def tracking_cost(repeats: int = 3) -> dict:
             'tracking_odometry_us_global': best['global'][1],
             'tracking_scan_ratio': best['global'][0] / best['ekf'][0],
             'tracking_odometry_ratio': best['global'][1] / best['ekf'][1],
-            'tracking_searches': searches}
+            'tracking_searches': searches, 'tracking_scans': scans,
+            'tracking_unpublished_scans': unpublished}
 
 
 def localization_figures(scans: int = 100, repeats: int = 3) -> dict:

@@ -150,11 +150,7 @@ def test_cells_meet_the_goals(cell, goal):
     assert ok, f'{cell} {goal}: {values} on seeds {CELL_SEEDS.get(cell, SEEDS)}'
 
 
-GLOBAL_MISSES = {
-    ('camera/clusters', 'false_confidence'):
-        '70 published rows off by more than max(0.3 m, 3 sigma) in 1 of the 2 trials '
-        '(goal 0)',
-}
+GLOBAL_MISSES: dict = {}    # (cell, goal) -> what it misses; none on these trials today
 _GLOBAL: dict = {}
 
 

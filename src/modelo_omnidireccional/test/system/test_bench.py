@@ -121,5 +121,9 @@ def test_the_localization_figures_are_there_and_the_search_found_every_pose(repo
     # The search's output is checked, its time only reported: the best candidate of every
     # first scan is within 5 cm of the true pose.
     assert figures['search_found_within_5cm'] == figures['search_scans']
-    # One confirmed hypothesis on the square's lap: the global layer never searched.
-    assert figures['tracking_searches'] == 0
+    # One confirmed hypothesis on the square's lap: published at every scan, and a search (a
+    # scan the pose did not explain, e.g. a burst of the simulator's random slip of 4 sigma
+    # in one odometry step, which refutes the pose and finds it again in the same scan) on at
+    # most 1 % of the scans, so the ratio measures tracking.
+    assert figures['tracking_unpublished_scans'] == 0
+    assert figures['tracking_searches'] <= 0.01 * figures['tracking_scans']

@@ -133,7 +133,7 @@ def test_use_sim_time_reaches_every_node_but_the_simulator():
 def test_map_to_odom_ekf_moves_map_to_odom_from_the_simulator_to_the_ekf():
     def overrides(**fields):
         options = launching.SystemOptions(**fields)
-        return {exe: launching.node_overrides(options, exe, [])
+        return {exe: launching.node_overrides(options, exe, 4)
                 for exe in launching.system_executables(options)}
     rep105 = overrides(map_to_odom='ekf')
     assert rep105[launching.SIMULATOR]['publish_map_to_odom'] is False
