@@ -17,9 +17,13 @@ What happens, in order:
    Wall time (sync false): the simulator starts at a crawl (real-time factor 0.01) until the
    recorder has found every publisher, then runs at the run's factor from `t0`; a busy
    machine changes the run (see `largest_twist_gap_s`).
-4. The run ends at `t0 + duration` or when `stop_when` says so; this process then stops
-   acknowledging (a lock-step simulator waits there), drains the last messages into the bag
-   and stops every node (SIGINT first).
+4. The run ends at `t0 + duration` or when `stop_when` says so (asked at each driver tick on
+   sim time, with the watched messages taken before that instant). Lock-step: the run ends
+   with the instant of that tick, whole, on sim time: the bag keeps every message taken at or
+   before it and nothing after, so the last instant is the same on every machine; this
+   process waits until the clock has moved past it, then stops acknowledging (the simulator
+   waits there) and stops every node (SIGINT first). Wall time: it drains the last messages
+   into the bag and stops every node.
 The bag's timestamps are this process's ROS time (/clock) at reception, as
 `ros2 bag record --use-sim-time` writes them.
 """
@@ -67,8 +71,8 @@ class RunSpec:
     # (t_from_t0 [s], vx [m/s], vy [m/s], wz [rad/s]) rows; each holds until the next one.
     # A row (t, None) stops publishing: /robot/cmd_vel goes silent from t.
     twist_schedule: Sequence[tuple] = ()
-    # Called at each driver tick with (sim seconds since t0, latest messages by topic); True
-    # ends the run early.
+    # Called at each driver tick with (sim seconds since t0, the watched messages by topic, the
+    # last of each taken before that instant); True ends the run early.
     stop_when: Optional[Callable[[float, dict], bool]] = None
     watch_topics: dict = field(default_factory=dict)   # topic -> message class, for stop_when
     label: str = 'run'
@@ -190,10 +194,23 @@ class LiveRun:
             # until the graph is connected.
             recorder.timer.cancel()
             next_poll = [0.0]
-            latest: dict = {}
+            # topic -> (clock [ns] it was taken at, the message, the last one taken at an
+            # earlier instant): stop_when at instant t sees what was taken before t, so its
+            # answer does not depend on whether a message of t arrived before the tick of t.
+            watched: dict = {}
+
+            def watch(msg, topic: str) -> None:
+                at = node.get_clock().now().nanoseconds
+                before, last, earlier = watched.get(topic, (-1, None, None))
+                watched[topic] = (at, msg, last if at > before else earlier)
+
+            def seen_before(now_ns: int) -> dict:
+                view = {topic: (msg if at < now_ns else earlier)
+                        for topic, (at, msg, earlier) in watched.items()}
+                return {topic: msg for topic, msg in view.items() if msg is not None}
+
             for topic, msg_class in spec.watch_topics.items():
-                node.create_subscription(msg_class, topic,
-                                         lambda m, t=topic: latest.__setitem__(t, m),
+                node.create_subscription(msg_class, topic, lambda m, t=topic: watch(m, t),
                                          QoSProfile(depth=10))
             cmd_pub = node.create_publisher(Twist, '/robot/cmd_vel', 10)
             participant = [None]
@@ -246,7 +263,8 @@ class LiveRun:
                 """The driver, on sim time: Twists, progress lines, the end of the run."""
                 if state['done']:
                     return
-                now = sim_now()
+                now_ns = node.get_clock().now().nanoseconds
+                now = now_ns * 1e-9
                 elapsed = now - state['t0']
                 command = twist_at(spec.twist_schedule, elapsed) if spec.twist_schedule \
                     else None
@@ -261,10 +279,15 @@ class LiveRun:
                     state['next_report'] += spec.progress_every
                     self.log(f'{spec.label}: {elapsed:5.0f} / {spec.duration:.0f} s')
                 if elapsed >= spec.duration or (spec.stop_when and
-                                                spec.stop_when(elapsed, latest)):
-                    state['done'] = True
+                                                spec.stop_when(elapsed, seen_before(now_ns))):
+                    state['done'], state['end_ns'] = True, now_ns
                     if participant[0] is not None:
-                        participant[0].pause()   # the simulator waits here from now on
+                        # Lock-step: the run ends with this instant, whole. The bag keeps
+                        # what was taken at or before it, and the run waits until the clock
+                        # has moved past it: the simulator then had every message of it
+                        # taken (the recorder's included). The last instant is the same on
+                        # every machine, however loaded.
+                        recorder.until_ns = now_ns
 
             if spec.sync:
                 node.create_timer(1.0 / DRIVER_RATE, tick)
@@ -284,10 +307,19 @@ class LiveRun:
             wall_t0 = time.monotonic()
             # A generous bound: a lock-step run at "max" is assumed no slower than real time.
             wall_budget = spec.duration / max(spec.real_time_factor, 1.0) * 4.0 + 60.0
-            spin_until(lambda: state['done'], wall_budget,
+            def over() -> bool:
+                return state['done'] and (participant[0] is None or
+                                          node.get_clock().now().nanoseconds > state['end_ns'])
+
+            spin_until(over, wall_budget,
                        lambda: f'sim time reached {sim_now() - state["t0"]:.1f} of '
                                f'{spec.duration:.0f} s')
-            t0, t_end = state['t0'], sim_now()
+            if participant[0] is not None:
+                participant[0].pause()   # the simulator waits here from now on
+                t_end = state['end_ns'] * 1e-9
+            else:
+                t_end = sim_now()
+            t0 = state['t0']
             rtf_seen = (t_end - t0) / max(time.monotonic() - wall_t0, 1e-9)
             cmd_timeout = spec.params.get('omni_odometry', {}).get('cmd_timeout', CMD_TIMEOUT)
             if gaps.largest > cmd_timeout:

@@ -34,6 +34,14 @@ def message_class(msgtype: str):
                        'installed)') from None
 
 
+def _clock_ns(raw: bytes) -> int:
+    """The time [ns] a serialized rosgraph_msgs/Clock carries."""
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    clock = deserialize_message(raw, Clock).clock
+    return clock.sec * 1_000_000_000 + clock.nanosec
+
+
 # --- record -------------------------------------------------------------------------------------
 class Recorder:
     """Subscribes (raw) to topics as they appear and writes what arrives to an McapBagWriter."""
@@ -49,6 +57,10 @@ class Recorder:
         self.subscriptions = {}
         self.refused: set[str] = set()
         self.callbacks = 0
+        # With sim time: the last instant [ns] the bag keeps (None: no end yet); messages
+        # taken at a later clock are counted in after_end, not written.
+        self.until_ns = None
+        self.after_end = 0
         self.poll()
         self.timer = node.create_timer(self.POLL_PERIOD, self.poll)
 
@@ -113,6 +125,13 @@ class Recorder:
         self.callbacks += 1
         if self.use_sim_time:
             stamp = self.node.get_clock().now().nanoseconds
+            if topic == '/clock':
+                # The node's clock and this recording take the same /clock in either order:
+                # stamped with its own time when that is later, it is the same in every run.
+                stamp = max(stamp, _clock_ns(raw))
+            if self.until_ns is not None and stamp > self.until_ns:
+                self.after_end += 1
+                return
         else:
             stamp = info.get('received_timestamp') or time.time_ns()
         self.writer.write(topic, stamp, raw)

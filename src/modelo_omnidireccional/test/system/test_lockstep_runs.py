@@ -1,9 +1,11 @@
 """Lock-step runs of the whole system (the simulator, the four nodes and the recorder, each a
-process over DDS) do not depend on the machine: one seed gives the same bag, whether the
-machine is idle or two busy processes share its cores; and that bag is what the in-process
-pipeline, which runs the nodes' own processors, computes for the same seed."""
+process over DDS) do not depend on the machine: one seed gives the same bag, message for
+message and to its last instant, whether the machine is idle or four busy processes share its
+cores; and that bag is what the in-process pipeline, which runs the nodes' own processors,
+computes for the same seed."""
 import subprocess
 import sys
+from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -12,11 +14,46 @@ from modelo_omnidireccional.core.trajectory import SquareConfig
 from modelo_omnidireccional.experiments import square
 from modelo_omnidireccional.experiments.runner import read_bag, stamp_of
 from modelo_omnidireccional.nodelogic.messages import pose2d_of
+from modelo_omnidireccional.offline.bags import bag_messages, deserialize, serialize, typestore
 from modelo_omnidireccional.offline.pipeline import PipelineConfig, run_pipeline
 
 pytestmark = [pytest.mark.ros, pytest.mark.system]
 
-SECONDS = 20.0     # [s] of sim time: two sides of the small square, the EKF in the loop
+# A small square (1 m a side, 2 waypoints a side), the EKF in the loop: the run ends when the
+# lap is complete (about 22 s of sim time; the duration is only a bound), so the end of the
+# run is decided by the run itself, on sim time.
+RUN = dict(seed=4, half_side=0.5, waypoints_per_side=2, duration=60.0)
+BUSY = 4
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    """The same seed run idle, then beside BUSY processes that each keep a core busy."""
+    out = tmp_path_factory.mktemp('lockstep')
+    idle = square.run(out / 'idle', **RUN)
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(BUSY)]
+    try:
+        loaded = square.run(out / 'loaded', **RUN)
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    return out, idle, loaded
+
+
+def by_topic(bag):
+    """topic -> [(bag timestamp [ns], CDR bytes)], sorted. The bag timestamp is the instant
+    the recorder took the message at; within an instant, messages of different publishers on
+    one topic (/tf) arrive in any order, so each instant's messages are compared as a set.
+    The bytes are the message serialized again (rosbags): the middleware's serializer leaves
+    its alignment padding unset (the bytes after a string differ from one run to the next),
+    which is not a difference in any field."""
+    store = typestore()
+    topics = defaultdict(list)
+    for m in bag_messages(bag):
+        message = deserialize(store, m.raw, m.msgtype)
+        topics[m.topic].append((m.timestamp, serialize(store, message, m.msgtype)))
+    return {topic: sorted(messages) for topic, messages in topics.items()}
 
 
 def ekf_poses(bag):
@@ -34,37 +71,35 @@ def commands(bag):
                      read_bag(bag, ['/robot/cmd_vel']).get('/robot/cmd_vel')])
 
 
-def test_one_seed_gives_the_same_run_idle_and_under_load(tmp_path):
-    idle = square.run(tmp_path / 'idle', seed=4, duration=SECONDS, waypoints_per_side=5)
-    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
-    try:
-        loaded = square.run(tmp_path / 'loaded', seed=4, duration=SECONDS,
-                            waypoints_per_side=5)
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
-    a, b = ekf_poses(tmp_path / 'idle' / 'bag'), ekf_poses(tmp_path / 'loaded' / 'bag')
-    assert len(a) > 10 * SECONDS                     # the EKF published throughout
-    assert a.shape == b.shape
-    assert np.max(np.abs(a - b)) <= 1e-9
-    ca, cb = commands(tmp_path / 'idle' / 'bag'), commands(tmp_path / 'loaded' / 'bag')
-    assert ca.shape == cb.shape and np.array_equal(ca, cb)
-    for key in ('waypoints_reached', 'path_rmse_m', 'ate_rmse_m', 'heading_rmse_rad'):
-        assert idle[key] == loaded[key], key
+def test_one_seed_gives_the_same_bag_idle_and_under_load(runs):
+    out, idle, loaded = runs
+    a, b = by_topic(out / 'idle' / 'bag'), by_topic(out / 'loaded' / 'bag')
+    assert idle['waypoints_reached'] == 4 * RUN['waypoints_per_side']   # the lap ended it
+    assert set(a) == set(b)
+    for topic in sorted(a):
+        assert len(a[topic]) == len(b[topic]), topic
+        assert a[topic] == b[topic], topic                   # every message, at its instant
+    last = max(t for messages in a.values() for t, _ in messages)
+    assert max(t for t, _ in a['/robot/odometry']) == last   # the last instant, whole
+    assert idle == loaded
+    poses = ekf_poses(out / 'idle' / 'bag')
+    assert len(poses) > 10 * idle['lap_time_s']              # the EKF published throughout
+    assert len(commands(out / 'idle' / 'bag')) > 15 * idle['lap_time_s']
 
 
-def test_the_graph_in_lock_step_publishes_what_the_pipeline_computes(tmp_path):
+def test_the_graph_in_lock_step_publishes_what_the_pipeline_computes(runs):
     """Every odometry and EKF pose of a DDS run, at each odometry stamp, equals the in-process
     pipeline's row for that stamp: the two run the same processors in the same order."""
-    square.run(tmp_path / 'dds', seed=4, duration=SECONDS, waypoints_per_side=5)
-    data = read_bag(tmp_path / 'dds' / 'bag', ['/robot/odometry', '/robot/odometry_ekf'])
+    out, idle, _ = runs
+    data = read_bag(out / 'idle' / 'bag', ['/robot/odometry', '/robot/odometry_ekf'])
     odometry = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
                 for _, m in data.get('/robot/odometry')}
     ekf = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
            for _, m in data.get('/robot/odometry_ekf')}   # the last one at each stamp
-    trace = run_pipeline(PipelineConfig(seed=4, square=SquareConfig(per_side=5),
-                                        duration=SECONDS - 1.0))
+    trace = run_pipeline(PipelineConfig(
+        seed=RUN['seed'], duration=RUN['duration'],
+        square=SquareConfig(half_side=RUN['half_side'], per_side=RUN['waypoints_per_side'])))
+    assert trace.done                                        # the lap, as in the graph
     compared = 0
     for t, odom_pose, ekf_pose in zip(trace.t, trace.odom_pose, trace.ekf.pose):
         key = round(float(t), 6)
@@ -72,4 +107,4 @@ def test_the_graph_in_lock_step_publishes_what_the_pipeline_computes(tmp_path):
         if key in ekf and np.all(np.isfinite(ekf_pose)):
             np.testing.assert_allclose(ekf[key], ekf_pose, rtol=0, atol=1e-9, err_msg=key)
             compared += 1
-    assert len(trace.t) > 15 * SECONDS and compared > 0.9 * len(trace.t)
+    assert len(trace.t) > 15 * idle['lap_time_s'] and compared > 0.9 * len(trace.t)
