@@ -16,8 +16,10 @@ setup-ros2-tools: setup
 demo: setup
 	@./omni demo
 
+# Spread over the machine's cores (pytest-xdist), a test file to a worker: a file's shared
+# runs are made once. One test or file by hand: ./omni exec python -m pytest PATH.
 test: setup
-	@./omni exec python -m pytest src/modelo_omnidireccional/test
+	@./omni exec python -m pytest -n auto --dist loadfile src/modelo_omnidireccional/test
 
 # The numpy-only core, without DDS: seconds.
 test-core: setup

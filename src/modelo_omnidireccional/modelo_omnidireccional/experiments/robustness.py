@@ -370,18 +370,26 @@ def run_global(job) -> dict:
 
 
 # --- over seeds ----------------------------------------------------------------------------------
-def map_jobs(function, jobs, workers=None) -> list:
+def map_jobs(function, jobs, workers=None, known=None) -> list:
     """function(job) for each job, in worker processes ('spawn'), in order; the results are
-    those of a loop (each job is a function of its arguments)."""
+    those of a loop (each job is a function of its arguments). ``known``: a dict of results
+    already computed, by (function name, job): those are not run again, and the new ones are
+    added to it."""
     jobs = list(jobs)
-    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    known = {} if known is None else known
+    keys = [(function.__name__, job) for job in jobs]
+    todo = [job for key, job in zip(keys, jobs) if key not in known]
+    workers = min(len(todo), workers or os.cpu_count() or 1)
     if workers <= 1:
-        return [function(job) for job in jobs]
-    from ..offline.bags import typestore
-    typestore()
-    context = multiprocessing.get_context('spawn')
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        return list(pool.map(function, jobs, chunksize=1))
+        results = [function(job) for job in todo]
+    else:
+        from ..offline.bags import typestore
+        typestore()
+        context = multiprocessing.get_context('spawn')
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            results = list(pool.map(function, todo, chunksize=1))
+    known.update({(function.__name__, job): r for job, r in zip(todo, results)})
+    return [known[key] for key in keys]
 
 
 def _stats(values) -> dict:
@@ -438,9 +446,9 @@ def main(out: Path, args) -> dict:
 
 
 def run(out: Path, *, seeds=(0,), trials: int = 10, quick: bool = False,
-        only=None, workers=None) -> dict:
+        only=None, workers=None, known=None) -> dict:
     """The table over seeds; ``only``: a subset of cell names (tests), global part included
-    only when ``trials`` > 0."""
+    only when ``trials`` > 0; ``known``: runs already made (see map_jobs)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -448,7 +456,7 @@ def run(out: Path, *, seeds=(0,), trials: int = 10, quick: bool = False,
     path_cell = 'camera/default/wander'
     jobs = [(name, s, l, m, seed, quick, name == path_cell and seed == seeds[0])
             for name, s, l, m in table for seed in seeds]
-    results = map_jobs(run_cell, jobs, workers)
+    results = map_jobs(run_cell, jobs, workers, known)
     by_cell = {name: [r for r in results if r['cell'] == name] for name, *_ in table}
     summary = {name: summarize_cell(runs) for name, runs in by_cell.items()}
     global_cells = [(f'{s}/{l}', s, l) for l in LAYOUTS for s in SENSORS] if trials > 0 else []
@@ -456,7 +464,7 @@ def run(out: Path, *, seeds=(0,), trials: int = 10, quick: bool = False,
         global_cells = [c for c in global_cells if c[0] in only]
     global_jobs = [(name, s, l, GLOBAL_SEEDS + seeds[0] + i)
                    for name, s, l in global_cells for i in range(trials)]
-    global_results = map_jobs(run_global, global_jobs, workers) if global_jobs else []
+    global_results = map_jobs(run_global, global_jobs, workers, known) if global_jobs else []
     global_summary = {name: summarize_global([r for r in global_results if r['cell'] == name])
                       for name, *_ in global_cells}
     failing = [n for n, c in summary.items() if not c['passed']] + \

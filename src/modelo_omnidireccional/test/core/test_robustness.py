@@ -109,17 +109,16 @@ LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
 CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander')
 
 
-_CACHE: dict = {}
+# Every run this module made, by job (robustness.map_jobs): the quick form below reuses the
+# cells' and the global starts' runs on its seed instead of making them again.
+_KNOWN: dict = {}
 
 
 def cell_runs(name):
     """The cell's runs on SEEDS (quick form), computed once per session, in parallel."""
-    if name not in _CACHE:
-        table = {n: (s, l, m) for n, s, l, m in robustness.cells()}
-        jobs = [(name, *table[name], seed, True, False)
-                for seed in CELL_SEEDS.get(name, SEEDS)]
-        _CACHE[name] = robustness.map_jobs(robustness.run_cell, jobs)
-    return _CACHE[name]
+    table = {n: (s, l, m) for n, s, l, m in robustness.cells()}
+    jobs = [(name, *table[name], seed, True, False) for seed in CELL_SEEDS.get(name, SEEDS)]
+    return robustness.map_jobs(robustness.run_cell, jobs, known=_KNOWN)
 
 
 def _meets(runs, key):
@@ -164,14 +163,28 @@ def test_global_start_localizes_without_false_confidence(cell, goal):
         sensor, layout = cell.split('/')
         jobs = [(cell, sensor, layout, robustness.GLOBAL_SEEDS + i) for i in range(2)]
         _GLOBAL[cell] = robustness.summarize_global(robustness.map_jobs(robustness.run_global,
-                                                                        jobs))
+                                                                        jobs, known=_KNOWN))
     summary = _GLOBAL[cell]
     assert summary['goals'][goal], summary
 
 
+def _square(job):
+    _square.calls.append(job)
+    return job * job
+
+
+def test_map_jobs_runs_only_the_jobs_it_does_not_know_and_keeps_their_order():
+    known: dict = {}
+    _square.calls = []
+    assert robustness.map_jobs(_square, [3, 1], workers=1, known=known) == [9, 1]
+    assert robustness.map_jobs(_square, [1, 2, 3], workers=1, known=known) == [1, 4, 9]
+    assert _square.calls == [3, 1, 2]
+    assert known == {('_square', 1): 1, ('_square', 2): 4, ('_square', 3): 9}
+
+
 # --- the quick form ---------------------------------------------------------------------------
 def test_the_quick_form_reports_every_cell(tmp_path):
-    m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True)
+    m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True, known=_KNOWN)
     names = {name for name, *_ in robustness.cells()}
     assert set(m['cells']) == names and len(names) == 34
     assert set(m['global_start']) == {f'{s}/{l}' for s in robustness.SENSORS
