@@ -178,8 +178,8 @@ class Watch:
                 TFMessage, topic, lambda m, t=topic: self.edges[t].update(
                     (x.header.frame_id, x.child_frame_id) for x in m.transforms), qos)
 
-    def lap_done(self) -> bool:
-        return bool(self.reached) and self.reached[-1] >= 80
+    def lap_done(self, waypoints: int = 80) -> bool:
+        return bool(self.reached) and self.reached[-1] >= waypoints
 
 
 GRAPH_WIDE = {'/tf', '/tf_static', '/clock', '/lockstep/ack', '/lockstep/instant', '/rosout',
@@ -202,14 +202,20 @@ def check_namespaced_graph(graph, ns: str, prefix: str, executables=SYSTEM) -> N
 
 @needs_every_node
 def test_up_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_the_lap_completes(
-        graph, spawn):
+        graph, spawn, tmp_path):
     """./omni up --namespace r2: the five nodes in /r2, their topics under /r2 (/tf,
     /tf_static, /clock and the lock-step topics global), frames r2/..., map shared, the
-    lock-step run started without naming a node, and the EKF-driven lap completes."""
+    lock-step run started without naming a node, the namespace's parameter file applied, and
+    the EKF-driven lap (a small square: 1 m a side, 2 waypoints a side) completes."""
+    params = tmp_path / 'small_square.yaml'
+    params.write_text('/**/trajectory_follower:\n  ros__parameters:\n'
+                      '    half_side: 0.5\n    waypoints_per_side: 2\n')
     watch = Watch(graph, '/r2/trajectory/waypoints_reached')
-    proc = spawn(omni_up('--namespace', 'r2', '--rtf', 'max', '--pose-source', 'ekf'))
-    assert graph.spin_until(lambda: watch.lap_done() or proc.poll() is not None, 600.0), \
+    proc = spawn(omni_up('--namespace', 'r2', '--rtf', 'max', '--pose-source', 'ekf',
+                         '--params', str(params)))
+    assert graph.spin_until(lambda: watch.lap_done(8) or proc.poll() is not None, 600.0), \
         watch.reached[-1:]
+    assert watch.reached[-1] == 8        # the parameter file's square, not the default one
     assert proc.poll() is None, proc.communicate()
     check_namespaced_graph(graph, '/r2', 'r2/')
     assert graph.spin_until(lambda: {('r2/odom', 'r2/base_link'), ('map', 'r2/base_link_ekf'),
