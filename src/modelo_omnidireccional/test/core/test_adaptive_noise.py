@@ -24,6 +24,22 @@ def scan(rng, true_factor, value, k=2):
     return nu, H, R_k, P_F + value * q_acc, q_acc
 
 
+def test_the_share_in_pose_terms_is_the_share_of_the_innovation_covariance():
+    """Closed form: trace(S^-1 H Q H^T) / 2k with S = H P H^T + R built at full size, against
+    the 3 x 3 form the filter uses (W = H^T R^-1 H), over random scans of 1 to 20 detections."""
+    rng = np.random.default_rng(7)
+    scale = ProcessNoiseScale(100.0)
+    for _ in range(200):
+        k = int(rng.integers(1, 21))
+        nu, H, R_k, P, q_acc = scan(rng, 1.0, 1.0, k)
+        q_acc = q_acc * rng.uniform(0.01, 100.0)
+        S = H @ P @ H.T + R_k
+        direct = float(np.trace(np.linalg.solve(S, H @ q_acc @ H.T))) / (2 * k)
+        W = H.T @ np.linalg.solve(R_k, H)
+        assert scale.share(W, P, q_acc, 2 * k) == pytest.approx(direct, rel=1e-9)
+        assert scale.informative(W, P, q_acc, 2 * k) == (direct >= MIN_SHARE)
+
+
 def test_the_grid():
     assert grid(1.0).tolist() == [1.0]
     g = grid(100.0)

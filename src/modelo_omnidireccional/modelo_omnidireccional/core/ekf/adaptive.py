@@ -55,22 +55,39 @@ class ProcessNoiseScale:
             self.loglik = other.loglik.copy()
             self.value, self.scans = other.value, other.scans
 
-    def observe(self, nu, H, R, P_prior, q_acc) -> bool:
+    def share(self, W, P_prior, q_acc, dim: int) -> float:
+        """The accumulated noise's share of the innovation covariance, unitless:
+        value trace(S^-1 H Q_acc H^T) / dim with S = H P_prior H^T + R, computed in the pose's
+        3 x 3 terms: H^T S^-1 H = (I + W P_prior)^-1 W with W = H^T R^-1 H (the push-through
+        identity), so a scan of many detections costs no more than one of a few. NaN when
+        singular."""
+        try:
+            return self.value * float(np.trace(np.linalg.solve(
+                np.eye(3) + W.dot(P_prior), W.dot(q_acc)))) / dim
+        except np.linalg.LinAlgError:
+            return math.nan
+
+    def informative(self, W, P_prior, q_acc, dim: int) -> bool:
+        """The scan says something about Q (its share is at least MIN_SHARE)."""
+        return self.enabled and dim > 0 and self.share(W, P_prior, q_acc, dim) >= MIN_SHARE
+
+    def observe(self, nu, H, R, P_prior, q_acc, W=None) -> bool:
         """One scan: nu (2k,) the accepted detections' innovations at the prior, H (2k, 3)
         their Jacobians on the pose, R (2k, 2k) their noise, P_prior (3, 3) the pose block of
         the prior (made with the current value), q_acc (3, 3) the pose block of the process
-        noise accumulated since the last informative scan. True when the value changed."""
+        noise accumulated since the last informative scan; W = H^T R^-1 H when the caller
+        has it. Skipped unless ``informative``. True when the value changed."""
         if not self.enabled or len(nu) == 0:
+            return False
+        if W is None:
+            try:
+                W = H.T.dot(np.linalg.solve(R, H))
+            except np.linalg.LinAlgError:
+                return False
+        if not self.informative(W, P_prior, q_acc, len(nu)):
             return False
         HQH = H.dot(q_acc).dot(H.T)
         HPH = H.dot(P_prior).dot(H.T)
-        S_used = HPH + R
-        try:       # the accumulated noise's share of the innovation covariance, unitless
-            share = self.value * float(np.trace(np.linalg.solve(S_used, HQH))) / len(nu)
-        except np.linalg.LinAlgError:
-            return False
-        if not share >= MIN_SHARE:
-            return False
         base = HPH - self.value * HQH + R          # the prior without the accumulated Q
         loglik = np.empty(len(self.factors))
         for k, a in enumerate(self.factors.tolist()):

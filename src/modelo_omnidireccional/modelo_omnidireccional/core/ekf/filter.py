@@ -156,6 +156,7 @@ class LandmarkEkf:
         self._scale_noise_density2 = tuple(q * q for q in config.scale_noise_density)
         self._step_covariance = config.step_covariance
         self._R_list = self._R_config.tolist()
+        self._R_config_inv = np.linalg.inv(self._R_config)
         self._margin = config.ambiguity_margin
         self._l1 = config.association == 'l1'
         # The map as two contiguous columns, for the association (rebuilt when posts change).
@@ -228,14 +229,19 @@ class LandmarkEkf:
                 if u.status == ACCEPTED and u.post is not None and u.post >= 0]
         if not rows or not self.noise.enabled or self.posts is None:
             return False
-        z = np.array([[float(detections[i][0]), float(detections[i][1])] for i, _ in rows])
         h, H = predict_measurements(x_prior[:3], self.posts[[post for _, post in rows]])
+        # W = H^T R^-1 H, one detection's 2 x 3 block at a time (R is block-diagonal): what
+        # decides whether the scan is informative, before anything of size 2k is built.
+        W = np.einsum('kia,ij,kjb->ab', H, self._R_config_inv, H)
+        k = len(rows)
+        P_pose, q_pose = P_prior[:3, :3], q_acc[:3, :3]
+        if not self.noise.informative(W, P_pose, q_pose, 2 * k):
+            return False      # the usual case when tracking: a scan says nothing about Q
+        z = np.array([[float(detections[i][0]), float(detections[i][1])] for i, _ in rows])
         nu = z - h
         nu[:, 1] = np.remainder(nu[:, 1] + math.pi, 2.0 * math.pi) - math.pi
-        k = len(rows)
         R = np.kron(np.eye(k), self._R_config)
-        return self.noise.observe(nu.reshape(-1), H.reshape(2 * k, 3), R, P_prior[:3, :3],
-                                  q_acc[:3, :3])
+        return self.noise.observe(nu.reshape(-1), H.reshape(2 * k, 3), R, P_pose, q_pose, W=W)
 
     def inflate_pose(self, variances) -> None:
         """Add diag(variances) (x [m^2], y [m^2], theta [rad^2]) to the pose covariance."""

@@ -670,13 +670,9 @@ def mean_visible(visibility: Visibility, posts, cells: int = 12, headings: int =
     low, high = posts.min(axis=0) - 1.0, posts.max(axis=0) + 1.0
     xs = np.linspace(low[0], high[0], cells)
     ys = np.linspace(low[1], high[1], cells)
-    count = 0
-    for x in xs.tolist():
-        for y in ys.tolist():
-            for k in range(headings):
-                count += int(np.count_nonzero(
-                    visibility.visible((x, y, 2.0 * math.pi * k / headings))))
-    return count / (cells * cells * headings)
+    poses = [(x, y, 2.0 * math.pi * k / headings) for x in xs.tolist() for y in ys.tolist()
+             for k in range(headings)]
+    return visibility.count_visible(poses) / (cells * cells * headings)
 
 
 def _finite_3(value) -> Optional[np.ndarray]:

@@ -126,6 +126,39 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
+    def count_visible(self, poses, chunk: int = 128) -> int:
+        """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
+        theta), summed over them: the same arithmetic, element by element, on a block of poses
+        at a time (the per-pose terms with math, as ``_in_view`` computes them)."""
+        sc = self.scanner
+        low, high = self._range
+        radius = sc.post_radius
+        total = 0
+        poses = [tuple(map(float, p[:3])) for p in poses]
+        for start in range(0, len(poses), chunk):
+            lasers, turns = [], []
+            for x, y, th in poses[start:start + chunk]:
+                c, s = math.cos(th), math.sin(th)
+                lasers.append(complex(x + c * sc.laser_x - s * sc.laser_y,
+                                      y + s * sc.laser_x + c * sc.laser_y))
+                axis = th + sc.laser_yaw + self._centre
+                turns.append(complex(math.cos(axis), -math.sin(axis)))
+            relative = (self.points[None, :] - np.array(lasers)[:, None]) \
+                * np.array(turns)[:, None]                                   # (B, N)
+            distance = np.abs(relative)
+            in_view = ((distance >= low) & (distance <= high)
+                       & (relative.real >= self._cos_half * distance))
+            # _hidden with rows = columns = the posts in view, as visible() calls it.
+            cos_angle = ((relative[:, :, None] * relative.conj()[:, None, :]).real
+                         / np.maximum(distance[:, :, None] * distance[:, None, :], 1e-18))
+            half = np.arcsin(np.minimum(radius / np.maximum(distance, 1e-9), 1.0))
+            reach = np.minimum(half[:, :, None] + (half[:, None, :] + self._reach_margin),
+                               math.pi)
+            covers = ((cos_angle > np.cos(reach)) & (distance[:, None, :] < distance[:, :, None])
+                      & in_view[:, None, :])
+            total += int(np.count_nonzero(in_view & ~covers.any(axis=2)))
+        return total
+
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
                measurement_std=(0.0, 0.0)) -> int:
         """See ``missed_and_seen``: the first of the two."""
