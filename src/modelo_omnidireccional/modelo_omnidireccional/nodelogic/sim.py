@@ -1,7 +1,9 @@
-"""omni_sim_node's logic: its parameters and configuration, and the messages of the course
-scene's interface built from the simulator's outputs (encoders, scans, ground truth, the static
-transforms, the map of posts, /clock). The node owns the stepping (wall-time timer or the
-lock-step phases, see the node's doc) and the publishers."""
+"""omni_sim_node's logic: its parameters and configuration, the schedule of instants
+(InstantStepper: how the physics steps from one instant to the next and what each instant
+holds, in the order it is published), and the messages of the course scene's interface built
+from the simulator's outputs (encoders, scans, ground truth, the static transforms, the map of
+posts, /clock). The node owns the wall-time stepping, the lock-step phases (see the node's doc)
+and the publishers; offline.pipeline runs the same InstantStepper in process."""
 from __future__ import annotations
 
 import math
@@ -10,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigError
+from ..sim import EncoderReading, GroundTruth, LandmarkScan, Scan, Simulator
 from ..sim.world import default_world_path
 from . import detector, ekf, follower, odometry
 from .lockstep import node_key
@@ -222,3 +225,96 @@ class SimMessages:
         msg = self.messages.new(CLOCK_T)
         msg.clock.sec, msg.clock.nanosec = divmod(int(clock_ns), 1_000_000_000)
         return msg
+
+
+# --- the schedule of instants ------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class TruthSample:
+    """The ground truth at a physics step where one of its rates is due."""
+
+    step: int                    # physics step count at the sample
+    ground_truth: GroundTruth
+    odometry: bool               # /robot/ground_truth is due (ground_truth_rate)
+    transform: bool              # the truth TF is due (ground_truth_tf_rate)
+
+
+@dataclass(frozen=True, eq=False)
+class Instant:
+    """What one instant holds: its clock, the ground-truth samples of the steps since the
+    previous instant (this one's included), and the sensor readings taken (or delivered) at
+    its step, each None when there is none."""
+
+    step: int                    # physics step count at the instant
+    clock_ns: int                # [ns] its /clock
+    truth: tuple                 # (TruthSample, ...) in step order
+    encoders: EncoderReading | None
+    scan: Scan | None
+    landmarks: LandmarkScan | None
+
+    @property
+    def batches(self) -> tuple:
+        """((topic, reading), ...): the sensor batches in the order they are published, each
+        one waited for in turn (lock-step): the encoders, then the LiDAR scan, then the
+        landmark sensor's scan."""
+        return tuple((topic, reading) for topic, reading in (
+            (ENCODERS, self.encoders), (SCAN, self.scan), (LANDMARKS, self.landmarks))
+            if reading is not None)
+
+
+class InstantStepper:
+    """The simulator's schedule of instants, written once for omni_sim_node's lock-step and
+    offline.pipeline: ``advance(limit)`` steps the physics to the next instant at which
+    something happens (an encoder reading, a scan delivered, a landmark-sensor scan, or the
+    physics step ``limit``: the caller's earliest timer; at most a second of sim time) and
+    returns it as an Instant. truth_every / truth_tf_every: physics steps between two
+    ground-truth samples for /robot/ground_truth and for the truth TF (0: none)."""
+
+    def __init__(self, sim: Simulator, truth_every: int = 0, truth_tf_every: int = 0):
+        self.sim = sim
+        self.truth_every = int(truth_every)
+        self.truth_tf_every = int(truth_tf_every)
+        rate = sim.config.physics_rate
+        self._rate = rate
+        self.ns_per_step = 1e9 / rate
+        self._max_steps = round(1e9 / self.ns_per_step)   # a second of sim time
+
+    @classmethod
+    def at_rates(cls, sim: Simulator, ground_truth_rate: float,
+                 ground_truth_tf_rate: float) -> 'InstantStepper':
+        """The node's stepper: the truth rates [Hz] rounded to whole physics steps."""
+        physics = sim.config.physics_rate
+        return cls(sim, max(1, round(physics / ground_truth_rate)),
+                   max(1, round(physics / ground_truth_tf_rate)))
+
+    def clock_ns(self, step: int) -> int:
+        """[ns] sim time at physics step `step`: step / physics_rate, rounded."""
+        return round(step * 1e9 / self._rate)
+
+    def step_at(self, ns: int) -> int:
+        """The first physics step whose time is at or after `ns` [ns] (a timer's call)."""
+        return math.ceil(ns / self.ns_per_step - 1e-6)
+
+    def advance(self, limit: int | None = None) -> Instant:
+        """Step to the next instant; limit: the physics step of the earliest timer (None:
+        none). The physics always steps at least once."""
+        sim = self.sim
+        advance = sim.advance
+        step = sim.step_count
+        last = step + self._max_steps
+        if limit is not None:
+            last = min(last, max(step + 1, limit))
+        every, tf_every = self.truth_every, self.truth_tf_every
+        truth = []
+        while True:
+            _, encoders, scan = advance()
+            step = sim.step_count
+            if every or tf_every:
+                odometry = bool(every) and step % every == 0
+                transform = bool(tf_every) and step % tf_every == 0
+                if odometry or transform:
+                    truth.append(TruthSample(step, sim.ground_truth(), odometry, transform))
+            landmarks = sim.landmarks
+            if encoders is not None or scan is not None or landmarks is not None \
+                    or step >= last:
+                break
+        return Instant(step, self.clock_ns(step), tuple(truth), encoders, scan, landmarks)

@@ -24,9 +24,10 @@ This node is the clock; it runs on wall time itself. Two ways to move the clock:
   (nodelogic.lockstep: every node waited for (sync_participants of them, whoever answers
   before the first instant, or those named in sync_nodes) has acknowledged it and taken every
   message sent to it), publishes the encoder reading of that instant, waits again, publishes the
-  scan, waits again, and only then steps the physics to the next instant at which something happens: a
-  reading, a scan, or the earliest timer of a node. The run is then the same whatever the
-  machine's speed or load. real_time_factor paces it at most that fast; 0 (or 'max') not at
+  scan, waits again (then the landmark sensor's detections, with one), and only then steps the
+  physics to the next instant at which something happens: a reading, a scan, or the earliest
+  timer of a node (nodelogic.sim.InstantStepper, the schedule offline.pipeline runs too). The
+  run is then the same whatever the machine's speed or load. real_time_factor paces it at most that fast; 0 (or 'max') not at
   all. A node that does not answer within sync_timeout (wall seconds) is named in a warning
   and no longer waited for until it catches up (sync_timeout_action continue), or the
   simulator stops with status 1 (stop).
@@ -34,7 +35,6 @@ This node is the clock; it runs on wall time itself. Two ways to move the clock:
 from __future__ import annotations
 
 import array
-import math
 import time
 
 from geometry_msgs.msg import PoseArray
@@ -53,7 +53,8 @@ from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator
 from ..nodelogic.messages import RclpyMessages
 from ..nodelogic.names import relative, resolve_node
 from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, LANDMARKS, NODE_NAME, PARAMS, POSTS,
-                             SCAN, TF, TF_STATIC, SimMessages, SimNodeConfig, build_config)
+                             SCAN, TF, TF_STATIC, InstantStepper, SimMessages, SimNodeConfig,
+                             build_config)
 from ..ros import qos
 from ..ros.lockstep import ACK_QOS, LockstepParticipant
 from ..ros.node_main import run
@@ -83,7 +84,8 @@ class OmniSimNode(Node):
         except ConfigError as exc:
             raise ParameterError(f'world: {exc}') from None
         self.sim = Simulator(sim_config, seed=None if cfg.seed < 0 else cfg.seed)
-        self.ns_per_step = 1e9 / sim_config.physics_rate
+        self.stepper = InstantStepper.at_rates(self.sim, cfg.ground_truth_rate,
+                                               cfg.ground_truth_tf_rate)
         self.build = SimMessages(cfg, RclpyMessages(), _float32_array)
         self.clock_pub = self.create_publisher(Clock, relative(CLOCK), qos.DEFAULT)
         self.encoder_pub = self.create_publisher(MultiEncoderTicks, relative(ENCODERS), qos.DEFAULT)
@@ -98,6 +100,10 @@ class OmniSimNode(Node):
         self.posts_pub = self.create_publisher(PoseArray, relative(POSTS), qos.LATCHED)
         self.tf_pub = self.create_publisher(TFMessage, relative(TF), qos.TF)
         self.tf_static_pub = self.create_publisher(TFMessage, relative(TF_STATIC), qos.TF_STATIC)
+        # Each sensor topic of an instant: its publisher (None: not published) and message.
+        self._sensor_outputs = {ENCODERS: (self.encoder_pub, self.encoder_msg),
+                                SCAN: (self.scan_pub, self.scan_msg),
+                                LANDMARKS: (self.landmarks_pub, self.build.landmarks)}
         for index, name in enumerate(WHEEL_NAMES):
             self.create_subscription(Float64, relative(f'/robot/{name}_wheel/cmd_vel'),
                                      lambda msg, i=index: self.on_wheel_command(i, msg),
@@ -115,8 +121,6 @@ class OmniSimNode(Node):
                                                                 self.sim.map_to_odom))
         self.posts_pub.publish(self.build.posts(self.sim.posts))
 
-        self.truth_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_rate))
-        self.truth_tf_every = max(1, round(sim_config.physics_rate / cfg.ground_truth_tf_rate))
         self.anchor_wall = time.monotonic()
         self.anchor_sim = self.sim.time
         self.report_wall, self.report_sim = self.anchor_wall, self.anchor_sim
@@ -156,9 +160,9 @@ class OmniSimNode(Node):
         # Never catch up more than a quarter of a wall second at once: if the machine cannot
         # keep the factor, sim time slows down instead of the node freezing in a backlog.
         max_steps = max(1, int(0.25 * cfg.real_time_factor / self.sim.dt))
-        outputs = []
+        outputs = []   # an Instant per physics step, in the stepper's order
         while self.sim.time + 0.5 * self.sim.dt <= target and len(outputs) < max_steps:
-            outputs.append(self.sim.step())
+            outputs.append(self.stepper.advance(self.sim.step_count + 1))
         if len(outputs) == max_steps and self.sim.time + self.sim.dt < target:
             self.get_logger().warn(
                 f'cannot keep real_time_factor {cfg.real_time_factor:g}: running slower',
@@ -167,8 +171,8 @@ class OmniSimNode(Node):
         if not outputs:
             return
         self.publish_clock()
-        for out in outputs:
-            self.publish_step(out)
+        for instant in outputs:
+            self.publish_instant(instant)
         self._report_rate(wall)
 
     def _report_rate(self, wall: float) -> None:
@@ -294,35 +298,23 @@ class OmniSimNode(Node):
             self._next_phase()
 
     def _advance_to_next_instant(self) -> None:
-        """Step the physics to the next instant that matters: an encoder reading, a scan, the
-        earliest timer of an awaited node (or at most a second of sim time). The ground-truth
-        samples on the way go out with the instant's clock; bag stamps therefore lag their
-        header stamps by up to the instant spacing."""
-        sim = self.sim
+        """Step the physics to the next instant that matters (the stepper's schedule: an
+        encoder reading, a scan, the earliest timer of an awaited node, at most a second of
+        sim time) and queue what it holds. The ground-truth samples on the way go out with the
+        instant's clock; bag stamps therefore lag their header stamps by up to the instant
+        spacing. Then one batch per sensor reading, in the stepper's order."""
+        stepper = self.stepper
         next_timer = self.lockstep.next_timer_ns()
-        limit = sim.step_count + round(1e9 / self.ns_per_step)
-        if next_timer is not None:
-            limit = min(limit, max(sim.step_count + 1,
-                                   math.ceil(next_timer / self.ns_per_step - 1e-6)))
-        truth: list = []
-        encoders = scan = None
-        while True:
-            _, encoders, scan = sim.advance()
-            step = sim.step_count
-            if step % self.truth_every == 0 or step % self.truth_tf_every == 0:
-                truth += self.truth_messages(step, sim.ground_truth())
-            if encoders is not None or scan is not None or sim.landmarks is not None \
-                    or step >= limit:
-                break
-        self._clock_ns = round(sim.step_count * self.ns_per_step)
-        self._truth = truth
+        instant = stepper.advance(None if next_timer is None else stepper.step_at(next_timer))
+        self._clock_ns = instant.clock_ns
+        self._truth = [item for sample in instant.truth
+                       for item in self.truth_messages(sample.ground_truth, sample.odometry,
+                                                       sample.transform)]
         self._batches = []
-        if encoders is not None:
-            self._batches.append([(self.encoder_pub, self.encoder_msg(encoders))])
-        if scan is not None:
-            self._batches.append([(self.scan_pub, self.scan_msg(scan))])
-        if sim.landmarks is not None and self.landmarks_pub is not None:
-            self._batches.append([(self.landmarks_pub, self.build.landmarks(sim.landmarks))])
+        for topic, reading in instant.batches:
+            publisher, build = self._sensor_outputs[topic]
+            if publisher is not None:
+                self._batches.append([(publisher, build(reading))])
 
     def _on_watchdog(self) -> None:
         """Wall-time checks of a lock-step run: nodes that do not answer, lost clocks."""
@@ -378,24 +370,24 @@ class OmniSimNode(Node):
 
     # --- messages -----------------------------------------------------------------------------
     def publish_clock(self) -> None:
-        self.clock_pub.publish(self.build.clock(round(self.sim.step_count * self.ns_per_step)))
+        self.clock_pub.publish(self.build.clock(self.stepper.clock_ns(self.sim.step_count)))
 
-    def publish_step(self, out) -> None:
-        if out.encoders is not None:
-            self.encoder_pub.publish(self.encoder_msg(out.encoders))
-        if out.scan is not None:
-            self.scan_pub.publish(self.scan_msg(out.scan))
-        if out.landmarks is not None and self.landmarks_pub is not None:
-            self.landmarks_pub.publish(self.build.landmarks(out.landmarks))
-        for publisher, msg in self.truth_messages(round(out.time / self.sim.dt),
-                                                  out.ground_truth):
-            publisher.publish(msg)
+    def publish_instant(self, instant) -> None:
+        """Everything an instant of one physics step holds, at once (wall time): its sensor
+        readings in the stepper's order, then its ground truth."""
+        for topic, reading in instant.batches:
+            publisher, build = self._sensor_outputs[topic]
+            if publisher is not None:
+                publisher.publish(build(reading))
+        for sample in instant.truth:
+            for publisher, msg in self.truth_messages(sample.ground_truth, sample.odometry,
+                                                      sample.transform):
+                publisher.publish(msg)
 
-    def truth_messages(self, step: int, gt) -> list:
-        """The ground-truth messages due at physics step `step`: (publisher, message).
+    def truth_messages(self, gt, odometry: bool, transform: bool) -> list:
+        """The ground-truth messages due (the stepper says which): (publisher, message).
         /robot/ground_truth is for observers (recorders, viewers): built only for them."""
-        odometry = step % self.truth_every == 0 and self.truth_pub.get_subscription_count() > 0
-        transform = step % self.truth_tf_every == 0
+        odometry = odometry and self.truth_pub.get_subscription_count() > 0
         if not (odometry or transform):
             return []
         publisher = {GROUND_TRUTH: self.truth_pub, TF: self.tf_pub}

@@ -13,7 +13,9 @@ An instant t goes as in the lock-step graph (README, "Lock-step simulation"):
     the landmarks of t     with the world's landmark sensor (sim/landmarks.py): its
                            detections as the /landmarks LandmarkArray -> every EKF, with no
                            detector (a scan of the LiDAR at the same instant goes first)
-and then the physics steps to the next instant. Messages are rosbags objects (offline.bags'
+and then the physics steps to the next instant: nodelogic.sim.InstantStepper, the simulator
+node's own schedule of instants, with the timers above as its limit (their periods are known
+here). Messages are rosbags objects (offline.bags'
 typestore) built by the processors exactly as the nodes build rclpy ones; the one thing DDS
 changes on the way, the float32 fields of robmovil_msgs/Landmark, is rounded on delivery. So
 a run here is the lock-step graph's run, to the last bit (test/system/test_lockstep_runs.py
@@ -62,6 +64,7 @@ from ..nodelogic.messages import RosbagsMessages, pose2d_of, stamp_to_seconds
 from ..nodelogic.params import defaults
 from ..nodelogic.tf import TransformTree
 from ..nodelogic.params import checked_value
+from ..nodelogic.sim import ENCODERS, SCAN
 from ..sim import SimConfig, Simulator, StepOutput
 
 __all__ = ['CONTROLS', 'POSE_SOURCES', 'PRIMARY', 'EstimatorSpec', 'EstimatorTrace',
@@ -540,6 +543,10 @@ class Pipeline:
         self._every_command = _every(self._odometry_config.command_rate, physics)
         self._every_control = config.steps_per_control
         self._every_truth_tf = _every(20.0, physics)
+        # The simulator node's schedule of instants; the truth TF sampled only when the
+        # follower reads it (pose_source 'truth').
+        self._stepper = sim.InstantStepper(
+            self.sim, truth_tf_every=self._every_truth_tf if config.pose_source == 'truth' else 0)
         self._schedule = config.twist_schedule
         self._driver = copy.deepcopy(config.driver) if config.control == 'driver' else None
         world = config.sim.world
@@ -606,10 +613,10 @@ class Pipeline:
     # ------------------------------------------------------------------ stepping
     def step(self):
         """One physics step and the instant at its end; returns the simulator's StepOutput."""
-        now, encoders, scan = self.sim.advance()
-        out = StepOutput(time=now, ground_truth=self.sim.ground_truth(), encoders=encoders,
-                         scan=scan)
-        self._instant(encoders, scan)
+        instant = self._stepper.advance(self.sim.step_count + 1)
+        out = StepOutput(time=self.sim.time, ground_truth=self.sim.ground_truth(),
+                         encoders=instant.encoders, scan=instant.scan)
+        self._instant(instant)
         return out
 
     def run(self) -> Trace:
@@ -620,31 +627,31 @@ class Pipeline:
     def run_until(self, t: float) -> None:
         """Run as run() does until sim time t [s] or the end, whichever comes first: for
         experiments that act mid-run (a kick placed from the current pose, /initialpose)."""
-        sim, advance, instant = self.sim, self.sim.advance, self._instant
-        command, control = self._every_command, self._every_control
-        truth_tf = self._every_truth_tf if self.config.pose_source == 'truth' else 0
+        sim, advance, instant = self.sim, self._stepper.advance, self._instant
+        timers = [self._every_command, self._every_control]
+        if self.config.pose_source == 'truth':
+            timers.append(self._every_truth_tf)
         end_step = self._end_step
         if math.isfinite(t):
             end_step = min(end_step, math.ceil(float(t) * self.config.sim.physics_rate - 1e-6))
         while not self._finished and sim.step_count < end_step:
-            _, encoders, scan = advance()
+            # Only the steps at which something happens are instants (one in ten): a sensor
+            # reading, else the next timer call (or end_step: an instant that holds neither
+            # runs nothing).
             n = sim.step_count
-            # Only the steps at which something happens are instants (one in ten).
-            if encoders is not None or scan is not None or sim.landmarks is not None \
-                    or n % command == 0 or n % control == 0 or (truth_tf and n % truth_tf == 0):
-                instant(encoders, scan)
+            instant(advance(min([end_step] + [(n // every + 1) * every for every in timers])))
 
-    def _instant(self, encoders, scan) -> None:
-        """What the lock-step graph does at the end of a physics step: timers, then the
-        encoder reading, then the scan (see the module doc)."""
-        sim = self.sim
-        n = sim.step_count
-        now_ns = round(n * 1e9 / self.config.sim.physics_rate)
+    def _instant(self, instant) -> None:
+        """What the lock-step graph does at an instant (a nodelogic.sim.Instant): the ground
+        truth it follows on, the timers due, then the instant's sensor batches in their order
+        (see the module doc)."""
+        n, now_ns = instant.step, instant.clock_ns
         command, wheel_command, scale = self._command, self._wheel_command, self._scale
         reached = self.follower.reached
-        if self.config.pose_source == 'truth' and n % self._every_truth_tf == 0:
-            for topic, msg in self._sim_messages.truth(sim.ground_truth(), False, True):
-                self.tf.store(msg, False)
+        for sample in instant.truth:   # only with pose_source 'truth'
+            if sample.transform:
+                for topic, msg in self._sim_messages.truth(sample.ground_truth, False, True):
+                    self.tf.store(msg, False)
         if n % self._every_command == 0:
             self._wheels(self.odometry.on_command_timer(now_ns))
         if n % self._every_control == 0:
@@ -652,12 +659,13 @@ class Pipeline:
             if self._finished:
                 return   # the lap ends at this tick: an experiment stops the graph here
         published = False
-        if encoders is not None:
-            published = self._on_encoders(encoders, command, wheel_command, scale, reached)
-        if scan is not None:
-            self._on_scan(scan)
-        if sim.landmarks is not None:
-            self._on_landmark_scan(sim.landmarks)
+        for topic, reading in instant.batches:
+            if topic == ENCODERS:
+                published = self._on_encoders(reading, command, wheel_command, scale, reached)
+            elif topic == SCAN:
+                self._on_scan(reading)
+            else:
+                self._on_landmark_scan(reading)
         if published:
             # EKF rows after the scan of the same instant: the estimate the node holds at t.
             for estimator in self._estimators:
