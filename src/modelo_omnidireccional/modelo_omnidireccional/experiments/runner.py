@@ -178,8 +178,9 @@ class LiveRun:
         nodes = NodeSet(specs, stdout=node_log, stderr=node_log)
         wall_start = time.monotonic()
         try:
-            node = rclpy.create_node(node_name, context=context,
-                                     parameter_overrides=[Parameter('use_sim_time', value=True)])
+            from ..ros.lockstep import LockstepNode   # a node a LockstepParticipant can count
+            node = LockstepNode(node_name, context=context,
+                                parameter_overrides=[Parameter('use_sim_time', value=True)])
             # The recorder's "recording TOPIC" lines are noise here; warnings still show.
             node.get_logger().set_level(rclpy.logging.LoggingSeverity.WARN)
             executor = make_executor(context=context)

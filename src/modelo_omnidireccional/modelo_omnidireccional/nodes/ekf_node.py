@@ -73,7 +73,6 @@ from __future__ import annotations
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from robmovil_msgs.msg import LandmarkArray
 from std_srvs.srv import Empty
 from tf2_msgs.msg import TFMessage
@@ -85,13 +84,14 @@ from ..nodelogic.ekf import (DIAGNOSTICS, FILTER_PARAMS, HYPOTHESES, INITIAL_POS
 from ..nodelogic.messages import RclpyMessages
 from ..nodelogic.names import relative
 from ..ros import qos
+from ..ros.lockstep import LockstepNode
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, ParameterError
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
 
 
-class EkfNode(Node):
+class EkfNode(LockstepNode):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_parameters)

@@ -18,7 +18,6 @@ parameters supply it. Which of the two is used is logged once, and again wheneve
 """
 from __future__ import annotations
 
-from rclpy.node import Node
 from robmovil_msgs.msg import LandmarkArray
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import MarkerArray
@@ -28,13 +27,14 @@ from ..nodelogic.detector import (LANDMARKS, MARKERS, NODE_NAME, PARAMS, Detecto
 from ..nodelogic.messages import RclpyMessages
 from ..nodelogic.names import relative
 from ..ros import qos
+from ..ros.lockstep import LockstepNode
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
 
 
-class LaserDetectorNode(Node):
+class LaserDetectorNode(LockstepNode):
     """Wires the scan, TF, the parameters and the publishers to a DetectorProcessor."""
 
     def __init__(self, **kwargs):

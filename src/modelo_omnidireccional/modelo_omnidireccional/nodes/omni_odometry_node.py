@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from geometry_msgs.msg import PoseWithCovarianceStamped, Twist
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from robmovil_msgs.msg import MultiEncoderTicks
 from std_msgs.msg import Float64
 from tf2_msgs.msg import TFMessage
@@ -26,11 +25,12 @@ from ..nodelogic.names import relative
 from ..nodelogic.odometry import (NODE_NAME, ODOMETRY, PARAMS, POSE, TF, WHEEL_TOPICS,
                                   OdometryNodeConfig, OdometryProcessor, build_config)
 from ..ros import qos
+from ..ros.lockstep import LockstepNode
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters
 from ..ros.step_publisher import StepPublisher
 
-class OmniOdometryNode(Node):
+class OmniOdometryNode(LockstepNode):
     """Wires the topics, the command timer and the parameters to an OdometryProcessor."""
 
     def __init__(self, **kwargs):

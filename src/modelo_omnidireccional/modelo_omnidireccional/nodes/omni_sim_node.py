@@ -39,7 +39,6 @@ import time
 
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from robmovil_msgs.msg import LandmarkArray, LockstepAck, MultiEncoderTicks
 from rosgraph_msgs.msg import Clock
@@ -56,7 +55,7 @@ from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, LANDMARKS, NODE_NAME
                              SCAN, TF, TF_STATIC, InstantStepper, SimMessages, SimNodeConfig,
                              build_config)
 from ..ros import qos
-from ..ros.lockstep import ACK_QOS, LockstepParticipant
+from ..ros.lockstep import ACK_QOS, LockstepNode, LockstepParticipant
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters, ParameterError
 from ..sim import Simulator, load_world
@@ -70,7 +69,7 @@ def _float32_array(values) -> array.array:
     return out
 
 
-class OmniSimNode(Node):
+class OmniSimNode(LockstepNode):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.params = DeclaredParameters(self, PARAMS, build_config, self.on_change)

@@ -34,7 +34,6 @@ and control_rate are read-only.
 from __future__ import annotations
 
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
-from rclpy.node import Node
 from std_msgs.msg import Int32
 
 from ..nodelogic.follower import (CMD_VEL, GOAL, NODE_NAME, PARAMS, REACHED, WAYPOINTS,
@@ -42,13 +41,14 @@ from ..nodelogic.follower import (CMD_VEL, GOAL, NODE_NAME, PARAMS, REACHED, WAY
 from ..nodelogic.messages import RclpyMessages
 from ..nodelogic.names import relative
 from ..ros import qos
+from ..ros.lockstep import LockstepNode
 from ..ros.node_main import run
 from ..ros.params import DeclaredParameters
 from ..ros.step_publisher import StepPublisher
 from ..ros.tf_cache import TransformCache
 
 
-class TrajectoryFollowerNode(Node):
+class TrajectoryFollowerNode(LockstepNode):
     """Wires the control timer, TF, the parameters and the publishers to a FollowerProcessor."""
 
     def __init__(self, **kwargs):

@@ -1,22 +1,31 @@
 """Lock-step simulation, a node's half: count what the node takes and sends, and tell the
 simulator (on /lockstep/ack, robmovil_msgs/LockstepAck) each time the node is idle.
 
-    participant = LockstepParticipant(node)      # after the node has made its entities
+    class MyNode(LockstepNode): ...              # or LockstepMixin before another Node class
+    participant = LockstepParticipant(node)      # before the node first spins
     ...
     executor.spin_once(timeout_sec=...)
     participant.settle(executor)                 # run what is ready, then acknowledge
 
-The shared node runner (node_main) does this for every node on sim time; the experiment
-runner does it for its recorder and Twist driver. A node on wall time (the course scene, a
-robot) never acknowledges, and a node that does not take part is simply not waited for.
+The shared node runner (node_main) does this for every node on sim time (every node class of
+nodes/ is a LockstepNode); the experiment runner does it for its recorder and Twist driver. A
+node on wall time (the course scene, a robot) never acknowledges, and a node that does not take
+part is simply not waited for.
 
-The participant wraps the callbacks of the node's subscriptions and timers and the publish()
-of its publishers, so a node's code does not change. Make it before the node first spins, and
-call adopt() after making more subscriptions, before spinning again: a message taken by an
-unwrapped callback is never counted, and the simulator would wait for it. Messages published
-before the participant was made are not counted either (a latched message sent from a
-constructor: the simulator cannot wait for it). Acknowledgements are only sent while a
-lock-step simulator listens.
+Only rclpy's public API is used, so a node's code does not change and a newer rclpy does not
+break the counting: LockstepMixin's create_subscription and create_timer hand rclpy a wrapper
+of the callback (with the original's arity, decided as rclpy decides it: a subscription
+callback that takes the message alone, or the message and its info; a timer callback with or
+without an argument), create_publisher makes a CountedPublisher (rclpy's publisher_class), and
+the destroy_* methods tell the node's LockstepEntities what is gone. So the node knows every
+entity it has made and not destroyed without reading rclpy's lists, and no message a callback
+takes escapes the count, whenever the subscription was made. The wrappers count only once the
+participant is made: messages published before it are not counted (a latched message sent
+from a constructor: the simulator cannot wait for it). Subscriptions and publishers are
+reported from the adopt() after they were made (each acknowledgement adopts what is new; call
+it after making subscriptions to report them before the next spin); subscriptions first
+adopted once the run is under way are counted but not reported. Acknowledgements are only sent
+while a lock-step simulator listens.
 
 One more thing the participant does, for a determinism the counts alone cannot give: a timer's
 output at instant t (the follower's Twist) can reach another node before the simulator's
@@ -29,11 +38,13 @@ arrives: every node then sees every message of an instant at that instant's cloc
 from __future__ import annotations
 
 import array
+import inspect
+from functools import lru_cache
 
 from rclpy.clock import ClockType
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.subscription import Subscription
 from robmovil_msgs.msg import LockstepAck
 from rosgraph_msgs.msg import Clock
 
@@ -44,32 +55,232 @@ ACK_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 MAX_SETTLE_ROUNDS = 10_000   # callbacks run back to back before an acknowledgement at the latest
 
+# What a subscription's messages are to the participant (by topic):
+_COUNTED = 'counted'     # data: counted, reported, held while early
+_CLOCK = 'clock'         # /clock: counted, reported; what was held runs after it
+_CONTROL = 'control'     # NOT_COUNTED (the protocol's own, parameter events): counted only
+
 
 class _Counted:
-    __slots__ = ('topic', 'count', 'entity')
+    """One subscription or counted publisher of a node, and its count since the participant."""
 
-    def __init__(self, topic: str, entity):
-        self.topic, self.count, self.entity = topic, 0, entity
+    __slots__ = ('entities', 'topic', 'entity', 'kind', 'count', 'adopted')
+
+    def __init__(self, entities: 'LockstepEntities'):
+        self.entities = entities
+        self.topic = self.entity = self.kind = None
+        self.count = 0
+        self.adopted = False     # the participant has looked at it (reported, or not)
+
+    def bind(self, entity, topic: str) -> None:
+        self.entity, self.topic = entity, topic
+        self.kind = _CLOCK if topic == CLOCK else _CONTROL if topic in NOT_COUNTED else _COUNTED
+
+    def published(self) -> None:
+        participant = self.entities.participant
+        if participant is not None:
+            self.count += 1
+            participant.sent += 1
+
+
+class LockstepEntities:
+    """What a LockstepMixin node has made and not destroyed, in the order made (subscriptions
+    and counted publishers as _Counted, rclpy Timers), and the participant that counts them
+    (None until one is made). `version` changes whenever an entity is made or destroyed."""
+
+    def __init__(self):
+        self.participant = None
+        self.subscriptions: list[_Counted] = []
+        self.publishers: list[_Counted] = []
+        self.timers: list = []
+        self.version = 0
+
+    def subscription_callback(self, callback):
+        """(record, the callback to hand rclpy): the callback with its arity, its messages
+        counted by the participant once there is one."""
+        record = _Counted(self)
+
+        def deliver(*args):
+            participant = self.participant
+            if participant is None:
+                return callback(*args)   # no participant (yet): as rclpy would run it
+            participant.deliver(record, callback, args)
+
+        arity = _message_arity(callback)
+        if arity == 1:
+            return record, lambda msg: deliver(msg)
+        if arity == 2:
+            return record, lambda msg, info: deliver(msg, info)
+        return record, callback   # neither: rclpy refuses it, with its own message
+
+    def timer_callback(self, callback):
+        """The timer callback to hand rclpy: with the original's arity, its calls counted as
+        activity once there is a participant (None stays None: a Rate's timer)."""
+        if callback is None:
+            return None
+
+        def run(*args):
+            participant = self.participant
+            if participant is None:
+                return callback(*args)
+            try:
+                return callback(*args)
+            finally:
+                participant.activity += 1
+
+        return (lambda: run()) if _takes_no_argument(callback) else run
+
+    def add_subscription(self, record: _Counted, subscription) -> None:
+        record.bind(subscription, subscription.topic_name)
+        self.subscriptions.append(record)
+        self.version += 1
+
+    def add_publisher(self, publisher) -> None:
+        topic = publisher.topic_name
+        if topic not in NOT_COUNTED:
+            record = _Counted(self)
+            record.bind(publisher, topic)
+            publisher.lockstep_record = record
+            self.publishers.append(record)
+        self.version += 1
+
+    def add_timer(self, timer) -> None:
+        self.timers.append(timer)
+        self.version += 1
+
+    def forget(self, entity) -> None:
+        """The node destroyed `entity` (a subscription, publisher or timer)."""
+        self.subscriptions = [r for r in self.subscriptions if r.entity is not entity]
+        self.publishers = [r for r in self.publishers if r.entity is not entity]
+        self.timers = [t for t in self.timers if t is not entity]
+        self.version += 1
+        if self.participant is not None:
+            self.participant.forget(entity)
+
+
+def _message_arity(callback):
+    """1 or 2 as rclpy's Subscription decides it (the message alone if the callback can take
+    just that, else the message and its info), None if neither binds."""
+    for arguments in ((object(),), (object(), object())):
+        try:
+            inspect.signature(callback).bind(*arguments)
+        except (TypeError, ValueError):
+            continue
+        return len(arguments)
+    return None
+
+
+def _takes_no_argument(callback) -> bool:
+    """A timer callback without parameters (a newer rclpy passes a TimerInfo to the others)."""
+    try:
+        return not inspect.signature(callback).parameters
+    except (TypeError, ValueError):
+        return True
+
+
+class CountedPublisher(Publisher):
+    """rclpy's Publisher, its publish() counted for the node's participant (made by
+    LockstepMixin.create_publisher through rclpy's publisher_class)."""
+
+    def __init__(self, *args, **kwargs):
+        self.lockstep_record = None   # set by the node; stays None on NOT_COUNTED topics
+        super().__init__(*args, **kwargs)
+
+    def publish(self, msg) -> None:
+        super().publish(msg)
+        record = self.lockstep_record
+        if record is not None:
+            record.published()
+
+
+@lru_cache(maxsize=None)
+def _counted_class(publisher_class: type) -> type:
+    if issubclass(publisher_class, CountedPublisher):
+        return publisher_class
+    if publisher_class is Publisher:
+        return CountedPublisher
+    return type(f'Counted{publisher_class.__name__}', (CountedPublisher, publisher_class), {})
+
+
+class LockstepMixin:
+    """Mixed in before an rclpy Node class (LockstepNode is the plain one): every
+    subscription, publisher and timer the node makes, or rclpy makes for it (the /clock of
+    use_sim_time, /parameter_events), is known to its `lockstep_entities` and counted for a
+    LockstepParticipant, through rclpy's public API only (see the module doc)."""
+
+    def __init__(self, *args, **kwargs):
+        # First: Node.__init__ already makes entities through the methods below.
+        self.lockstep_entities = LockstepEntities()
+        super().__init__(*args, **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        entities = self.lockstep_entities
+        record, wrapped = entities.subscription_callback(callback)
+        subscription = super().create_subscription(msg_type, topic, wrapped, qos_profile,
+                                                   **kwargs)
+        entities.add_subscription(record, subscription)
+        return subscription
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        kwargs['publisher_class'] = _counted_class(kwargs.get('publisher_class', Publisher))
+        publisher = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        self.lockstep_entities.add_publisher(publisher)
+        return publisher
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        timer = super().create_timer(timer_period_sec,
+                                     self.lockstep_entities.timer_callback(callback),
+                                     *args, **kwargs)
+        self.lockstep_entities.add_timer(timer)
+        return timer
+
+    def destroy_subscription(self, subscription) -> bool:
+        destroyed = super().destroy_subscription(subscription)
+        self.lockstep_entities.forget(subscription)
+        return destroyed
+
+    def destroy_publisher(self, publisher) -> bool:
+        destroyed = super().destroy_publisher(publisher)
+        self.lockstep_entities.forget(publisher)
+        return destroyed
+
+    def destroy_timer(self, timer) -> bool:
+        destroyed = super().destroy_timer(timer)
+        self.lockstep_entities.forget(timer)
+        return destroyed
+
+
+class LockstepNode(LockstepMixin, Node):
+    """An rclpy Node that can take part in a lock-step run (a LockstepParticipant)."""
 
 
 class LockstepParticipant:
     """See the module doc. With `acknowledge=False` it only counts (the simulator's own)."""
 
     def __init__(self, node: Node, acknowledge: bool = True):
+        entities = getattr(node, 'lockstep_entities', None)
+        if not isinstance(entities, LockstepEntities):
+            raise TypeError(f'a lock-step participant needs a node made with LockstepMixin (a '
+                            f'LockstepNode, say), not a {type(node).__name__}: a plain node '
+                            'hands rclpy callbacks that nobody counts')
+        if entities.participant is not None:
+            raise ValueError(f'{node.get_fully_qualified_name()} already has a lock-step '
+                             'participant')
         self._node = node
+        self._entities = entities
         self.activity = 0            # callbacks run so far (subscriptions and timers)
-        self._subscriptions: list[_Counted] = []
+        self.sent = 0                # messages sent by the counted publishers
+        self._subscriptions: list[_Counted] = []   # reported, in the order made
         self._publishers: list[_Counted] = []
-        self._adopted: set[int] = set()
+        self._version = None         # the entities' version at the last adoption
         self._started = False        # the clock has moved: the run is under way
         self._paused = False
-        self._sent = 0               # messages sent by the counted publishers
         self._last_state = None      # what the last acknowledgement said
         self._listened = False       # a lock-step simulator subscribes to the acknowledgements
-        self._sizes = None           # entity counts at the last adoption
         self._announced = -1         # [ns] the instant the simulator said it moves to
         self._held: list = []        # messages taken before the clock of their instant
         self._ack_pub = None
+        entities.participant = self   # counted from here on
         if acknowledge:
             self._ack_pub = node.create_publisher(LockstepAck, ACK_TOPIC, ACK_QOS)
             node.create_subscription(Clock, INSTANT_TOPIC, self._on_instant, ACK_QOS)
@@ -80,34 +291,42 @@ class LockstepParticipant:
 
     # --- counting -------------------------------------------------------------------------------
     def adopt(self) -> None:
-        """Wrap the node's subscriptions, publishers and timers not wrapped yet. Subscriptions
-        made once the run is under way are wrapped but not reported (see the module doc)."""
-        node = self._node
-        for sub in node.subscriptions:
-            if id(sub) not in self._adopted:
-                self._adopted.add(id(sub))
-                counted = _Counted(sub.topic_name, sub)
-                self._wrap_subscription(sub, counted)
-                if counted.topic not in NOT_COUNTED and not self._started:
-                    self._subscriptions.append(counted)
-        for pub in node.publishers:
-            if id(pub) not in self._adopted:
-                self._adopted.add(id(pub))
-                topic = pub.topic_name
-                if topic not in NOT_COUNTED:
-                    counted = _Counted(topic, pub)
-                    self._wrap_publisher(pub, counted)
-                    self._publishers.append(counted)
-        for timer in node.timers:
-            if id(timer) not in self._adopted:
-                self._adopted.add(id(timer))
-                self._wrap_timer(timer)
+        """Report the node's subscriptions and publishers made since the last adoption (their
+        messages are counted from when they were made, or from the participant's making).
+        Subscriptions adopted once the run is under way are not reported (module doc)."""
+        entities = self._entities
+        for record in entities.subscriptions:
+            if not record.adopted:
+                record.adopted = True
+                if record.kind is not _CONTROL and not self._started:
+                    self._subscriptions.append(record)
+        for record in entities.publishers:
+            if not record.adopted:
+                record.adopted = True
+                self._publishers.append(record)
+        self._version = entities.version
 
-    def _forget(self, alive: set) -> None:
-        """Drop what the node has destroyed (a destroyed subscription is not waited for)."""
-        self._adopted &= alive
-        self._subscriptions = [c for c in self._subscriptions if id(c.entity) in alive]
-        self._publishers = [c for c in self._publishers if id(c.entity) in alive]
+    def forget(self, entity) -> None:
+        """The node destroyed `entity`: no longer reported (nor waited for)."""
+        self._subscriptions = [r for r in self._subscriptions if r.entity is not entity]
+        self._publishers = [r for r in self._publishers if r.entity is not entity]
+
+    def deliver(self, record: _Counted, callback, args) -> None:
+        """A message a subscription took: run now, or held until the clock of its instant."""
+        kind = record.kind
+        if kind is _COUNTED and self._early():
+            self._held.append((record, callback, args))
+            return
+        self._run(record, callback, args)
+        if kind is _CLOCK:
+            self._release()
+
+    def _run(self, record: _Counted, callback, args) -> None:
+        try:
+            callback(*args)
+        finally:
+            record.count += 1
+            self.activity += 1
 
     def _on_instant(self, msg: Clock) -> None:
         self._announced = max(self._announced,
@@ -122,55 +341,8 @@ class LockstepParticipant:
         """Run what was held, in the order it came, once the clock has caught up."""
         if self._held and not self._early():
             held, self._held = self._held, []
-            for run, args in held:
-                run(*args)
-
-    def _wrap_subscription(self, sub: Subscription, counted: _Counted) -> None:
-        original = sub.callback
-        control = counted.topic in NOT_COUNTED
-
-        def run(*args):
-            try:
-                original(*args)
-            finally:
-                counted.count += 1
-                self.activity += 1
-
-        if counted.topic == CLOCK:
-            def deliver(*args):
-                run(*args)
-                self._release()
-        elif control:
-            deliver = run
-        else:
-            def deliver(*args):
-                if self._early():
-                    self._held.append((run, args))
-                else:
-                    run(*args)
-        if sub._callback_type is Subscription.CallbackType.WithMessageInfo:
-            sub.callback = lambda msg, info: deliver(msg, info)
-        else:
-            sub.callback = lambda msg: deliver(msg)
-
-    def _wrap_publisher(self, pub, counted: _Counted) -> None:
-        original = pub.publish
-
-        def publish(msg):
-            original(msg)
-            counted.count += 1
-            self._sent += 1
-        pub.publish = publish
-
-    def _wrap_timer(self, timer) -> None:
-        original = timer.callback
-
-        def callback():
-            try:
-                return original()
-            finally:
-                self.activity += 1
-        timer.callback = callback
+            for record, callback, args in held:
+                self._run(record, callback, args)
 
     def counts(self):
         """((topic, received) per subscription, (topic, published) per publisher)."""
@@ -182,9 +354,11 @@ class LockstepParticipant:
         return (tuple(c.entity.get_publisher_count() for c in self._subscriptions),
                 tuple(c.entity.get_subscription_count() for c in self._publishers))
 
+
+
     # --- timers ---------------------------------------------------------------------------------
     def _ros_timers(self):
-        for timer in self._node.timers:
+        for timer in self._entities.timers:
             if timer.clock.clock_type == ClockType.ROS_TIME and not timer.is_canceled():
                 yield timer
 
@@ -220,14 +394,6 @@ class LockstepParticipant:
                 executor.spin_once(timeout_sec=0.0)
         self.acknowledge(with_discovery=idle)
 
-    def _entity_sizes(self) -> tuple:
-        node = self._node
-        try:   # rclpy keeps them in lists; the public properties are generators
-            return (len(node._subscriptions), len(node._publishers), len(node._timers))
-        except (AttributeError, TypeError):
-            return (sum(1 for _ in node.subscriptions), sum(1 for _ in node.publishers),
-                    sum(1 for _ in node.timers))
-
     def acknowledge(self, with_discovery: bool = False) -> None:
         """Send what the node has done, if it changed since the last acknowledgement (and a
         lock-step simulator listens: checked when idle, the only time it can have changed
@@ -238,18 +404,13 @@ class LockstepParticipant:
             self._listened = self._ack_pub.get_subscription_count() > 0
             if not self._listened:
                 return
-        sizes = self._entity_sizes()
-        if sizes != self._sizes:
-            node = self._node
-            self._forget({id(e) for e in node.subscriptions} | {id(e) for e in node.publishers}
-                         | {id(e) for e in node.timers})
-            self.adopt()
-            self._sizes = sizes
+        if self._entities.version != self._version:
+            self.adopt()   # what the node made since
         now_ns = self._node.get_clock().now().nanoseconds
         if now_ns > 0:
             self._started = True
         matched = self.matched() if (with_discovery or not self._started) else None
-        state = (now_ns, self.activity, self._sent, len(self._subscriptions), matched)
+        state = (now_ns, self.activity, self.sent, len(self._subscriptions), matched)
         if state == self._last_state:
             return
         self._last_state = state

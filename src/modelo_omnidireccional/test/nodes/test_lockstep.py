@@ -1,6 +1,6 @@
 """Lock-step over real DDS: a node's participant (ros.lockstep) and omni_sim_node with sync.
 
-The probe is a node on sim time with a LockstepParticipant, spun with the simulator in one
+The probe is a LockstepNode on sim time with a LockstepParticipant, spun with the simulator in one
 executor: every check is on what was published, with bounded spins, never a sleep."""
 import math
 
@@ -15,7 +15,7 @@ from std_msgs.msg import Float64, Header
 from modelo_omnidireccional.core.kinematics import WHEEL_NAMES
 from modelo_omnidireccional.nodes.omni_sim_node import OmniSimNode
 from modelo_omnidireccional.nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC
-from modelo_omnidireccional.ros.lockstep import ACK_QOS, LockstepParticipant
+from modelo_omnidireccional.ros.lockstep import ACK_QOS, LockstepNode, LockstepParticipant
 from modelo_omnidireccional.ros.params import ParameterError
 
 pytestmark = pytest.mark.ros
@@ -29,9 +29,9 @@ class Probe:
 
     def __init__(self, ros, name='lockstep_probe', timer=True, namespace=None):
         self.ros = ros
-        self.node = ros.add(rclpy.create_node(name, context=ros.context, namespace=namespace,
-                                              parameter_overrides=[
-                                                  Parameter('use_sim_time', value=True)]))
+        self.node = ros.add(LockstepNode(name, context=ros.context, namespace=namespace,
+                                         parameter_overrides=[
+                                             Parameter('use_sim_time', value=True)]))
         n = self.node
         self.encoders, self.clock, self.ticks = [], [], []
         # Relative names, as the system's nodes use them: in the probe's namespace.
@@ -218,7 +218,7 @@ def test_sync_parameters_are_checked(ros):
 
 
 def test_a_participant_counts_takes_and_sends_and_acknowledges_only_to_a_listener(ros):
-    node = ros.add(rclpy.create_node('counted', context=ros.context, parameter_overrides=[
+    node = ros.add(LockstepNode('counted', context=ros.context, parameter_overrides=[
         Parameter('use_sim_time', value=True)]))
     other = ros.add(rclpy.create_node('other', context=ros.context))
     got = []
@@ -259,7 +259,7 @@ def test_a_participant_counts_takes_and_sends_and_acknowledges_only_to_a_listene
 def test_a_message_that_comes_before_the_clock_of_its_instant_is_held_until_the_clock(ros):
     """A timer's output at instant t can reach a node before the simulator's /clock of t: the
     participant holds it until that clock, so the node takes it at t, as in the usual order."""
-    node = ros.add(rclpy.create_node('held', context=ros.context, parameter_overrides=[
+    node = ros.add(LockstepNode('held', context=ros.context, parameter_overrides=[
         Parameter('use_sim_time', value=True)]))
     sim = ros.add(rclpy.create_node('fake_sim', context=ros.context))
     seen = []   # the node clock [ns] when each message was taken
