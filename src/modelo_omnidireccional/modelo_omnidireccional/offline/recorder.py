@@ -61,6 +61,8 @@ class Recorder:
         # taken at a later clock are counted in after_end, not written.
         self.until_ns = None
         self.after_end = 0
+        self._last_clock = None      # [ns] the last /clock recorded (sim time)
+        self.repeated_clocks = 0
         self.poll()
         self.timer = node.create_timer(self.POLL_PERIOD, self.poll)
 
@@ -126,9 +128,15 @@ class Recorder:
         if self.use_sim_time:
             stamp = self.node.get_clock().now().nanoseconds
             if topic == '/clock':
-                # The node's clock and this recording take the same /clock in either order:
-                # stamped with its own time when that is later, it is the same in every run.
-                stamp = max(stamp, _clock_ns(raw))
+                # The node's clock and this recording take the same /clock in either order,
+                # and a lock-step simulator sends a clock again when a node has not answered
+                # it in half a wall second: a /clock is stamped with the time it carries, and
+                # recorded once, so its record does not depend on the machine's speed.
+                stamp = _clock_ns(raw)
+                if stamp == self._last_clock:
+                    self.repeated_clocks += 1
+                    return
+                self._last_clock = stamp
             if self.until_ns is not None and stamp > self.until_ns:
                 self.after_end += 1
                 return
