@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from modelo_omnidireccional.core.ekf import EkfConfig, LandmarkEkf
-from modelo_omnidireccional.core.ekf.adaptive import MIN_SHARE, ProcessNoiseScale, grid
+from modelo_omnidireccional.core.ekf.adaptive import (MIN_SHARE, ProcessNoiseScale, grid,
+                                                      log_likelihoods)
 
 R = np.diag([0.15 ** 2, 0.013 ** 2])
 
@@ -38,6 +39,26 @@ def test_the_share_in_pose_terms_is_the_share_of_the_innovation_covariance():
         W = H.T @ np.linalg.solve(R_k, H)
         assert scale.share(W, P, q_acc, 2 * k) == pytest.approx(direct, rel=1e-9)
         assert scale.informative(W, P, q_acc, 2 * k) == (direct >= MIN_SHARE)
+
+
+def test_the_likelihoods_in_pose_terms_are_those_of_the_full_innovation_covariance():
+    """Closed form: log N(nu; 0, S(a)) with S(a) = H (P + (a - value) Q_acc) H^T + R built at
+    full size, for every factor of the grid, against the 3 x 3 form the filter uses; equal up
+    to one constant per scan (which the normalised likelihood drops)."""
+    rng = np.random.default_rng(11)
+    factors = grid(100.0)
+    for _ in range(100):
+        k = int(rng.integers(1, 21))
+        value = float(rng.choice(factors))
+        nu, H, R_k, P, q_acc = scan(rng, float(rng.choice(factors)), value, k)
+        direct = []
+        for a in factors:
+            S = H @ (P + (a - value) * q_acc) @ H.T + R_k
+            direct.append(-0.5 * (nu @ np.linalg.solve(S, nu) + np.linalg.slogdet(S)[1]))
+        W, b = H.T @ np.linalg.solve(R_k, H), H.T @ np.linalg.solve(R_k, nu)
+        fast = log_likelihoods(factors, value, b, W, P, q_acc)
+        np.testing.assert_allclose(fast - fast[0], np.array(direct) - direct[0], rtol=0,
+                                   atol=1e-8)
 
 
 def test_the_grid():

@@ -37,6 +37,27 @@ def grid(maximum: float) -> np.ndarray:
     return STEP ** np.arange(n)
 
 
+def log_likelihoods(factors, value: float, b, W, P_prior, q_acc) -> np.ndarray:
+    """log N(nu; 0, S(a)) for each factor a of `factors`, up to a constant the same for every
+    factor (-inf where S(a) is not positive definite), with S(a) = H M(a) H^T + R and
+    M(a) = P_prior + (a - value) Q_acc, the prior made with `value` moved to a. In the pose's
+    3 x 3 terms, with W = H^T R^-1 H and b = H^T R^-1 nu (matrix determinant lemma and
+    Woodbury, R the simple part):
+        log det S(a)       = log det R + log det(I + M(a) W)
+        nu^T S(a)^-1 nu    = nu^T R^-1 nu - b^T (I + M(a) W)^-1 M(a) b
+    the terms of R alone drop out. Every factor at once, whatever the number of detections."""
+    M = P_prior[None, :, :] + (np.asarray(factors, dtype=float) - value)[:, None, None] \
+        * q_acc[None, :, :]
+    A = np.eye(3)[None, :, :] + M @ W
+    sign, log_det = np.linalg.slogdet(A)
+    try:
+        x = np.linalg.solve(A, (M @ b)[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        return np.full(len(M), -math.inf)
+    loglik = -0.5 * (log_det - x.dot(b))
+    return np.where(sign > 0, loglik, -math.inf)
+
+
 class ProcessNoiseScale:
     """See the module doc. ``value`` is the factor to use; ``observe`` takes one scan."""
 
@@ -71,12 +92,13 @@ class ProcessNoiseScale:
         """The scan says something about Q (its share is at least MIN_SHARE)."""
         return self.enabled and dim > 0 and self.share(W, P_prior, q_acc, dim) >= MIN_SHARE
 
-    def observe(self, nu, H, R, P_prior, q_acc, W=None) -> bool:
+    def observe(self, nu, H, R, P_prior, q_acc, W=None, b=None) -> bool:
         """One scan: nu (2k,) the accepted detections' innovations at the prior, H (2k, 3)
         their Jacobians on the pose, R (2k, 2k) their noise, P_prior (3, 3) the pose block of
         the prior (made with the current value), q_acc (3, 3) the pose block of the process
-        noise accumulated since the last informative scan; W = H^T R^-1 H when the caller
-        has it. Skipped unless ``informative``. True when the value changed."""
+        noise accumulated since the last informative scan; W = H^T R^-1 H and
+        b = H^T R^-1 nu when the caller has them. Skipped unless ``informative``. True when the
+        value changed."""
         if not self.enabled or len(nu) == 0:
             return False
         if W is None:
@@ -86,17 +108,12 @@ class ProcessNoiseScale:
                 return False
         if not self.informative(W, P_prior, q_acc, len(nu)):
             return False
-        HQH = H.dot(q_acc).dot(H.T)
-        HPH = H.dot(P_prior).dot(H.T)
-        base = HPH - self.value * HQH + R          # the prior without the accumulated Q
-        loglik = np.empty(len(self.factors))
-        for k, a in enumerate(self.factors.tolist()):
-            S = base + a * HQH
-            sign, log_det = np.linalg.slogdet(S)
-            if sign <= 0:
-                loglik[k] = -math.inf
-                continue
-            loglik[k] = -0.5 * (float(nu.dot(np.linalg.solve(S, nu))) + log_det)
+        if b is None:
+            try:
+                b = H.T.dot(np.linalg.solve(R, nu))
+            except np.linalg.LinAlgError:
+                return False
+        loglik = log_likelihoods(self.factors, self.value, b, W, P_prior, q_acc)
         if not np.isfinite(loglik).any():
             return False
         loglik -= np.max(loglik[np.isfinite(loglik)])

@@ -240,8 +240,10 @@ class LandmarkEkf:
         z = np.array([[float(detections[i][0]), float(detections[i][1])] for i, _ in rows])
         nu = z - h
         nu[:, 1] = np.remainder(nu[:, 1] + math.pi, 2.0 * math.pi) - math.pi
+        b = np.einsum('kia,ij,kj->a', H, self._R_config_inv, nu)     # H^T R^-1 nu
         R = np.kron(np.eye(k), self._R_config)
-        return self.noise.observe(nu.reshape(-1), H.reshape(2 * k, 3), R, P_pose, q_pose, W=W)
+        return self.noise.observe(nu.reshape(-1), H.reshape(2 * k, 3), R, P_pose, q_pose,
+                                  W=W, b=b)
 
     def inflate_pose(self, variances) -> None:
         """Add diag(variances) (x [m^2], y [m^2], theta [rad^2]) to the pose covariance."""
