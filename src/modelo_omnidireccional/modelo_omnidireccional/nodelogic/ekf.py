@@ -26,7 +26,7 @@ from ..core.ekf import (ASSOCIATIONS, INVALID, MOTION_MODELS, PROCESS_NOISE_MODE
                         EkfConfig, validate_posts)
 from ..core.ekf.global_localizer import (AMBIGUOUS as STATE_AMBIGUOUS, DEGRADED,
                                          INITIALIZATIONS, INITIALIZING, LOCALIZED, LOST,
-                                         STATUSES, GlobalLocalizer, GlobalLocalizerConfig)
+                                         GlobalLocalizer, GlobalLocalizerConfig)
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose

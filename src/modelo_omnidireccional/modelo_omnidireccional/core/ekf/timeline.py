@@ -398,14 +398,14 @@ class EkfLocalizer:
                 pose_noise = self._interpolation_variances(odom_stamp, event.key[0],
                                                            following.key[0])
             x_prior, q_acc = ekf.x, ekf.q_acc    # replaced, not changed, by the update
-            updates = self._update_scan(event, pose_noise)
+            updates, P_prior = self._update_scan(event, pose_noise)
             if ekf.scan_informed:
                 # The factor on Q learns from each scan once (not again when replayed), with
                 # the prior the scan was applied with (widened by the interpolation's noise);
                 # the accumulated noise is spent.
                 if new:
-                    ekf.learn_process_noise(x_prior, self._scan_prior_P, q_acc,
-                                            event.detections, updates)
+                    ekf.learn_process_noise(x_prior, P_prior, q_acc, event.detections,
+                                            updates)
                 ekf.q_acc = np.zeros_like(ekf.q_acc)
             self._account(event, updates, new)
             lost = self._lost_after(now.lost, updates, new)
@@ -430,8 +430,9 @@ class EkfLocalizer:
         variances = tuple((a * scale) ** 2 for a in self.config.interpolation_accel_std)
         return variances if any(v > 0.0 for v in variances) else None
 
-    def _update_scan(self, event: _Event, pose_noise) -> list:
-        """The scan's updates. pose_noise: body-frame variances of an error e of the pose the
+    def _update_scan(self, event: _Event, pose_noise) -> tuple:
+        """The scan's updates, and the prior covariance they were applied with (what the
+        factor on Q learns from). pose_noise: body-frame variances of an error e of the pose the
         scan is applied at (the interpolation inside an odometry gap), common to all its
         detections and not to be kept in the state: the odometry after the scan continues
         from the interpolated pose, so the true path ends where the odometry says whatever e
@@ -441,9 +442,9 @@ class EkfLocalizer:
             G = Cov(e, z) Cov(z)^-1,  pose = u - G (z_post - z_prior),
             P = T P_z T^T + [Cov(e) - G Cov(z, e)] on the pose block,  T = [[I - G], [0 I]]."""
         ekf = self.filter
-        self._scan_prior_P = ekf.P     # the prior the updates see (the factor on Q reads it)
         if pose_noise is None:
-            return ekf.update_scan(event.detections, event.covariances)
+            P_prior = ekf.P            # replaced, not changed, by the update
+            return ekf.update_scan(event.detections, event.covariances), P_prior
         x_prior, P_prior = ekf.x.copy(), ekf.P.copy()
         c, s = math.cos(x_prior[2]), math.sin(x_prior[2])
         rotation = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
@@ -451,12 +452,11 @@ class EkfLocalizer:
         n = ekf.dim
         widened = P_prior.copy()
         widened[:3, :3] += noise
-        self._scan_prior_P = widened
         ekf.set_state(x_prior, widened)
         updates = ekf.update_scan(event.detections, event.covariances)
         if not ekf.scan_informed:
             ekf.set_state(x_prior, P_prior)
-            return updates
+            return updates, widened
         z_post, P_z = ekf.x.copy(), ekf.P.copy()
         cross = np.zeros((n, 3))                                        # Cov(z, e)
         cross[:3, :] = noise
@@ -471,7 +471,7 @@ class EkfLocalizer:
         P = T.dot(P_z).dot(T.T)
         P[:3, :3] += noise - gain.dot(cross)
         ekf.set_state(x, 0.5 * (P + P.T))
-        return updates
+        return updates, widened
 
     def _take_first_applied(self) -> tuple:
         applied, self._first_applied = tuple(self._first_applied), []
