@@ -49,8 +49,10 @@ DIAGNOSTICS = '/ekf/diagnostics'
 DIAGNOSTIC_ARRAY_T = 'diagnostic_msgs/msg/DiagnosticArray'
 DIAGNOSTIC_STATUS_T = 'diagnostic_msgs/msg/DiagnosticStatus'
 KEY_VALUE_T = 'diagnostic_msgs/msg/KeyValue'
-# Diagnostic level of each state (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs/DiagnosticStatus).
-STATE_LEVELS = {INITIALIZING: 1, LOCALIZED: 0, DEGRADED: 1, STATE_AMBIGUOUS: 1, LOST: 2}
+# diagnostic_msgs/DiagnosticStatus levels, and the level of each state.
+OK, WARN, ERROR = 0, 1, 2
+STATE_LEVELS = {INITIALIZING: WARN, LOCALIZED: OK, DEGRADED: WARN, STATE_AMBIGUOUS: WARN,
+                LOST: ERROR}
 # The diagnostics' message for a state worse than the node's other checks.
 STATE_MESSAGES = {
     INITIALIZING: 'initializing: searching for the pose (nothing published)',
@@ -952,7 +954,6 @@ class EkfProcessor:
         at diagnostics_rate; the replay at the same rate on the bag's time."""
         cfg, messages = self.config, self.messages
         counters = self.counters()
-        OK, WARN = 0, 1     # DiagnosticStatus levels (ERROR 2 comes from STATE_LEVELS)
         level, message = OK, 'tracking'
         reference = self.accepted_at if self.accepted_at is not None else self.started_at
         since = None if reference is None else now - reference
