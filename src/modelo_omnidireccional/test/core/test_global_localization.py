@@ -79,6 +79,28 @@ def test_visibility_range_field_of_view_and_occlusion():
     assert scanner.missed(pose, posts, []) == 2
 
 
+def test_counting_the_visible_posts_over_many_poses_is_visible_pose_by_pose():
+    """Visibility.count_visible (blocks of poses, for the average pose's count) against the
+    per-pose visible() it stands for: equal on random maps, close post pairs included, random
+    scanner windows, mounts and post radii, and random poses."""
+    import dataclasses
+    from modelo_omnidireccional.core.ekf.search.visibility import Visibility
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        posts = rng.uniform(-4.0, 4.0, (int(rng.integers(2, 30)), 2))
+        if trial % 3 == 0:
+            posts[1] = posts[0] + rng.normal(0.0, 0.05, 2)
+        scanner = dataclasses.replace(
+            ScannerModel(), angle_min=float(-rng.uniform(0.3, 3.1)),
+            angle_max=float(rng.uniform(0.3, 3.1)), visible_range_max=float(rng.uniform(1, 8)),
+            post_radius=float(rng.uniform(0.02, 0.3)), laser_x=float(rng.uniform(-0.2, 0.2)),
+            laser_yaw=float(rng.uniform(-0.5, 0.5)))
+        visibility = Visibility(scanner, posts)
+        poses = np.column_stack([rng.uniform(-5, 5, (300, 2)), rng.uniform(-4, 4, 300)])
+        expected = sum(int(np.count_nonzero(visibility.visible(p))) for p in poses)
+        assert visibility.count_visible(poses, chunk=64) == expected
+
+
 def test_missed_counts_the_visible_posts_not_seen_on_random_poses():
     rng = np.random.default_rng(11)
     for _ in range(500):

@@ -105,13 +105,19 @@ class Visibility:
         self._range = (scanner.visible_range_min, scanner.visible_range_max)
         self._reach_margin = scanner.occlusion_margin_beams * scanner.angle_increment
 
-    def _in_view(self, pose):
-        x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
+    def _view_frame(self, x: float, y: float, th: float) -> tuple:
+        """The sensor's position in map from base_link's pose, and the rotation by
+        e^(-i axis) onto the view's centre line (complex numbers)."""
         sc = self.scanner
         c, s = math.cos(th), math.sin(th)
         laser = complex(x + c * sc.laser_x - s * sc.laser_y, y + s * sc.laser_x + c * sc.laser_y)
         axis = th + sc.laser_yaw + self._centre
-        relative = (self.points - laser) * complex(math.cos(axis), -math.sin(axis))
+        return laser, complex(math.cos(axis), -math.sin(axis))
+
+    def _in_view(self, pose):
+        x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
+        laser, turn = self._view_frame(x, y, th)
+        relative = (self.points - laser) * turn
         distance = np.abs(relative)
         low, high = self._range
         in_view = ((distance >= low) & (distance <= high)
@@ -129,22 +135,14 @@ class Visibility:
     def count_visible(self, poses, chunk: int = 128) -> int:
         """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
         theta), summed over them: the same arithmetic, element by element, on a block of poses
-        at a time (the per-pose terms with math, as ``_in_view`` computes them)."""
-        sc = self.scanner
+        at a time (each pose's frame from ``_view_frame``, as ``_in_view`` takes it)."""
         low, high = self._range
-        radius = sc.post_radius
+        radius = self.scanner.post_radius
         total = 0
         poses = [tuple(map(float, p[:3])) for p in poses]
         for start in range(0, len(poses), chunk):
-            lasers, turns = [], []
-            for x, y, th in poses[start:start + chunk]:
-                c, s = math.cos(th), math.sin(th)
-                lasers.append(complex(x + c * sc.laser_x - s * sc.laser_y,
-                                      y + s * sc.laser_x + c * sc.laser_y))
-                axis = th + sc.laser_yaw + self._centre
-                turns.append(complex(math.cos(axis), -math.sin(axis)))
-            relative = (self.points[None, :] - np.array(lasers)[:, None]) \
-                * np.array(turns)[:, None]                                   # (B, N)
+            frames = np.array([self._view_frame(*p) for p in poses[start:start + chunk]])
+            relative = (self.points[None, :] - frames[:, :1]) * frames[:, 1:]   # (B, N)
             distance = np.abs(relative)
             in_view = ((distance >= low) & (distance <= high)
                        & (relative.real >= self._cos_half * distance))
