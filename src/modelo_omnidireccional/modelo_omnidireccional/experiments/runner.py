@@ -331,7 +331,11 @@ class LiveRun:
                          '(try a lower --rtf, or lock-step)')
             if spec.twist_schedule and twist_at(spec.twist_schedule, t_end - t0) is not None:
                 cmd_pub.publish(Twist())
-            recorder.drain(executor)
+            if participant[0] is None:
+                # Wall time: take what the middleware already holds. (Lock-step: the bag is
+                # complete once the clock has passed its last instant; later messages are
+                # not kept, so there is nothing to drain.)
+                recorder.drain(executor)
         finally:
             try:
                 if writer is not None:
