@@ -1,11 +1,12 @@
 """ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf, /ekf/pose
 and /tf (map -> ekf_frame, and map -> odom in REP 105 mode), with the initial pose from TF or a
 parameter, the header stamps kept exactly, /tf once per stamp, the filter's restart on new
-parameters and the counters of the node's whole life. Diagnostics (timer-driven, node clock)
-stay in the node.
+parameters and the counters of the node's whole life; the /ekf/diagnostics message is built
+here too (the node sends it on a timer of its clock, the replay on the bag's time).
 
 The filter runs inside core.ekf.global_localizer.GlobalLocalizer (except with preset 'seed',
-whose filter stays the seed's, exactly): initialization 'known' starts one confirmed
+whose filter stays the seed's, exactly), either one behind core.ekf.localization.Localization,
+so this logic has one code path and the counters count each input once: initialization 'known' starts one confirmed
 hypothesis at the initial pose, 'global' finds the pose from the scans alone. Either way the
 scans keep checking the pose: a kidnapping is detected and the pose searched for again, and
 the localizer's state (INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS, LOST) decides whether the
@@ -27,6 +28,7 @@ from ..core.ekf import (ASSOCIATIONS, INVALID, MOTION_MODELS, PROCESS_NOISE_MODE
 from ..core.ekf.global_localizer import (AMBIGUOUS as STATE_AMBIGUOUS, DEGRADED,
                                          INITIALIZATIONS, INITIALIZING, LOCALIZED, LOST,
                                          GlobalLocalizer, GlobalLocalizerConfig)
+from ..core.ekf.localization import COUNTER_KEYS, Localization
 from ..core.ekf.timeline import EkfLocalizer
 from ..core.errors import ConfigError
 from ..core.geometry import compose
@@ -60,9 +62,6 @@ STATE_MESSAGES = {
     STATE_AMBIGUOUS: 'ambiguous: {hypotheses} poses fit the scans (nothing published)',
     LOST: 'lost: the scans refute the pose, searching (nothing published)',
 }
-COUNTER_KEYS = ('odometry_accepted', 'odometry_refused', 'odometry_late', 'scans_applied',
-                'scans_late', 'scans_dropped', 'scans_refused', 'accepted', 'rejected',
-                'ambiguous', 'invalid', 'reacquisitions')
 STAMPS_KEPT = 512   # header stamps remembered, to publish the filter's stamp exactly
 
 PRESETS = ('default', 'seed')
@@ -484,30 +483,26 @@ class EkfProcessor:
     """`config` is the node's EkfNodeConfig (replace it when parameters change, then call
     restart_filter if the filter's changed); `tf` a TransformTree; `posts` the map until /posts
     arrives (None: wait for it) and `map_source` where it came from. global_layer False: the
-    plain EkfLocalizer, no status and no relocalization (an offline estimator beside the
-    node's; preset seed always is)."""
+    plain filter, no status and no relocalization (an offline estimator beside the node's;
+    preset seed always is). Either way one core.ekf.localization.Localization does the work,
+    behind one interface."""
 
     def __init__(self, config, messages, tf, posts: Optional[np.ndarray] = None,
                  map_source: str = '', global_layer: bool = True):
         self.config = config
         self._global_layer = global_layer
-        # The GlobalLocalizer around the filter(s), when it runs; else self._plain.
-        self.tracker: Optional[GlobalLocalizer] = None
-        self._plain: Optional[EkfLocalizer] = None
+        self.localization: Optional[Localization] = None   # from the first usable odometry
         self.messages = messages
         self.tf = tf
         self.posts = posts
         self.map_source = map_source
         self.posts_refused = 0                   # /posts messages refused (empty, NaN, frame)
         self.last_odom: Optional[_Odom] = None   # newest accepted odometry
-        # Refusals before the filter exists and the counts of previous filters (restarts).
+        # Refusals before the localization exists and the counts of previous ones (restarts).
         self._carried = dict.fromkeys(COUNTER_KEYS + ('odometry_waiting',), 0)
         self._last_nis = None
-        self._followed: Optional[EkfLocalizer] = None   # the filter counted (see _follow)
-        self._baseline: dict = {}
         self._stamps: OrderedDict = OrderedDict()
         self._last_tf_stamp = -math.inf
-        self.last_scan_result = None
         # (stamp, updates) of the scans the last input applied for the first time (a scan
         # stamped after the newest odometry is applied by the odometry that covers it).
         self.applied_scans: tuple = ()
@@ -524,159 +519,99 @@ class EkfProcessor:
     @property
     def started(self) -> bool:
         """The filter exists (from the first usable odometry message on)."""
-        return self.tracker is not None or self._plain is not None
+        return self.localization is not None
+
+    @property
+    def tracker(self) -> Optional[GlobalLocalizer]:
+        """The global layer, when it runs (None before the start, or with the plain filter)."""
+        return None if self.localization is None else self.localization.global_localizer
 
     @property
     def localizer(self) -> Optional[EkfLocalizer]:
         """The EkfLocalizer the outputs describe: the plain filter, or the reported
         hypothesis' (None before the start, or while there is no hypothesis)."""
-        if self.tracker is None:
-            return self._plain
-        h = self.tracker.reported
-        return None if h is None else h.localizer
+        return None if self.localization is None else self.localization.estimate
 
     @property
     def state(self) -> str:
         """INITIALIZING, LOCALIZED, DEGRADED, AMBIGUOUS or LOST. The plain filter (preset
         seed) has no search: LOCALIZED once started, INITIALIZING before."""
-        if self.tracker is not None:
-            return self.tracker.status
-        return LOCALIZED if self._plain is not None else INITIALIZING
+        return INITIALIZING if self.localization is None else self.localization.status
 
     @property
     def publishing(self) -> bool:
         """Whether the estimate is published now (not while INITIALIZING, AMBIGUOUS, LOST)."""
-        return self.state in (LOCALIZED, DEGRADED) and self.localizer is not None
+        return self.localization is not None and self.localization.published
 
     @property
     def waiting_scans(self) -> int:
         """Scans stamped after the newest odometry, waiting for it."""
-        if self.tracker is not None:
-            return self.tracker.waiting_scans
-        return 0 if self._plain is None else self._plain.pending_scans
+        return 0 if self.localization is None else self.localization.waiting_scans
 
     def status_values(self) -> dict:
         """The localization's state for the diagnostics: state, hypotheses, the windowed NIS
         (sum over the last N scans, its dof 2 x accepted updates and its 99 % bound), the
         fraction of detections unassociated over the window, searches run."""
-        values = {'state': self.state}
-        if self.tracker is None:
-            values.update(hypotheses=1 if self._plain is not None else 0, window_nis=0.0,
-                          window_dof=0, window_nis_bound=math.inf,
-                          unassociated_fraction=0.0, searches=0)
-            return values
-        nis, dof, bound, unassociated = self.tracker.window_statistics(self.tracker.reported)
-        values.update(hypotheses=len(self.tracker.bank), window_nis=nis, window_dof=dof,
-                      window_nis_bound=bound, unassociated_fraction=unassociated,
-                      searches=self.tracker.searches)
-        return values
+        localization = self.localization
+        if localization is None:
+            nis, dof, bound, unassociated, hypotheses, searches = 0.0, 0, math.inf, 0.0, 0, 0
+        else:
+            nis, dof, bound, unassociated = localization.window()
+            hypotheses, searches = len(localization.hypotheses), localization.searches
+        return {'state': self.state, 'hypotheses': hypotheses, 'window_nis': nis,
+                'window_dof': dof, 'window_nis_bound': bound,
+                'unassociated_fraction': unassociated, 'searches': searches}
 
-    def _new_tracker(self, pose=None, covariance=None) -> GlobalLocalizer:
-        """A GlobalLocalizer on the current map: known at pose, else global."""
-        initialization = 'global' if pose is None else 'known'
-        return GlobalLocalizer(dataclasses.replace(self.config.localizer,
-                                                   initialization=initialization),
-                               self.config.ekf, self.posts, initial_pose=pose,
-                               initial_covariance=covariance)
-
-    # --- counters -------------------------------------------------------------------------------
-    def _carry(self, _localizer=None) -> None:
-        """Add the followed filter's counts (since it was followed) to the carried ones, and
-        stop following it (a restart or a reset replaces it)."""
-        if self._followed is None and _localizer is not None:
-            self._followed, self._baseline = _localizer, {}
-        followed = self._followed
-        if followed is not None:
-            counters = followed.counters
-            for key in COUNTER_KEYS:
-                self._carried[key] += getattr(counters, key) - self._baseline.get(key, 0)
-            if counters.last_nis is not None:
-                self._last_nis = counters.last_nis
-        self._followed = None
-
-    def _follow(self) -> None:
-        """Count with the filter the outputs describe. With several hypotheses that one can
-        change: the old one's counts so far are carried, and the new one counts from now (its
-        replay of the buffered odometry when it was born is not new input)."""
-        current = self.localizer
-        if current is self._followed:
-            return
-        fresh = self._followed is None
-        self._carry()
-        self._followed = current
-        self._baseline = {} if fresh or current is None else \
-            {key: getattr(current.counters, key) for key in COUNTER_KEYS}
+    def _new_localization(self, pose=None, covariance=None) -> Localization:
+        """A Localization on the current map: the global layer (known at pose, else global)
+        or the plain filter at pose."""
+        cfg = self.config
+        return Localization(cfg.ekf, self.posts,
+                            cfg.localizer if self.uses_global_layer else None, pose, covariance)
 
     def counters(self) -> dict:
         """Counters of the node's whole life: the filters' plus refusals before they started."""
-        self._follow()
         values = dict(self._carried)
         last_nis = self._last_nis
-        if self._followed is not None:
-            counters = self._followed.counters
+        if self.localization is not None:
+            counts = self.localization.counters()
             for key in COUNTER_KEYS:
-                values[key] += getattr(counters, key) - self._baseline.get(key, 0)
-            if counters.last_nis is not None:
-                last_nis = counters.last_nis
+                values[key] += counts[key]
+            if counts['last_nis'] is not None:
+                last_nis = counts['last_nis']
         values['last_nis'] = last_nis
         return values
 
     # --- parameters -----------------------------------------------------------------------------
     def restart_filter(self) -> Step:
-        """Restart the filter with config.ekf from its current estimate and covariance (and the
-        scale estimates when both filters estimate them); the replay buffer is forgotten."""
+        """Restart the filter with config.ekf (see Localization.restarted); the replay buffer
+        is forgotten."""
         step = Step()
-        cfg = self.config
-        if self.tracker is not None and self.last_odom is not None \
-                and cfg.ekf != self.tracker.ekf_config:
-            return self._restart_tracker(step)
-        if self._plain is None or self.last_odom is None:
+        old = self.localization
+        if old is None or self.last_odom is None:
             return step
-        if cfg.ekf == self._plain.config:
-            step.log('info', f'the filter is unchanged (preset {cfg.preset} fixes those '
-                             'parameters)')
+        if self.config.ekf == old.ekf_config:
+            step.log('info', f'the filter is unchanged (preset {self.config.preset} fixes '
+                             'those parameters)')
             return step
-        old = self._plain
-        correction = old.map_to_odom()
-        pose = compose(correction, self.last_odom.pose) if correction is not None else old.pose
-        covariance = old.covariance
-        if old.config.estimate_odometry_scale and cfg.ekf.estimate_odometry_scale:
-            # Keep what was learnt about the odometry's scales (and their correlations).
-            pose = np.concatenate((pose, old.scales))
-            covariance = old.filter.P.copy()
+        published = old.published
         try:
-            new = EkfLocalizer(cfg.ekf, pose, covariance, self.posts)
+            new = old.restarted(self.config.ekf)
         except ConfigError as error:
             step.log('error', f'filter not restarted, keeping the previous parameters: {error}')
             return step
-        self._carry(old)
-        new.on_odometry(self.last_odom.stamp, self.last_odom.pose, self.last_odom.twist)
-        self._carried['odometry_accepted'] -= 1    # the anchor is not a new message
-        self._plain = new
-        step.log('info', 'filter restarted from its current estimate with the new parameters')
-        return step
-
-    def _restart_tracker(self, step: Step) -> Step:
-        """New filter parameters with the global layer: from the published estimate when
-        there is one (known start), else a global search on the next scans."""
-        old = self.tracker
-        pose = covariance = None
-        if self.publishing:
-            pose, covariance = self.localizer.pose, self.localizer.covariance
-        try:
-            new = self._new_tracker(pose, covariance)
-        except ConfigError as error:
-            step.log('error', f'filter not restarted, keeping the previous parameters: {error}')
-            return step
-        if self.localizer is not None:
-            self._carry(self.localizer)
-        new.on_odometry(self.last_odom.stamp, self.last_odom.pose, self.last_odom.twist)
-        self._carried['odometry_accepted'] -= 1
-        self.tracker = new
-        del old
-        step.log('info', 'filter restarted with the new parameters '
-                         + ('from its current estimate' if pose is not None
-                            else '(global search: there was no published estimate)'))
+        counts = old.counters()
+        for key in COUNTER_KEYS:
+            self._carried[key] += counts[key]
+        if counts['last_nis'] is not None:
+            self._last_nis = counts['last_nis']
+        self.localization = new
+        if not new.searches_globally:
+            how = 'from its current estimate'
+        else:
+            how = 'from its current estimate' if published else \
+                '(global search: there was no published estimate)'
+        step.log('info', f'filter restarted with the new parameters {how}')
         return step
 
     # --- AMCL's conventions ---------------------------------------------------------------------
@@ -700,20 +635,10 @@ class EkfProcessor:
         if np.any(np.linalg.eigvalsh(covariance) <= 0.0):
             covariance = None     # RViz sends a fixed diagonal; a zero one means "no idea"
         try:
-            if self.uses_global_layer:
-                if self.tracker is None:
-                    self.tracker = self._new_tracker(pose, covariance)
-                else:
-                    if self.localizer is not None:
-                        self._carry(self.localizer)
-                    self.tracker.reset(pose, covariance)
-            elif self._plain is not None:
-                self._plain.reset(pose, covariance)
-                if self.last_odom is not None:
-                    self._plain.on_odometry(self.last_odom.stamp, self.last_odom.pose,
-                                            self.last_odom.twist)
+            if self.localization is None:
+                self.localization = self._new_localization(pose, covariance)
             else:
-                self._plain = EkfLocalizer(cfg.ekf, pose, covariance, self.posts)
+                self.localization.reset(pose, covariance)
         except ConfigError as error:
             step.refuse('initialpose_invalid', f'{INITIAL_POSE} refused: {error}')
             return step
@@ -728,12 +653,10 @@ class EkfProcessor:
             step.refuse('reinitialize_unsupported', 'global localization is not available with '
                                                     'preset seed: nothing reinitialized')
             return step
-        if self.tracker is None:
-            self.tracker = self._new_tracker()
+        if self.localization is None:
+            self.localization = self._new_localization()
         else:
-            if self.localizer is not None:
-                self._carry(self.localizer)
-            self.tracker.reinitialize()
+            self.localization.reinitialize()
         step.log('info', 'global localization reinitialized: searching from the next scans')
         return step
 
@@ -761,13 +684,11 @@ class EkfProcessor:
                 and np.array_equal(posts, self.posts):
             self.map_source = '/posts'
             return step
-        if self.tracker is not None:
-            self.tracker.set_map(posts)
-        if self._plain is not None:
-            result = self._plain.set_map(posts)
-            if not result.accepted:      # validated above; kept for safety
+        if self.localization is not None:
+            reason = self.localization.set_map(posts)
+            if reason:      # validated above; kept for safety
                 self.posts_refused += 1
-                step.refuse('posts_rejected', f'/posts refused: {result.reason}; {keeping}',
+                step.refuse('posts_rejected', f'/posts refused: {reason}; {keeping}',
                             throttle=5.0)
                 return step
         replaced = '' if self.posts is None else f', replacing {len(self.posts)} posts ' \
@@ -788,20 +709,26 @@ class EkfProcessor:
     def on_odometry(self, msg, now: Optional[float] = None) -> Step:
         """One odometry message; now: the node clock [s] (for the diagnostics), if known."""
         waiting = not self.started
+        accepted = self._accepted()
         step = self._on_odometry(msg)
-        if waiting and self.started and now is not None:
-            self.started_at = now
+        if now is not None:
+            if waiting and self.started:
+                self.started_at = now
+            if self._accepted() > accepted:     # a scan that waited for this odometry
+                self.accepted_at = now
         return step
 
     def on_landmarks(self, msg, now: Optional[float] = None) -> Step:
         """One scan's landmarks; now: the node clock [s] (for the diagnostics), if known."""
-        localizer = self.localizer
-        accepted_before = localizer.counters.accepted if localizer is not None else None
+        accepted = self._accepted()
         step = self._on_landmarks(msg)
-        if now is not None and accepted_before is not None \
-                and localizer.counters.accepted > accepted_before:
+        if now is not None and self._accepted() > accepted:
             self.accepted_at = now
         return step
+
+    def _accepted(self) -> int:
+        """Landmark updates accepted by the current localization so far."""
+        return 0 if self.localization is None else self.localization.counters()['accepted']
 
     def _on_odometry(self, msg) -> Step:
         step = Step()
@@ -821,22 +748,16 @@ class EkfProcessor:
                 return step
             if not self._start(pose, step):
                 return step
-        if self.tracker is not None:
-            before = self.state
-            result = self.tracker.on_odometry(stamp, pose, twist)
-            self._follow()
-            self.applied_scans = tuple((r.stamp, r.updates) for r in
-                                       self.tracker.applied_reports if r.accepted)
-            self._state_change(before, step)
-        else:
-            result = self._plain.on_odometry(stamp, pose, twist)
-            self.applied_scans = result.scans
-        if not result.accepted:
-            step.refuse('odometry_rejected', f'odometry refused: {result.reason}')
+        before = self.state
+        outcome = self.localization.on_odometry(stamp, pose, twist)
+        self.applied_scans = outcome.scans
+        self._state_change(before, step)
+        if not outcome.accepted:
+            step.refuse('odometry_rejected', f'odometry refused: {outcome.reason}')
             return step
         for _, updates in self.applied_scans:   # scans that waited for this odometry
             self._refuse_invalid(updates, step)
-        if self.tracker is not None and self.applied_scans:
+        if self.applied_scans:
             self._publish_hypotheses(step, msg.header.stamp)
         if self.last_odom is None or stamp > self.last_odom.stamp:
             self.last_odom = _Odom(stamp, pose, twist, msg.twist)
@@ -855,10 +776,11 @@ class EkfProcessor:
                         ': the estimate is not published until one pose is confirmed'))
 
     def _start(self, odom_pose: np.ndarray, step: Step) -> bool:
-        """Create the filter at (map -> odom) o odom_pose, or at initial_pose; False to wait."""
+        """Create the localization at (map -> odom) o odom_pose, or at initial_pose, or (global
+        initialization) with no pose; False to wait."""
         cfg = self.config
         if self.uses_global_layer and cfg.initialization == 'global':
-            self.tracker = self._new_tracker()
+            self.localization = self._new_localization()
             step.log('info', 'global localization: finding the pose from the scans against '
                              f'the map (nothing published until it is confirmed)')
             return True
@@ -876,10 +798,7 @@ class EkfProcessor:
             pose = compose(found.pose, odom_pose)
             origin = (f'{cfg.map_frame} -> {cfg.odom_frame} ({fmt_pose(found.pose)}) o first '
                       f'odometry ({fmt_pose(odom_pose)})')
-        if self.uses_global_layer:
-            self.tracker = self._new_tracker(pose)
-        else:
-            self._plain = EkfLocalizer(cfg.ekf, pose, posts=self.posts)
+        self.localization = self._new_localization(pose)
         step.log('info', f'filter started at {fmt_pose(self.localizer.pose)} in {cfg.map_frame} '
                          f'from {origin}')
         return True
@@ -887,46 +806,33 @@ class EkfProcessor:
     def _on_landmarks(self, msg) -> Step:
         step = Step()
         cfg = self.config
-        self.last_scan_result = None   # the localizer's StepResult of this scan, if it had one
         self.applied_scans = ()
         if self._wrong_frame(msg, cfg.base_frame, 'landmarks', 'scans_refused', step):
             return step
+        if self.posts is None:
+            self._carried['scans_refused'] += 1
+            step.refuse('landmarks_no_map',
+                        'landmarks refused: no map of posts yet (/posts or map_file)')
+            return step
         if not self.started:
-            if self.posts is None:
-                self._carried['scans_refused'] += 1
-                step.refuse('landmarks_no_map',
-                            'landmarks refused: no map of posts yet (/posts or map_file)')
-            else:
-                self._carried['scans_dropped'] += 1
-                step.refuse('landmarks_waiting',
-                            'landmarks dropped: the filter waits for its initial pose')
+            self._carried['scans_dropped'] += 1
+            step.refuse('landmarks_waiting',
+                        'landmarks dropped: the filter waits for its initial pose')
             return step
         detections = np.array([[lm.range, lm.bearing] for lm in msg.landmarks],
                               dtype=float).reshape(-1, 2)
         stamp = stamp_to_seconds(msg.header.stamp)
-        if self.tracker is not None:
-            if self.posts is None:
-                self._carried['scans_refused'] += 1
-                step.refuse('landmarks_no_map',
-                            'landmarks refused: no map of posts yet (/posts or map_file)')
-                return step
-            before = self.state
-            result = self.tracker.on_landmarks(stamp, detections)
-            self._follow()
-            self._state_change(before, step)
-            if result.accepted and not result.pending:
-                self.applied_scans = ((stamp, result.updates),)
-        else:
-            result = self._plain.on_landmarks(stamp, detections)
-            self.applied_scans = result.scans
-        self.last_scan_result = result
-        if not result.accepted:
-            step.refuse('landmarks_rejected', f'landmarks refused: {result.reason}')
+        before = self.state
+        outcome = self.localization.on_landmarks(stamp, detections)
+        self._state_change(before, step)
+        self.applied_scans = outcome.scans
+        if not outcome.accepted:
+            step.refuse('landmarks_rejected', f'landmarks refused: {outcome.reason}')
             return step
-        self._refuse_invalid(result.updates, step)
-        if self.tracker is not None and not result.pending:
+        self._refuse_invalid(outcome.updates, step)
+        if not outcome.pending:
             self._publish_hypotheses(step, msg.header.stamp)
-        if len(detections) and not result.pending:
+        if len(detections) and not outcome.pending:
             # A scan stamped after the newest odometry waits for it (the estimate is unchanged
             # until then): the odometry message that covers it publishes its result.
             self._remember(stamp, msg.header.stamp)
@@ -1023,9 +929,9 @@ class EkfProcessor:
         msg = self.messages.new(POSE_ARRAY_T)
         msg.header.frame_id, msg.header.stamp = self.config.map_frame, stamp
         items = []
-        for h in self.tracker.hypotheses:
+        for x in self.localization.hypotheses:
             pose = self.messages.new(POSE_T)
-            set_pose(pose, h.localizer.filter.x[:3])
+            set_pose(pose, x)
             items.append(pose)
         msg.poses = items
         step.publish(HYPOTHESES, msg)

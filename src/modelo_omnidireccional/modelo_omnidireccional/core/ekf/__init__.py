@@ -16,6 +16,8 @@ filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer a
     status.py            the status (LOCALIZED, DEGRADED, ...): pure functions, each decision
                          once
     global_localizer.py  GlobalLocalizer: initialization, relocalization, the status applied
+    localization.py      Localization: the one interface the EKF node's logic calls, with the
+                         global layer or the plain filter behind it; counts every input once
 
 State x = (x [m], y [m], theta [rad]) of base_link in map (REP 105), theta in (-pi, pi].
 

@@ -147,6 +147,7 @@ class LocalizationReport(NamedTuple):
     late: bool = False
     pending: bool = False       # stamped after the newest odometry: applied when it comes
     stamp: float = math.nan     # the scan's stamp [s]
+    dropped: bool = False       # refused for its stamp (no odometry to apply it at)
 
 
 class GlobalLocalizer:
@@ -261,7 +262,7 @@ class GlobalLocalizer:
         """Odometry at header stamp [s]: pose in odom, twist in base_link (EkfLocalizer's).
         Between scans the status follows the published covariance (no posts, no scans: it
         grows): DEGRADED, then LOST."""
-        results = self.bank.on_odometry(stamp, pose, twist)
+        results, kept = self.bank.on_odometry(stamp, pose, twist)
         self.applied_reports = ()
         newest = self.bank.newest_odometry_stamp
         if self._waiting and newest is not None and self._waiting[0][0] <= newest:
@@ -276,7 +277,15 @@ class GlobalLocalizer:
                 h.unconfirm()
             self.status = status
         if not results:
-            return StepResult(True)
+            if kept:
+                return StepResult(True)
+            if newest is None or not _finite_numbers(stamp, pose, twist):
+                return StepResult(False, 'odometry stamp, pose and twist must be finite '
+                                         '(3 numbers each)')
+            # Not newer than the newest, and no filter to replay it: nobody can use it.
+            return StepResult(False, f'odometry stamp {float(stamp):.9f} s is not newer than '
+                                     f'the newest ({newest:.9f} s) and no hypothesis can '
+                                     'replay it')
         refused = [r for r in results if not r.accepted]
         return refused[0] if len(refused) == len(results) else results[0]
 
@@ -293,7 +302,7 @@ class GlobalLocalizer:
         newest = self.bank.newest_odometry_stamp
         self.applied_reports = ()
         if newest is None:
-            return self._report(False, 'no odometry yet')
+            return self._report(False, 'no odometry yet', dropped=True)
         if self.posts is None:
             return self._report(False, 'no map of posts yet')
         if self.extent.observe(z):
@@ -303,7 +312,8 @@ class GlobalLocalizer:
         if t > newest + 1e-9 and self.ekf_config.scan_timing == 'stamp':
             if t > newest + self.ekf_config.buffer_duration:
                 return self._report(False, f'scan stamp {t:.9f} s is more than buffer_duration '
-                                           f'ahead of the newest odometry ({newest:.9f} s)')
+                                           f'ahead of the newest odometry ({newest:.9f} s)',
+                                    dropped=True)
             self._waiting.append((t, z, covariances))
             self._waiting.sort(key=lambda w: w[0])
             return self._report(True, '', pending=True)
@@ -418,7 +428,7 @@ class GlobalLocalizer:
 
     def _report(self, accepted: bool, reason: str, searched: bool = False, seconds: float = 0.0,
                 found: int = 0, late: bool = False, cpu: float = 0.0, pending: bool = False,
-                stamp: float = math.nan) -> LocalizationReport:
+                stamp: float = math.nan, dropped: bool = False) -> LocalizationReport:
         h = self.reported
         nis, dof, bound, unassociated = self.window_statistics(h)
         published = self.published and h is not None
@@ -434,7 +444,16 @@ class GlobalLocalizer:
             search_cpu_seconds=cpu,
             candidates=found,
             updates=() if h is None or h.last is None or pending else h.last.updates,
-            late=late, pending=pending, stamp=stamp)
+            late=late, pending=pending, stamp=stamp, dropped=dropped)
         if accepted and not pending:
             self.last_report = report
         return report
+
+
+def _finite_numbers(stamp, pose, twist) -> bool:
+    """A finite stamp, and pose and twist of 3 finite numbers each."""
+    try:
+        values = [float(stamp)] + [float(v) for v in pose] + [float(v) for v in twist]
+    except (TypeError, ValueError):
+        return False
+    return len(values) == 7 and all(map(math.isfinite, values))

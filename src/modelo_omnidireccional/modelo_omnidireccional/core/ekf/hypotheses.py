@@ -413,8 +413,9 @@ class HypothesisBank:
 
     # --- inputs -----------------------------------------------------------------------------
 
-    def on_odometry(self, stamp, pose, twist) -> list:
-        """Forward odometry to every hypothesis; returns their StepResults."""
+    def on_odometry(self, stamp, pose, twist) -> tuple:
+        """Forward odometry to every hypothesis; returns their StepResults and whether the
+        bank kept it for new hypotheses."""
         results = [h.localizer.on_odometry(stamp, pose, twist) for h in self.hypotheses]
         if results and results[0].accepted:
             # The filter checked it (finite, 3 numbers each); it keeps the arrays as given.
@@ -423,7 +424,7 @@ class HypothesisBank:
             try:
                 record = (float(stamp), _finite_3(pose), _finite_3(twist))
             except (TypeError, ValueError):
-                return results
+                return results, False
         # Only in-order, finite odometry is kept for new hypotheses (a late message is
         # replayed by the existing filters, not by one started after it).
         if math.isfinite(record[0]) and record[1] is not None and record[2] is not None \
@@ -432,7 +433,8 @@ class HypothesisBank:
             horizon = record[0] - self.ekf_config.buffer_duration
             while len(self._odometry) > 1 and self._odometry[1][0] <= horizon:
                 self._odometry.popleft()
-        return results
+            return results, True
+        return results, False
 
     @property
     def newest_odometry_stamp(self) -> Optional[float]:
