@@ -1,5 +1,7 @@
 """./omni bench [--json] [--quick] [--no-graph]: the measured speed of the core and of the node
 graph, each figure against its goal, and the checks of the outputs it timed.
+./omni bench --memory [S]: instead, what the EKF node's localization holds over S simulated
+seconds (default an hour), tracking and LOST (bench/memory.py; tens of minutes).
 
 The measurements live in modelo_omnidireccional.bench (importable; see its docstring for what
 each figure is). Benchmarks report: the exit status is 1 only when a check of the outputs
@@ -43,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='skip the DDS part (starting the five node processes)')
     parser.add_argument('--graph-seconds', type=float, default=None, metavar='S',
                         help='wall seconds of DDS collection (default 20, 8 with --quick)')
+    parser.add_argument('--memory', type=float, nargs='?', const=3600.0, default=None,
+                        metavar='S',
+                        help='instead of the speed figures: the memory the EKF node\'s '
+                             'localization holds over S simulated seconds (default 3600), '
+                             'tracking and LOST, sampled 12 times (tens of minutes)')
 
 
 def _format(value, unit: str = '', digits=None) -> str:
@@ -166,10 +173,42 @@ def _json_safe(value):
     return value
 
 
+def memory_table(results: dict) -> str:
+    rows = [('mode', 'held at each sample [MiB]', 'growth', 'goal', 'met', 'states')]
+    for mode in ('tracking', 'lost'):
+        r = results[mode]
+        states = ', '.join(f'{k} {v:.0%}' for k, v in sorted(r['states'].items()))
+        rows.append((mode, ' '.join(f'{v:.2f}' for v in r['retained_mib']),
+                     f'{r["growth_mib"]:+.2f} MiB', f'<= {results["goal_mib"]:g} MiB',
+                     'met' if r['growth_mib'] <= results['goal_mib'] else 'NOT MET',
+                     f'{states}; {r["searches"]} searches; {r["wall_s"]:.0f} s wall'))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ['  '.join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip()
+             for row in rows]
+    lines.insert(1, '  '.join('-' * width for width in widths))
+    lines.append(f'samples every {results["sim_seconds"] / len(results["tracking"]["t_s"]):g} s '
+                 f'of {results["sim_seconds"]:g} s simulated; growth: last sample minus the one '
+                 'at 1/6 of the run')
+    return '\n'.join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     import dataclasses
 
     from .. import bench
+
+    memory = getattr(args, 'memory', None)
+    if memory is not None:
+        if not (math.isfinite(memory) and memory >= 60.0):
+            print(f'omni bench: --memory needs at least 60 simulated seconds, got '
+                  f'{memory!r}', file=sys.stderr)
+            return 2
+        from ..bench.memory import bench_memory
+        results = bench_memory(memory, samples=12,
+                               progress=lambda text: print(f'omni bench: {text}',
+                                                           file=sys.stderr, flush=True))
+        print(json.dumps(_json_safe(results), indent=2) if args.json else memory_table(results))
+        return 0
 
     settings = bench.Settings.quick() if args.quick else bench.Settings()
     if args.graph_seconds is not None:
