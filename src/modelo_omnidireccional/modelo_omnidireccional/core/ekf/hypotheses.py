@@ -73,6 +73,9 @@ from .search import (Candidate, ScannerModel, ScoringConfig, Visibility,
 from .timeline import EkfLocalizer
 
 
+MODELS_KEPT = 16     # sensor models whose visibility the bank keeps (the newest)
+
+
 @dataclass(frozen=True)
 class BankConfig:
     """Parameters of HypothesisBank (units in the comments)."""
@@ -244,6 +247,9 @@ class HypothesisBank:
         self.posts = None
         self._visibility = None
         self._mean_visible = 0.0
+        # (Visibility, mean_visible) by scanner model, for the current map: the learned window
+        # moves back and forth between a few models (a quantile on a step's edge).
+        self._models: dict = {}
         self.count_missed = True
         # Posts expected in view and seen by the tracked pose (the learned detection rate).
         self.expected_posts = self.seen_posts = 0
@@ -272,6 +278,7 @@ class HypothesisBank:
         """Replace the posts ((N, 2) in map [m], validated by the caller) of the bank and of
         every hypothesis' filter."""
         self.posts = np.asarray(posts, dtype=float)
+        self._models = {}
         self._build_visibility()
         for h in self.hypotheses:
             h.localizer.set_map(self.posts)
@@ -285,8 +292,14 @@ class HypothesisBank:
     def _build_visibility(self) -> None:
         if self.posts is None:
             return
-        self._visibility = Visibility(self.scanner, self.posts)
-        self._mean_visible = mean_visible(self._visibility, self.posts)
+        model = self._models.get(self.scanner)
+        if model is None:
+            visibility = Visibility(self.scanner, self.posts)
+            model = self._models[self.scanner] = (visibility,
+                                                  mean_visible(visibility, self.posts))
+            while len(self._models) > MODELS_KEPT:
+                del self._models[next(iter(self._models))]
+        self._visibility, self._mean_visible = model
 
     def __iter__(self):
         return iter(self.hypotheses)

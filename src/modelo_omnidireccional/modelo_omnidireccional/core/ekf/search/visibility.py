@@ -309,8 +309,9 @@ class SensorExtent:
         b = np.clip(((rel + self._half) / self.BEARING_BIN).astype(int), 0,
                     len(self._bearings) - 1)
         r = np.clip((rng / self.RANGE_BIN).astype(int), 0, len(self._ranges) - 1)
-        np.add.at(self._bearings, b, 1.0)
-        np.add.at(self._ranges, r, 1.0)
+        # Whole counts in floats: bincount's sums are exact, as np.add.at's were.
+        self._bearings += np.bincount(b, minlength=len(self._bearings))
+        self._ranges += np.bincount(r, minlength=len(self._ranges))
         if not self.learned:
             return False
         low, high, near, far = self.window()
