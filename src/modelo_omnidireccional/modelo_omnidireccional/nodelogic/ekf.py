@@ -1,7 +1,7 @@
 """ekf_node's logic: /posts, /robot/odometry and /landmarks -> /robot/odometry_ekf, /ekf/pose
 and /tf (map -> ekf_frame, and map -> odom in REP 105 mode), with the initial pose from TF or a
-parameter, the header stamps kept exactly, /tf once per stamp, the filter's restart on new
-parameters and the counters of the node's whole life; the /ekf/diagnostics message is built
+parameter, the header stamps kept exactly, one estimate per stamp on every output, the
+filter's restart on new parameters and the counters of the node's whole life; the /ekf/diagnostics message is built
 here too (the node sends it on a timer of its clock, the replay on the bag's time).
 
 The filter runs inside core.ekf.global_localizer.GlobalLocalizer (except with preset 'seed',
@@ -497,12 +497,13 @@ class EkfProcessor:
         self.posts = posts
         self.map_source = map_source
         self.posts_refused = 0                   # /posts messages refused (empty, NaN, frame)
+        self.scans_received = 0                  # /landmarks messages taken, whatever became
         self.last_odom: Optional[_Odom] = None   # newest accepted odometry
         # Refusals before the localization exists and the counts of previous ones (restarts).
         self._carried = dict.fromkeys(COUNTER_KEYS + ('odometry_waiting',), 0)
         self._last_nis = None
         self._stamps: OrderedDict = OrderedDict()
-        self._last_tf_stamp = -math.inf
+        self._last_stamp = -math.inf     # stamp of the last published estimate
         # (stamp, updates) of the scans the last input applied for the first time (a scan
         # stamped after the newest odometry is applied by the odometry that covers it).
         self.applied_scans: tuple = ()
@@ -642,7 +643,6 @@ class EkfProcessor:
         except ConfigError as error:
             step.refuse('initialpose_invalid', f'{INITIAL_POSE} refused: {error}')
             return step
-        self._last_tf_stamp = -math.inf if self.localizer is None else self._last_tf_stamp
         step.log('info', f'filter reset to {fmt_pose(pose)} from {INITIAL_POSE}')
         return step
 
@@ -720,6 +720,7 @@ class EkfProcessor:
 
     def on_landmarks(self, msg, now: Optional[float] = None) -> Step:
         """One scan's landmarks; now: the node clock [s] (for the diagnostics), if known."""
+        self.scans_received += 1
         accepted = self._accepted()
         step = self._on_landmarks(msg)
         if now is not None and self._accepted() > accepted:
@@ -943,6 +944,12 @@ class EkfProcessor:
             return
         cfg, localizer = self.config, self.localizer
         t = localizer.stamp
+        if not t > self._last_stamp:
+            # One estimate per stamp, on every output: the first one computed at it. A scan
+            # at the stamp of the odometry just published (the simulator's and the course
+            # scene's scans share the encoders' instants) or a late scan corrects a stamp
+            # already out: its correction is in the next estimate, at the next odometry.
+            return
         stamp = self._stamps.get(t)
         if stamp is None:
             stamp = stamp_msg(self.messages, t)
@@ -954,16 +961,13 @@ class EkfProcessor:
         odom = odometry_msg(self.messages, stamp, cfg.map_frame, cfg.ekf_frame, pose, covariance)
         if self.last_odom is not None:
             odom.twist = self.last_odom.twist_msg
+        self._last_stamp = t
         step.publish(ODOMETRY_EKF, odom)
         step.publish(POSE, pose_with_covariance_of(self.messages, odom))
-        # A late scan corrects an older stamp: /tf waits for a newer one, so TF listeners never
-        # see a stamp twice; /robot/odometry_ekf carries every estimate.
-        if t > self._last_tf_stamp:
-            self._last_tf_stamp = t
-            tf = tf_msg(self.messages, cfg.map_frame, cfg.ekf_frame, pose, stamp)
-            if cfg.publish_map_to_odom:   # REP 105 as well: odom and base_link where we say
-                tf.transforms = list(tf_msg(self.messages, cfg.map_frame, cfg.odom_frame,
-                                            localizer.map_to_odom(), stamp).transforms) \
-                    + list(tf.transforms)
-            step.publish(TF, tf)
+        tf = tf_msg(self.messages, cfg.map_frame, cfg.ekf_frame, pose, stamp)
+        if cfg.publish_map_to_odom:   # REP 105 as well: odom and base_link where we say
+            tf.transforms = list(tf_msg(self.messages, cfg.map_frame, cfg.odom_frame,
+                                        localizer.map_to_odom(), stamp).transforms) \
+                + list(tf.transforms)
+        step.publish(TF, tf)
 

@@ -246,8 +246,10 @@ class PipelineConfig:
 
 @dataclass(frozen=True, eq=False)
 class EstimatorTrace:
-    """One EKF over a run. Rows of pose/covariance match Trace.t (after each odometry step,
-    and after the scan of the same physics step, if any: what the node publishes then)."""
+    """One EKF over a run. Rows of pose/covariance match Trace.t: the estimate after each
+    odometry step and after the scan of the same physics step, if any (the node's state at
+    t; what it publishes at t is ``output_*``: the estimate before that scan, whose correction
+    is in the next one)."""
 
     name: str
     pose: np.ndarray           # (N, 3) base_link in map [m, m, rad]
@@ -277,6 +279,10 @@ class EstimatorTrace:
     search_t: Optional[np.ndarray] = None
     search_seconds: Optional[np.ndarray] = None
     search_cpu_seconds: Optional[np.ndarray] = None
+    # (O,) stamp [s] and (O, 3) pose of every /robot/odometry_ekf message the processor
+    # published (one per stamp, the first estimate computed at it).
+    output_t: Optional[np.ndarray] = None
+    output_pose: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -406,6 +412,7 @@ class _Estimator:
         self.counts = {REJECTED: 0, AMBIGUOUS_POST: 0, INVALID: 0}
         self.start_pose = np.full(3, np.nan)
         self.status, self.published, self.hypotheses, self.window = [], [], [], []
+        self.output_t, self.output_pose = [], []
 
     @property
     def localizer(self) -> Optional[EkfLocalizer]:
@@ -419,12 +426,20 @@ class _Estimator:
         # An odometry message applies the scans that were waiting for it (stamped after the
         # odometry before it, e.g. when an encoder reading was lost).
         self._record_scans(self.processor.applied_scans)
+        self._record_outputs(step)
         return step
 
     def on_landmarks(self, msg):
         step = self.processor.on_landmarks(msg)
         self._record_scans(self.processor.applied_scans)
+        self._record_outputs(step)
         return step
+
+    def _record_outputs(self, step) -> None:
+        for topic, out in step.outputs:
+            if topic == ekf.ODOMETRY_EKF:
+                self.output_t.append(stamp_to_seconds(out.header.stamp))
+                self.output_pose.append(pose2d_of(out.pose.pose))
 
     def _record_scans(self, scans) -> None:
         """Each scan's landmark updates, at its stamp, once: when it is first applied."""
@@ -479,7 +494,8 @@ class _Estimator:
             update_post=np.array(self.update_post, dtype=int),
             rejected=self.counts[REJECTED], ambiguous=self.counts[AMBIGUOUS_POST],
             invalid=self.counts[INVALID], initial_pose=self.start_pose.copy(),
-            scales=_stack(self.scales, (3,)), **extra)
+            scales=_stack(self.scales, (3,)), output_t=np.array(self.output_t, dtype=float),
+            output_pose=_stack(self.output_pose, (3,)), **extra)
 
 
 def _stack(rows, shape) -> np.ndarray:

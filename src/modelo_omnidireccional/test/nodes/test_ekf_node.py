@@ -144,10 +144,12 @@ class Probe:
         self.landmarks_pub.publish(msg)
 
     def scan(self, stamp, detections):
-        """Publish a scan and wait for the estimate it produces."""
-        count = len(self.ekf)
+        """Publish a scan and wait until the node has taken it. Its correction is published
+        with the next odometry (one estimate per stamp: the one at the scan's own stamp went
+        out with the odometry of that stamp)."""
+        taken = self.ekf_node.processor.scans_received
         self.landmarks(stamp, detections)
-        self.ros.spin_for_messages(self.ekf, count + 1)
+        assert self.ros.spin_until(lambda: self.ekf_node.processor.scans_received > taken)
 
     def last_diagnostic(self):
         status = self.diagnostics[-1].status[0]
@@ -159,6 +161,7 @@ def start(ros, **overrides):
                    parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     ros.add(node)
     probe = Probe(ros)
+    probe.ekf_node = node
     assert ros.spin_until(lambda: probe.odom_pub.get_subscription_count() > 0
                           and probe.landmarks_pub.get_subscription_count() > 0
                           and probe.posts_pub.get_subscription_count() > 0

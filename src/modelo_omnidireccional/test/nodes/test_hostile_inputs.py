@@ -568,12 +568,15 @@ class EkfRun:
                                    and self.estimates[-1].header.stamp == stamp)
 
     def scan(self, posts=POSTS):
-        """Valid landmarks at the latest odometry stamp, seen from the reference's pose."""
+        """Valid landmarks at the latest odometry stamp, seen from the reference's pose, then
+        the next odometry, which publishes their correction (the estimate at the scan's own
+        stamp went out before it: one estimate per stamp)."""
         detections = nearest_detections(self.reference.pose, posts)
         self.reference.on_landmarks(self.stamp, detections)
-        count = len(self.estimates)
+        taken = self.node.processor.scans_received
         self.landmarks.send(landmarks_msg(self.stamp, detections))
-        assert self.ros.spin_until(lambda: len(self.estimates) > count)
+        assert self.ros.spin_until(lambda: self.node.processor.scans_received > taken)
+        self.step_odometry()
 
     def assert_matches_reference(self):
         latest = self.estimates[-1]

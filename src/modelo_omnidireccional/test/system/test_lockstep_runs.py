@@ -88,23 +88,31 @@ def test_one_seed_gives_the_same_bag_idle_and_under_load(runs):
 
 
 def test_the_graph_in_lock_step_publishes_what_the_pipeline_computes(runs):
-    """Every odometry and EKF pose of a DDS run, at each odometry stamp, equals the in-process
-    pipeline's row for that stamp: the two run the same processors in the same order."""
+    """Every odometry and EKF pose of a DDS run equals the in-process pipeline's at that stamp
+    (the odometry row, the EKF message the processor published): the two run the same
+    processors in the same order. The EKF publishes one estimate per stamp, in order."""
     out, idle, _ = runs
     data = read_bag(out / 'idle' / 'bag', ['/robot/odometry', '/robot/odometry_ekf'])
     odometry = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
                 for _, m in data.get('/robot/odometry')}
+    stamps = [round(stamp_of(m), 6) for _, m in data.get('/robot/odometry_ekf')]
+    assert len(stamps) == len(set(stamps)) and stamps == sorted(stamps)
     ekf = {round(stamp_of(m), 6): pose2d_of(m.pose.pose)
-           for _, m in data.get('/robot/odometry_ekf')}   # the last one at each stamp
+           for _, m in data.get('/robot/odometry_ekf')}
     trace = run_pipeline(PipelineConfig(
         seed=RUN['seed'], duration=RUN['duration'],
         square=SquareConfig(half_side=RUN['half_side'], per_side=RUN['waypoints_per_side'])))
     assert trace.done                                        # the lap, as in the graph
-    compared = 0
-    for t, odom_pose, ekf_pose in zip(trace.t, trace.odom_pose, trace.ekf.pose):
+    for t, odom_pose in zip(trace.t, trace.odom_pose):
         key = round(float(t), 6)
         np.testing.assert_allclose(odometry[key], odom_pose, rtol=0, atol=1e-9, err_msg=key)
-        if key in ekf and np.all(np.isfinite(ekf_pose)):
-            np.testing.assert_allclose(ekf[key], ekf_pose, rtol=0, atol=1e-9, err_msg=key)
-            compared += 1
-    assert len(trace.t) > 15 * idle['lap_time_s'] and compared > 0.9 * len(trace.t)
+    outputs = trace.ekf
+    assert len(outputs.output_t) == len(set(outputs.output_t.tolist()))
+    for t, ekf_pose in zip(outputs.output_t, outputs.output_pose):
+        key = round(float(t), 6)
+        np.testing.assert_allclose(ekf[key], ekf_pose, rtol=0, atol=1e-9, err_msg=key)
+    assert len(trace.t) > 15 * idle['lap_time_s'] and len(outputs.output_t) > 0.9 * len(trace.t)
+    # The graph's run ends with its last instant whole, after the pipeline's end tick: any
+    # estimate the pipeline has not is later than all of the pipeline's.
+    extra = set(ekf) - {round(float(t), 6) for t in outputs.output_t}
+    assert len(extra) <= 5 and all(t > outputs.output_t.max() for t in extra)

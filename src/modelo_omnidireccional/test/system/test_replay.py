@@ -311,7 +311,10 @@ def test_malformed_encoder_messages_are_reported_and_skipped(tmp_path):
     for _, msg in msgs['/robot/odometry']:
         k = round((stamp_of(msg.header) - stamp_ns(0)) / 50_000_000)
         np.testing.assert_allclose(pose2d(msg.pose.pose), closed_form_pose(k), atol=1e-12)
-    assert len(msgs['/robot/odometry_ekf']) > STEPS - 2
+    # One estimate per odometry message the filter took (at its stamp), none for the two
+    # skipped readings.
+    ekf_stamps = [stamp_of(msg.header) for _, msg in msgs['/robot/odometry_ekf']]
+    assert ekf_stamps == stamps
 
 
 # --- detector and EKF ---------------------------------------------------------------------------
@@ -338,8 +341,8 @@ def test_detector_and_ekf_replay_see_the_posts_and_track_the_true_pose(course_ba
 
     ekf = msgs['/robot/odometry_ekf']
     assert all(msg.pose.pose.position.x != STALE for _, msg in ekf)
-    # One estimate per odometry, one more per scan with detections (all of them here).
-    assert len(ekf) == STEPS + len(scans) - 1      # the scan at reading 0 precedes the filter
+    # One estimate per odometry stamp (the scans' corrections go out with the next one).
+    assert [stamp_of(msg.header) for _, msg in ekf] == [stamp_ns(k) for k in range(1, STEPS + 1)]
     first = ekf[0][1]
     np.testing.assert_allclose(pose2d(first.pose.pose), true_pose_map(1), atol=1e-9)
     errors = [np.linalg.norm(pose2d(msg.pose.pose)[:2] - true_pose_map(
