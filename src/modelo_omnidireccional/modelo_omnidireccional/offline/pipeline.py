@@ -478,8 +478,7 @@ class _Estimator:
         if self.node:
             window = np.array(self.window, dtype=float).reshape(-1, 4)
             tracker = self.processor.tracker
-            log = np.array(tracker.search_log if tracker is not None else [],
-                           dtype=float).reshape(-1, 3)
+            log = tracker.search_log.array() if tracker is not None else np.zeros((0, 3))
             extra = dict(
                 status=np.array(self.status, dtype=object),
                 published=np.array(self.published, dtype=bool),

@@ -15,7 +15,8 @@ from modelo_omnidireccional.core.ekf.global_localizer import (
     AMBIGUOUS, DEGRADED, INITIALIZING, LOCALIZED, LOST, GlobalLocalizer,
     GlobalLocalizerConfig)
 from modelo_omnidireccional.core.ekf.hypotheses import BankConfig, Hypothesis, HypothesisBank
-from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.core.ekf.filter import LandmarkEkf
+from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer, Track
 from modelo_omnidireccional.core.metrics import chi2_ppf
 from modelo_omnidireccional.offline.pipeline import Pipeline, PipelineConfig
 from modelo_omnidireccional.sim import DEFAULT_POSTS, SimConfig
@@ -84,7 +85,7 @@ def make(posts=POSTS, **changes):
 def bank_with_scores(*scores):
     bank = HypothesisBank(EkfConfig(), POSTS, SCANNER, ScoringConfig(), BankConfig())
     for k, history in enumerate(scores):
-        h = Hypothesis(k, EkfLocalizer(EkfConfig(), (k, 0.0, 0.0), posts=POSTS),
+        h = Hypothesis(k, Track(EkfConfig(), LandmarkEkf(EkfConfig(), (k, 0.0, 0.0), posts=POSTS)),
                        BankConfig(), vetted=True)
         h.scores.extend(history)
         bank.hypotheses.append(h)
@@ -112,7 +113,8 @@ def test_pruning_removes_the_dominated_and_never_separates_equal_hypotheses():
 
 def test_hypotheses_on_one_pose_are_merged_keeping_the_better():
     bank = bank_with_scores([0.0], [1.0])
-    bank.hypotheses[1].localizer = EkfLocalizer(EkfConfig(), (0.02, 0.01, 0.0), posts=POSTS)
+    bank.hypotheses[1].track = Track(EkfConfig(), LandmarkEkf(EkfConfig(), (0.02, 0.01, 0.0),
+                                                              posts=POSTS))
     bank.prune()
     assert [h.id for h in bank] == [1]
 

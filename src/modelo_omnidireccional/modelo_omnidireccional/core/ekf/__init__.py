@@ -7,12 +7,14 @@ filterpy's ExtendedKalmanFilter: x, P, F, Q, H, R, S, K, y), and the localizer a
     joint.py             the scan's joint association with clutter (the default), close posts
     filter.py            LandmarkEkf: predict, update (Joseph form), a scan's updates
     adaptive.py          the factor on Q learned from the scans (odometry noisier than Q)
-    timeline.py          EkfLocalizer: odometry and scans applied in stamp order (late ones
-                         rewind)
+    timeline.py          Timeline: the inputs once, in stamp order (late ones rewind), fed to
+                         Tracks (a filter checkpointed per input); EkfLocalizer, the plain
+                         filter, is a timeline with one track
     search/              the global search from one scan, and the models it shares with the
                          bank: visibility (what should be visible; the sensor's window
                          learned from its detections), scoring, the pair index
-    hypotheses.py        the bank of pose hypotheses, the evidence against each (CUSUM)
+    hypotheses.py        the bank of pose hypotheses (tracks of one timeline), the evidence
+                         against each (CUSUM)
     status.py            the status (LOCALIZED, DEGRADED, ...): pure functions, each decision
                          once
     global_localizer.py  GlobalLocalizer: initialization, relocalization, the status applied

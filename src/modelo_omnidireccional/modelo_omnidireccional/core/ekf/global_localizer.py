@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
@@ -50,6 +49,30 @@ SEARCH_LOG_LENGTH = 10000   # searches remembered for the bench and the experime
 # chi2 quantiles of the windowed NIS by (probability, dof), shared by every localizer: a new
 # one (a restart, each trial of an experiment) would otherwise pay ~30 quantiles again.
 _NIS_BOUNDS: dict = {}
+
+
+class SearchLog:
+    """(scan stamp, wall [s], CPU [s]) of the latest `length` searches, in an array allocated
+    once: a node that searches on every scan (LOST for hours) holds what it held at its start."""
+
+    def __init__(self, length: int):
+        self._rows = np.zeros((int(length), 3))
+        self._count = 0
+
+    def append(self, row) -> None:
+        self._rows[self._count % len(self._rows)] = row
+        self._count += 1
+
+    def __len__(self) -> int:
+        return min(self._count, len(self._rows))
+
+    def array(self) -> np.ndarray:
+        """The rows kept, oldest first (a copy)."""
+        n, k = len(self._rows), self._count
+        if k <= n:
+            return self._rows[:k].copy()
+        start = k % n
+        return np.concatenate((self._rows[start:], self._rows[:start]))
 
 
 @dataclass(frozen=True)
@@ -170,9 +193,6 @@ class GlobalLocalizer:
             self.bank.set_scanner(config.scanner, count_missed=False)
         if posts is not None:
             self.set_map(posts)
-        # Scans stamped after the newest odometry, applied when odometry covers them (the
-        # filters never apply a scan to an extrapolated pose; see timeline.py).
-        self._waiting: list = []
         self.applied_reports: tuple = ()     # reports of the waiting scans the last call applied
         self.ever_localized = False
         if config.initialization == 'known':
@@ -184,7 +204,7 @@ class GlobalLocalizer:
         self.searches = 0
         # (scan stamp, wall [s], CPU [s]) of the latest SEARCH_LOG_LENGTH searches: bounded,
         # so a node that stays LOST (a search every scan) does not grow for ever.
-        self.search_log: deque = deque(maxlen=SEARCH_LOG_LENGTH)
+        self.search_log = SearchLog(SEARCH_LOG_LENGTH)
         self.last_search: Optional[SearchResult] = None
         self.last_report: Optional[LocalizationReport] = None
 
@@ -202,7 +222,6 @@ class GlobalLocalizer:
         a wrong pose is refuted and searched for as after a kidnapping. Raises ConfigError on
         an invalid pose or covariance."""
         self.bank.clear()
-        self._waiting = []
         h = self.bank.add_known(pose, covariance)
         self.bank.anchor_at_newest(h)
         self.ever_localized = True
@@ -212,7 +231,6 @@ class GlobalLocalizer:
         """Forget every hypothesis and find the pose from the next scans alone (a forced
         global search, AMCL's reinitialize_global_localization)."""
         self.bank.clear()
-        self._waiting = []
         self.ever_localized = False
         self.status = INITIALIZING
 
@@ -222,8 +240,9 @@ class GlobalLocalizer:
 
     @property
     def waiting_scans(self) -> int:
-        """Scans stamped after the newest odometry, waiting for it."""
-        return len(self._waiting)
+        """Scans stamped after the newest odometry, waiting for it (in the bank's timeline:
+        the filters never apply a scan to an extrapolated pose; see timeline.py)."""
+        return len(self.bank.timeline.pending)
 
     # --- outputs -----------------------------------------------------------------------------
 
@@ -250,7 +269,7 @@ class GlobalLocalizer:
     @property
     def scales(self) -> np.ndarray:
         h = self.reported
-        return np.ones(3) if h is None else h.localizer.scales
+        return np.ones(3) if h is None else h.track.scales
 
     @property
     def hypotheses(self) -> list:
@@ -262,32 +281,20 @@ class GlobalLocalizer:
         """Odometry at header stamp [s]: pose in odom, twist in base_link (EkfLocalizer's).
         Between scans the status follows the published covariance (no posts, no scans: it
         grows): DEGRADED, then LOST."""
-        results, kept = self.bank.on_odometry(stamp, pose, twist)
-        self.applied_reports = ()
-        newest = self.bank.newest_odometry_stamp
-        if self._waiting and newest is not None and self._waiting[0][0] <= newest:
-            ready = [w for w in self._waiting if w[0] <= newest]
-            self._waiting = [w for w in self._waiting if w[0] > newest]
-            self.applied_reports = tuple(self._scan(*w) for w in ready)
+        result = self.bank.on_odometry(stamp, pose, twist)
+        reports = []
+        while self.bank.timeline.ready():     # scans that waited for this odometry
+            event = self.bank.release()
+            reports.append(self._after_scan(event.stamp, event.detections, event.covariances))
+        self.applied_reports = tuple(reports)
         if len(self.bank) == 1:
             h = self.bank.hypotheses[0]
-            status = decide.between_scans(self.status, 1, position_std(h.localizer.filter.P),
+            status = decide.between_scans(self.status, 1, position_std(h.track.filter.P),
                                           self.limits)
             if status == LOST and self.status != LOST:
                 h.unconfirm()
             self.status = status
-        if not results:
-            if kept:
-                return StepResult(True)
-            if newest is None or not _finite_numbers(stamp, pose, twist):
-                return StepResult(False, 'odometry stamp, pose and twist must be finite '
-                                         '(3 numbers each)')
-            # Not newer than the newest, and no filter to replay it: nobody can use it.
-            return StepResult(False, f'odometry stamp {float(stamp):.9f} s is not newer than '
-                                     f'the newest ({newest:.9f} s) and no hypothesis can '
-                                     'replay it')
-        refused = [r for r in results if not r.accepted]
-        return refused[0] if len(refused) == len(results) else results[0]
+        return result
 
     def on_landmarks(self, stamp, detections, covariances=None) -> LocalizationReport:
         """One scan's detections (M, 2) of (range [m], bearing [rad]) in base_link at header
@@ -305,24 +312,29 @@ class GlobalLocalizer:
             return self._report(False, 'no odometry yet', dropped=True)
         if self.posts is None:
             return self._report(False, 'no map of posts yet')
+        if covariances is not None:
+            try:
+                covariances = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+            except (TypeError, ValueError):
+                return self._report(False, 'covariances must be an (M, 2, 2) array')
+            if len(covariances) != len(z):
+                return self._report(False, f'{len(covariances)} covariances for {len(z)} '
+                                           'detections')
         if self.extent.observe(z):
             # The sensor's learned window changed: the negative information follows it.
             self.bank.set_scanner(self.extent.scanner)
             self.search.set_scanner(self.extent.scanner)
-        if t > newest + 1e-9 and self.ekf_config.scan_timing == 'stamp':
-            if t > newest + self.ekf_config.buffer_duration:
-                return self._report(False, f'scan stamp {t:.9f} s is more than buffer_duration '
-                                           f'ahead of the newest odometry ({newest:.9f} s)',
-                                    dropped=True)
-            self._waiting.append((t, z, covariances))
-            self._waiting.sort(key=lambda w: w[0])
+        result = self.bank.on_scan(t, z, covariances)
+        if not result.accepted:
+            return self._report(False, result.reason, dropped=True)
+        if result.pending:
             return self._report(True, '', pending=True)
-        return self._scan(t, z, covariances)
+        return self._after_scan(t, z, covariances)
 
-    def _scan(self, t: float, z, covariances) -> LocalizationReport:
-        newest = self.bank.newest_odometry_stamp
+    def _after_scan(self, t: float, z, covariances) -> LocalizationReport:
+        """The search, the bank's comparison and the status, after the bank applied a scan."""
         bank = self.bank
-        bank.on_scan(t, z, covariances)
+        late = t < bank.newest_odometry_stamp - 1e-9
         scored = [h for h in bank if h.last is not None]
         need_search = len(z) >= 2 and (
             len(bank) == 0
@@ -350,8 +362,7 @@ class GlobalLocalizer:
         bank.finish_scan()
         bank.prune()
         self._update_status()
-        return self._report(True, '', searched, seconds, found, late=t < newest - 1e-9, cpu=cpu,
-                            stamp=t)
+        return self._report(True, '', searched, seconds, found, late=late, cpu=cpu, stamp=t)
 
     # --- internals ----------------------------------------------------------------------------
 
@@ -434,7 +445,7 @@ class GlobalLocalizer:
         published = self.published and h is not None
         pose = covariance = None
         if published:
-            filt = h.localizer.filter
+            filt = h.track.filter
             pose, covariance = filt.x[:3].copy(), filt.P[:3, :3].copy()
         report = LocalizationReport(
             accepted=accepted, reason=reason, status=self.status, published=published,
@@ -449,11 +460,3 @@ class GlobalLocalizer:
             self.last_report = report
         return report
 
-
-def _finite_numbers(stamp, pose, twist) -> bool:
-    """A finite stamp, and pose and twist of 3 finite numbers each."""
-    try:
-        values = [float(stamp)] + [float(v) for v in pose] + [float(v) for v in twist]
-    except (TypeError, ValueError):
-        return False
-    return len(values) == 7 and all(map(math.isfinite, values))

@@ -1,8 +1,9 @@
 """A small bank of pose hypotheses, each its own landmark EKF, for global localization.
 
-Each hypothesis is an EkfLocalizer (the project's filter with its time handling: late scans,
-odometry scales, re-acquisition), advanced with the same odometry and updated with the same
-scans as the others. Where the global search finds several poses that fit a scan about
+Each hypothesis is a track of the bank's one timeline (timeline.py: the inputs kept once, in
+stamp order; each track a filter checkpointed after every input it applied, with the late
+scans, odometry scales and re-acquisition of the project's filter), advanced with the same
+odometry and updated with the same scans as the others. Where the global search finds several poses that fit a scan about
 equally well (search/search.py), all of them are kept here, and motion and new scans
 separate them: the wrong ones come to predict posts where there are none, or miss posts
 that are there.
@@ -70,7 +71,8 @@ from .config import EkfConfig
 from .status import Standing
 from .search import (Candidate, ScannerModel, ScoringConfig, Visibility,
                             joint_innovation_log_det, same_pose, scan_log_likelihood)
-from .timeline import EkfLocalizer
+from .filter import LandmarkEkf
+from .timeline import StepResult, Timeline, Track, _finite_stamp, _finite_vector
 
 
 MODELS_KEPT = 16     # sensor models whose visibility the bank keeps (the newest)
@@ -158,10 +160,10 @@ class _Pending(NamedTuple):
 class Hypothesis:
     """One pose hypothesis: its filter, its scores and its standing."""
 
-    def __init__(self, ident: int, localizer: EkfLocalizer, config: BankConfig,
+    def __init__(self, ident: int, track: Track, config: BankConfig,
                  vetted: bool, confirmed: bool = False, window_scans: int = 10):
         self.id = ident
-        self.localizer = localizer
+        self.track = track
         self.scores: deque = deque(maxlen=config.history_scans)
         self.window: deque = deque()      # the last window_scans ScanOutcomes
         self._window_scans = window_scans
@@ -183,11 +185,11 @@ class Hypothesis:
 
     @property
     def pose(self) -> np.ndarray:
-        return self.localizer.filter.x[:3].copy()
+        return self.track.filter.x[:3].copy()
 
     @property
     def covariance(self) -> np.ndarray:
-        return self.localizer.filter.P[:3, :3].copy()
+        return self.track.filter.P[:3, :3].copy()
 
     def add_to_window(self, outcome: ScanOutcome) -> None:
         self.window.append(outcome)
@@ -204,7 +206,7 @@ class Hypothesis:
 
     def standing(self) -> Standing:
         """What the status decisions read of it (status.py)."""
-        P = self.localizer.filter.P
+        P = self.track.filter.P
         return Standing(self.vetted, self.confirmed, self.consistent_run,
                         self.inconsistent_run, self.most_posts, self.views, position_std(P),
                         math.sqrt(max(float(P[2, 2]), 0.0)))
@@ -232,7 +234,7 @@ class Hypothesis:
 
 
 class HypothesisBank:
-    """The hypotheses, the odometry they are advanced with, and their comparison."""
+    """The hypotheses, the timeline of the inputs they are fed, and their comparison."""
 
     def __init__(self, ekf_config: EkfConfig, posts, scanner: ScannerModel,
                  scoring: ScoringConfig, config: BankConfig = BankConfig(),
@@ -258,9 +260,8 @@ class HypothesisBank:
         self._next_id = 0
         if posts is not None:
             self.set_map(posts)
-        # Recent odometry (stamp, pose in odom, twist), to start a new hypothesis at a scan's
-        # stamp and bring it up to the newest odometry.
-        self._odometry: deque = deque()
+        # The inputs, once, for every hypothesis (and to start a new one at a scan's stamp).
+        self.timeline = Timeline(ekf_config)
         self._R_config = ekf_config.measurement_covariance
         self._noise_std = (ekf_config.range_std, ekf_config.bearing_std)
         # The odometry scales a new hypothesis starts with: those of the last confirmed one
@@ -281,7 +282,7 @@ class HypothesisBank:
         self._models = {}
         self._build_visibility()
         for h in self.hypotheses:
-            h.localizer.set_map(self.posts)
+            h.track.filter.set_posts(self.posts)
 
     def set_scanner(self, scanner: ScannerModel, count_missed: bool = True) -> None:
         """Another sensor model (SensorExtent's learned window); count_missed False: no post
@@ -309,30 +310,34 @@ class HypothesisBank:
     def add_known(self, pose, covariance=None) -> Hypothesis:
         """A hypothesis at a given pose (x, y, theta) in map at the first odometry: the
         known start pose of a non-global initialization. Vetted and confirmed."""
-        localizer = EkfLocalizer(self.ekf_config, pose, covariance, posts=self.posts)
-        hypothesis = Hypothesis(self._take_id(), localizer, self.config, vetted=True,
+        track = Track(self.ekf_config,
+                      LandmarkEkf(self.ekf_config, pose, covariance, posts=self.posts))
+        hypothesis = Hypothesis(self._take_id(), track, self.config, vetted=True,
                                 confirmed=True, window_scans=self.window_scans)
         self.hypotheses.append(hypothesis)
         return hypothesis
 
     def clear(self) -> None:
-        """Forget every hypothesis (the odometry buffer and the learnt scales stay)."""
+        """Forget every hypothesis and the scans waiting for odometry (the inputs applied
+        and the learnt scales stay)."""
         self._forget(list(self.hypotheses))
         self.hypotheses = []
+        self.timeline.pending = []
 
     def anchor_at_newest(self, hypothesis: Hypothesis) -> None:
         """Anchor a hypothesis whose filter has seen no odometry at the newest buffered
         odometry message (its pose is then the pose at that stamp)."""
-        if self._odometry and not hypothesis.localizer.initialized:
-            hypothesis.localizer.on_odometry(*self._odometry[-1])
+        found = self.timeline.odometry_at_or_before(math.inf)
+        if found is not None and not hypothesis.track.initialized:
+            self.timeline.start_track(hypothesis.track, found[0])
 
     def spawn(self, candidate: Candidate, stamp: float) -> Optional[Hypothesis]:
         """A new (vetted, unconfirmed) hypothesis at a search candidate's pose at the scan
         stamp [s]; its first score is the candidate's. None when no odometry covers the stamp."""
-        localizer = self._localizer_at(candidate, stamp)
-        if localizer is None:
+        track = self._track_at(candidate, stamp)
+        if track is None:
             return None
-        hypothesis = Hypothesis(self._take_id(), localizer, self.config, vetted=True,
+        hypothesis = Hypothesis(self._take_id(), track, self.config, vetted=True,
                                 window_scans=self.window_scans)
         hypothesis.scores.append(candidate.log_likelihood)
         # The scan it was found on counts as its first consistent one.
@@ -346,10 +351,10 @@ class HypothesisBank:
         """Restart an existing hypothesis at a candidate within merge distance of it (the
         same hypothesis, nudged: a small push); its standing and history are kept, the
         scan's score becomes the candidate's."""
-        localizer = self._localizer_at(candidate, stamp, hypothesis)
-        if localizer is None:
+        track = self._track_at(candidate, stamp, hypothesis)
+        if track is None:
             return False
-        hypothesis.localizer = localizer
+        hypothesis.track = track
         hypothesis.inconsistent_run = 0
         hypothesis.doubt = 0.0
         hypothesis.last = None
@@ -362,30 +367,26 @@ class HypothesisBank:
         self._next_id += 1
         return self._next_id
 
-    def _localizer_at(self, candidate: Candidate, stamp: float,
-                      source: Optional[Hypothesis] = None) -> Optional[EkfLocalizer]:
-        """An EkfLocalizer whose pose at stamp is the candidate's: anchored at the last
-        odometry at or before the stamp (the pose carried back over the gap with the
-        odometry twist, as the localizer extrapolates) and advanced over the later odometry."""
-        anchor = None
-        for index in range(len(self._odometry) - 1, -1, -1):
-            if self._odometry[index][0] <= stamp + 1e-9:
-                anchor = index
-                break
-        if anchor is None:
+    def _track_at(self, candidate: Candidate, stamp: float,
+                  source: Optional[Hypothesis] = None) -> Optional[Track]:
+        """A track whose pose at stamp is the candidate's: anchored at the last odometry at
+        or before the stamp (the pose carried back over the gap with the odometry twist, as
+        the filter extrapolates) and advanced over the later odometry."""
+        found = self.timeline.odometry_at_or_before(stamp)
+        if found is None:
             return None
-        t_anchor, odom_pose, twist = self._odometry[anchor]
+        index, anchor = found
         if source is None:
             source = self._scale_source
-        if source is not None and source.localizer.filter.dim > 3:
-            scales = source.localizer.filter.x[3:].copy()
-            scale_cov = source.localizer.filter.P[3:, 3:].copy()
+        if source is not None and source.track.filter.dim > 3:
+            scales = source.track.filter.x[3:].copy()
+            scale_cov = source.track.filter.P[3:, 3:].copy()
         else:
             scales, scale_cov = self._scale_state, self._scale_covariance
-        gap = stamp - t_anchor
+        gap = stamp - anchor.stamp
         pose = np.asarray(candidate.pose, dtype=float)
         if gap > 0.0:
-            step = np.asarray(twist, dtype=float) * gap
+            step = np.asarray(anchor.twist, dtype=float) * gap
             if scales.size:
                 step = step * scales
             pose = compose(pose, inverse(step))
@@ -397,17 +398,16 @@ class HypothesisBank:
             P[3:, 3:] = scale_cov
         P = 0.5 * (P + P.T)
         try:
-            localizer = EkfLocalizer(self.ekf_config, x, P, posts=self.posts)
+            filter_ = LandmarkEkf(self.ekf_config, x, P, posts=self.posts)
         except ConfigError:
             return None
         # The learned factor on Q is the robot's, like its scales.
-        noise = source.localizer.filter.noise if source is not None else self._noise
+        noise = source.track.filter.noise if source is not None else self._noise
         if noise is not None:
-            localizer.filter.noise.copy_from(noise)
-        localizer.on_odometry(t_anchor, odom_pose, twist)
-        for later in list(self._odometry)[anchor + 1:]:
-            localizer.on_odometry(*later)
-        return localizer
+            filter_.noise.copy_from(noise)
+        track = Track(self.ekf_config, filter_)
+        self.timeline.start_track(track, index)
+        return track
 
     def remember_scales(self, hypothesis: Hypothesis) -> None:
         """New hypotheses take this (confirmed) hypothesis' odometry scales: read when one
@@ -417,7 +417,7 @@ class HypothesisBank:
     def _forget(self, removed: list) -> None:
         source = self._scale_source
         if source is not None and source in removed:
-            filt = source.localizer.filter
+            filt = source.track.filter
             if filt.dim > 3:
                 self._scale_state = filt.x[3:].copy()
                 self._scale_covariance = filt.P[3:, 3:].copy()
@@ -426,50 +426,97 @@ class HypothesisBank:
 
     # --- inputs -----------------------------------------------------------------------------
 
-    def on_odometry(self, stamp, pose, twist) -> tuple:
-        """Forward odometry to every hypothesis; returns their StepResults and whether the
-        bank kept it for new hypotheses."""
-        results = [h.localizer.on_odometry(stamp, pose, twist) for h in self.hypotheses]
-        if results and results[0].accepted:
-            # The filter checked it (finite, 3 numbers each); it keeps the arrays as given.
-            record = (float(stamp), pose, twist)
-        else:
-            try:
-                record = (float(stamp), _finite_3(pose), _finite_3(twist))
-            except (TypeError, ValueError):
-                return results, False
-        # Only in-order, finite odometry is kept for new hypotheses (a late message is
-        # replayed by the existing filters, not by one started after it).
-        if math.isfinite(record[0]) and record[1] is not None and record[2] is not None \
-                and (not self._odometry or record[0] > self._odometry[-1][0]):
-            self._odometry.append(record)
-            horizon = record[0] - self.ekf_config.buffer_duration
-            while len(self._odometry) > 1 and self._odometry[1][0] <= horizon:
-                self._odometry.popleft()
-            return results, True
-        return results, False
+    @property
+    def tracks(self) -> list:
+        return [h.track for h in self.hypotheses]
+
+    def on_odometry(self, stamp, pose, twist) -> StepResult:
+        """Odometry at header stamp [s] (pose in odom, twist in base_link) into the timeline,
+        applied to every hypothesis."""
+        t = _finite_stamp(stamp)
+        pose_array, twist_array = _finite_vector(pose, 3), _finite_vector(twist, 3)
+        if t is None or pose_array is None or twist_array is None:
+            return StepResult(False, 'odometry stamp, pose and twist must be finite '
+                                     '(3 numbers each)')
+        accepted, reason, late = self.timeline.add_odometry(t, pose_array, twist_array,
+                                                            self.tracks)
+        return StepResult(accepted, reason, late=late)
 
     @property
     def newest_odometry_stamp(self) -> Optional[float]:
-        return self._odometry[-1][0] if self._odometry else None
+        timeline = self.timeline
+        return timeline.newest_odometry if timeline.started else None
 
-    def on_scan(self, stamp, detections, covariances=None) -> None:
-        """Update every hypothesis with the scan; sets each one's ``last`` outcome."""
+    def on_scan(self, stamp, detections, covariances=None) -> StepResult:
+        """A scan into the timeline; applied to every hypothesis (and each one's ``last``
+        outcome set) unless it waits for odometry (``pending``: ``release`` applies it)."""
+        if covariances is not None:
+            try:
+                covariances = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+            except (TypeError, ValueError):
+                return self._refused('covariances must be an (M, 2, 2) array')
+            if len(covariances) != len(detections):
+                return self._refused(f'{len(covariances)} covariances for '
+                                     f'{len(detections)} detections')
+        timeline = self.timeline
+        if not timeline.started:
+            return self._refused('no odometry yet: the scan has no pose to be applied at')
+        t = float(stamp)
+        late = False
+        if self.ekf_config.scan_timing == 'arrival':
+            latest = timeline.latest_stamp      # the seed: applied to the latest state
+            late, t = t < latest, latest
+        priors = self._priors()
+        if len(detections) == 0:
+            # Nothing to apply (not worth a rewind), but a scan all the same: posts in view
+            # that nobody detected are evidence.
+            self._after_scan(covariances, priors, empty=True)
+            return StepResult(True, late=late)
+        accepted, reason, replayed, pending = timeline.add_scan(t, detections, covariances,
+                                                                self.tracks)
+        if not accepted:
+            return self._refused(reason)
+        if not pending:
+            self._after_scan(covariances, priors)
+        return StepResult(True, late=late or replayed, pending=pending)
+
+    def release(self):
+        """Apply the oldest scan that was waiting for odometry and the odometry now covers;
+        returns it (its stamp, detections, covariances)."""
+        priors = self._priors()
+        event = self.timeline.release(self.tracks)
+        self._after_scan(event.covariances, priors)
+        return event
+
+    def _priors(self) -> dict:
+        """Each hypothesis' state before a scan: the filter replaces x and P by new arrays
+        when it predicts or updates, so these references stay the prior."""
+        for h in self.hypotheses:
+            h.track.last_updates, h.track.last_densities = (), None
+        return {h: (h.track.filter.x, h.track.filter.P) for h in self.hypotheses}
+
+    def _refused(self, reason: str) -> StepResult:
+        for h in self.hypotheses:
+            h.pending, h.born_now, h.last = None, False, None
+        return StepResult(False, reason)
+
+    def _after_scan(self, covariances, priors: dict, empty: bool = False) -> None:
+        """Each hypothesis' outcome of the scan just applied (``last``), its evidence, window
+        and standing."""
         config = self.config
         use_detector_R = (covariances is not None
                           and self.ekf_config.measurement_noise == 'detector')
         for h in self.hypotheses:
             h.pending = None
             h.born_now = False
-            filt = h.localizer.filter
-            # The filter replaces x and P by new arrays when it predicts or updates, so
-            # these references stay the prior (copied only if the scan gets scored).
-            prior_x, prior_P = filt.x, filt.P
-            result = h.localizer.on_landmarks(stamp, detections, covariances)
-            if not result.accepted:
+            track = h.track
+            filt = track.filter
+            prior_x, prior_P = priors[h]
+            if not track.initialized or not (empty or track.took):
                 h.last = None
                 continue
-            updates = result.updates
+            updates = track.last_updates
+            densities = track.last_densities
             if updates and all(u.status == INVALID for u in updates):
                 # Nothing usable in the scan (every detection NaN or out of range): no
                 # evidence for or against the pose, so it neither refutes nor confirms it.
@@ -492,7 +539,7 @@ class HypothesisBank:
                     filt.x, accepted + ambiguous, filt.P, config.visibility_sigmas,
                     self._noise_std)
             n_accepted = len(accepted)
-            h.doubt = max(0.0, h.doubt - self._evidence(result.densities, updates, missed))
+            h.doubt = max(0.0, h.doubt - self._evidence(densities, updates, missed))
             consistent = h.doubt < config.inconsistency_log_ratio
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
                 self._learn_detection(seen_in_view, missed)
@@ -503,7 +550,7 @@ class HypothesisBank:
                 R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
             else:
                 R = None      # the configured R for every detection (built if scored)
-            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome, result.densities)
+            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome, densities)
             h.last = outcome
             h.add_to_window(outcome)
             if consistent:
@@ -688,11 +735,3 @@ def mean_visible(visibility: Visibility, posts, cells: int = 12, headings: int =
     poses = [(x, y, 2.0 * math.pi * k / headings) for x in xs.tolist() for y in ys.tolist()
              for k in range(headings)]
     return visibility.count_visible(poses) / (cells * cells * headings)
-
-
-def _finite_3(value) -> Optional[np.ndarray]:
-    """A copy of value as 3 finite floats, or None (ValueError if not 3 numbers)."""
-    values = [float(v) for v in value]
-    if len(values) != 3:
-        raise ValueError('need 3 numbers')
-    return np.array(values) if all(map(math.isfinite, values)) else None

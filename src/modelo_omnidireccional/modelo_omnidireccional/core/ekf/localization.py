@@ -103,13 +103,14 @@ class Localization:
         return LOCALIZED if self._global is None else self._global.status
 
     @property
-    def estimate(self) -> Optional[EkfLocalizer]:
-        """The EkfLocalizer the outputs describe: the plain filter, or the reported
-        hypothesis' (None while there is no hypothesis)."""
+    def estimate(self):
+        """The estimate the outputs describe (pose, covariance, stamp, scales, map_to_odom,
+        filter): the plain EkfLocalizer, or the reported hypothesis' track (None while there
+        is no hypothesis)."""
         if self._global is None:
             return self._plain
         h = self._global.reported
-        return None if h is None else h.localizer
+        return None if h is None else h.track
 
     @property
     def published(self) -> bool:
@@ -125,7 +126,7 @@ class Localization:
         """Every hypothesis' pose (x, y, theta) in map; the plain filter's one."""
         if self._global is None:
             return [self._plain.filter.x[:3]]
-        return [h.localizer.filter.x[:3] for h in self._global.hypotheses]
+        return [h.track.filter.x[:3] for h in self._global.hypotheses]
 
     @property
     def searches(self) -> int:
@@ -133,8 +134,8 @@ class Localization:
 
     @property
     def search_log(self):
-        """(scan stamp, wall [s], CPU [s]) of the latest searches (bounded)."""
-        return () if self._global is None else self._global.search_log
+        """(G, 3) scan stamp, wall [s], CPU [s] of the latest searches (bounded)."""
+        return np.zeros((0, 3)) if self._global is None else self._global.search_log.array()
 
     @property
     def waiting_scans(self) -> int:
@@ -161,7 +162,7 @@ class Localization:
     def on_odometry(self, stamp, pose, twist) -> Outcome:
         """Odometry at header stamp [s]: pose in odom, twist in base_link."""
         described = self.estimate
-        widened = described.counters.reacquisitions if described is not None else 0
+        widened = described.reacquisitions if described is not None else 0
         if self._global is None:
             result = self._plain.on_odometry(stamp, pose, twist)
             scans = result.scans
@@ -190,7 +191,7 @@ class Localization:
     def on_landmarks(self, stamp, detections) -> Outcome:
         """One scan's detections (M, 2) of (range [m], bearing [rad]) in base_link."""
         described = self.estimate
-        widened = described.counters.reacquisitions if described is not None else 0
+        widened = described.reacquisitions if described is not None else 0
         if self._global is None:
             dropped_before = self._plain.counters.scans_dropped
             result = self._plain.on_landmarks(stamp, detections)
@@ -223,7 +224,7 @@ class Localization:
             if accepted_nis is not None:
                 self._last_nis = accepted_nis
         if described is not None and described is self.estimate:
-            self._counts['reacquisitions'] += described.counters.reacquisitions - widened
+            self._counts['reacquisitions'] += described.reacquisitions - widened
 
     # --- commands ---------------------------------------------------------------------------
 

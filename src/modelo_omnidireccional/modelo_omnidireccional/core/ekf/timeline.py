@@ -1,21 +1,29 @@
-"""Time handling around the landmark EKF: what the EKF node forwards its messages to.
+"""Time handling around the landmark EKF: one timeline of the inputs, and the tracks it feeds.
 
 Odometry (pose in odom, twist in base_link) and scans (range/bearing detections in
-base_link) are applied in the order of their header stamps [s], not of their arrival. The
-localizer keeps the last ``buffer_duration`` seconds of events, each with the filter state
-after it; an event older than the newest one is inserted at its stamp, the filter is rewound
-to the state before it and the newer events are replayed. The posterior therefore does not
-depend on arrival order (a late scan gives exactly the in-order result).
+base_link) are applied in the order of their header stamps [s], not of their arrival.
+
+``Timeline`` keeps each input once, in stamp order, for the last ``buffer_duration``
+seconds, and feeds every ``Track`` given to it: a track is one filter (LandmarkEkf) with
+its state checkpointed after each input it applied (x, P and the little the next input
+needs), not a copy of the inputs. An input older than the newest one is inserted at its
+stamp; each track rewinds to its checkpoint before it and replays the newer inputs, so the
+posterior does not depend on arrival order (a late scan gives exactly the in-order result).
+The global layer's hypotheses (hypotheses.py) are tracks of one timeline; ``EkfLocalizer``,
+the plain filter, is a timeline with one track.
 
 A scan is applied once the odometry covers its stamp, never on an extrapolation: a scan
 stamped between odometry k and k+1 is applied at the odometry pose interpolated between
 the two (the constant-twist arc through both poses, what the odometry itself integrates;
 with the velocity model, twist k+1 over the part of the interval), and odometry k+1 then
-contributes the rest of its increment. A scan stamped after the newest odometry waits in
-the timeline (``pending_scans``) until an odometry at or after its stamp arrives; the
-estimate meanwhile stays at the newest odometry. So the result is the in-order one
-whatever the arrival order, as long as no odometry message is lost, and even then the scan
-sees an interpolation over the gap rather than an extrapolation past it.
+contributes the rest of its increment. A scan stamped after the newest odometry is held by
+the timeline (``pending``) until an odometry at or after its stamp arrives, then released
+into the inputs, one scan at a time in stamp order (each a late insertion: the tracks
+rewind over the odometry that covered it), so whoever owns the tracks can act on each
+scan's outcome before the next. The estimate meanwhile stays at the newest odometry. The
+result is the in-order one whatever the arrival order, as long as no odometry message is
+lost, and even then the scan sees an interpolation over the gap rather than an
+extrapolation past it.
 
 Why not extrapolate: when odometry reaches the filter later than the scans (a busy node:
 the EKF node's odometry queue falling 0.1-0.5 s behind its landmark queue at 4x real time),
@@ -25,11 +33,17 @@ turns that is centimetres off (0.5 * a * dt^2), with no term in P for it, and th
 update then pulls a confident state at the wrong odometry pose. Those extrapolated
 estimates were the error spikes of the square at 4x (4-6 cm, 10-20x the median).
 
+A track starts unanchored (a start pose and covariance, no stamp): the first odometry it is
+given anchors it there in time. A track born later (a hypothesis from a search, at a scan's
+stamp) is anchored at the odometry before that stamp and applies the later odometry, not the
+scans the timeline held when it was born (it was made from the newest of them); inputs
+older than its anchor are not its own.
+
 Refused (with a reason, state untouched): non-finite stamps, poses, twists; odometry at a
 stamp already seen or older than the buffer; scans before the first odometry or older than
 the buffer or more than buffer_duration ahead of the newest odometry (counted
-``scans_dropped``); scans before any map. Detections with NaN or
-non-positive range are refused one by one (``invalid``).
+``scans_dropped``); scans before any map. Detections with NaN or non-positive range are
+refused one by one (``invalid``).
 
 With ``scan_timing='arrival'`` (the seed), a scan is applied to the latest state when it
 arrives, whatever its stamp (counted late when its stamp is older than the state).
@@ -48,7 +62,8 @@ from .filter import LandmarkEkf
 from ..errors import ConfigError
 from ..geometry import arc_fraction, between, compose, inverse
 
-_ODOMETRY, _SCAN = 0, 1   # order of events with equal stamps: odometry first
+_ODOMETRY, _SCAN = 0, 1   # order of inputs with equal stamps: odometry first
+_OUTCOMES = (ACCEPTED, REJECTED, AMBIGUOUS_POST, INVALID)
 
 
 class StepResult(NamedTuple):
@@ -84,7 +99,7 @@ class LocalizerCounters(NamedTuple):
 
 
 class _Checkpoint(NamedTuple):
-    """Everything the timeline needs to resume after an event."""
+    """Everything a track needs to resume after an input."""
     stamp: float
     x: np.ndarray
     P: np.ndarray
@@ -95,18 +110,18 @@ class _Checkpoint(NamedTuple):
     q_acc: Optional[np.ndarray] = None   # process noise since the last informative scan
 
 
-class _Event:
-    __slots__ = ('key', 'kind', 'pose', 'twist', 'detections', 'covariances',
-                 'after', 'outcome', 'applied')
+class Input:
+    """One input, kept once by the timeline. key: (stamp, kind, arrival number)."""
+    __slots__ = ('key', 'kind', 'pose', 'twist', 'detections', 'covariances')
 
     def __init__(self, key, kind, pose=None, twist=None, detections=None, covariances=None):
-        self.key = key
-        self.kind = kind
+        self.key, self.kind = key, kind
         self.pose, self.twist = pose, twist
         self.detections, self.covariances = detections, covariances
-        self.after: Optional[_Checkpoint] = None
-        self.outcome: dict = {}     # landmark status -> count, of the last application
-        self.applied = False        # applied at least once (a scan: no longer pending)
+
+    @property
+    def stamp(self) -> float:
+        return self.key[0]
 
 
 def _finite_vector(value, length: int):
@@ -131,75 +146,42 @@ def _finite_stamp(stamp) -> Optional[float]:
     return value if math.isfinite(value) else None
 
 
-class EkfLocalizer:
-    """Landmark EKF fed by stamped odometry and scans; see the module doc.
+class Track:
+    """One filter fed by a Timeline: its state after each input it applied, the outcome of
+    each scan, its counts. The read side (pose, covariance, stamp, ...) is what the EKF
+    node publishes of the estimate it describes."""
 
-    initial_pose: (x [m], y [m], theta [rad]) of base_link in map at the first odometry
-    message (the node composes map->odom with odom->base_link); required, no origin default.
-    """
-
-    def __init__(self, config: EkfConfig, initial_pose, initial_covariance=None, posts=None):
+    def __init__(self, config: EkfConfig, filter_: LandmarkEkf):
         self.config = config
-        self.filter = LandmarkEkf(config, initial_pose, initial_covariance, posts)
-        self._counts = dict(odometry_accepted=0, odometry_refused=0, odometry_late=0,
-                            scans_applied=0, scans_late=0, scans_dropped=0, scans_refused=0,
-                            accepted=0, rejected=0, ambiguous=0, invalid=0,
-                            reacquisitions=0)
-        self._last_nis: Optional[float] = None
-        self._last_updates: tuple = ()
-        self._last_densities: Optional[dict] = None
-        self._seq = 0
-        self._clear(self.filter.x, self.filter.P)
-
-    # --- state ------------------------------------------------------------------------------
-
-    def _clear(self, x, P) -> None:
-        self._start = (np.array(x, dtype=float), np.array(P, dtype=float))
-        self._base: Optional[_Checkpoint] = None    # None until the first odometry
+        self.filter = filter_
+        self._start = (filter_.x.copy(), filter_.P.copy())
+        self._base: Optional[_Checkpoint] = None     # the state at its anchor
         self._base_key = None
-        self._events: list = []
-        self._keys: list = []
-        # events[:_applied] are applied (each has its checkpoint); events[_applied:] are the
-        # pending scans, stamped after the newest odometry.
-        self._applied = 0
+        self._skip = frozenset()     # arrival numbers of scans it was born after
+        self._after: dict = {}       # arrival number -> _Checkpoint after that input
+        self._outcome: dict = {}     # arrival number -> {status: count} of a scan
         self._now: Optional[_Checkpoint] = None
-        self._newest_odometry = -math.inf
-        self._first_applied: list = []   # (stamp, updates) of scans applied for the first time
+        self.counts = dict.fromkeys(_OUTCOMES + ('reacquisitions',), 0)
+        self.last_nis: Optional[float] = None
+        self.took = False            # the last input given applied to it
+        self.last_updates: tuple = ()
+        self.last_densities: Optional[dict] = None
+        # (stamp, updates) of scans applied for the first time, when someone collects them
+        # (take_first_applied); a track nobody asks keeps none.
+        self.collect = False
+        self.first_applied: list = []
 
-    def reset(self, pose, covariance=None) -> None:
-        """Start again from pose (map) at the next odometry message; forgets the buffer,
-        keeps the map and the counters. Raises ConfigError on an invalid pose/covariance."""
-        self.filter.reset(pose, covariance)
-        self._clear(self.filter.x, self.filter.P)
-
-    def set_map(self, posts) -> StepResult:
-        """Replace the posts ((N, 2) in map [m]). Applies to every later update, including
-        replays of buffered scans. An invalid map is refused and the old one kept."""
-        try:
-            self.filter.set_posts(posts)
-        except ConfigError as error:
-            return StepResult(False, str(error))
-        return StepResult(True)
-
-    @property
-    def has_map(self) -> bool:
-        return self.filter.posts is not None
+    # --- read side -----------------------------------------------------------------------------
 
     @property
     def initialized(self) -> bool:
-        """True once the first odometry message anchored the initial pose in time."""
+        """True once an odometry input anchored it in time."""
         return self._now is not None
 
     @property
     def stamp(self) -> Optional[float]:
-        """Stamp [s] of the current estimate (None before the first odometry): the newest
-        odometry's, or a scan's at that same stamp; never ahead of the odometry."""
+        """Stamp [s] of the current estimate (None before its anchor)."""
         return None if self._now is None else self._now.stamp
-
-    @property
-    def pending_scans(self) -> int:
-        """Scans received but stamped after the newest odometry: applied once it covers them."""
-        return len(self._events) - self._applied
 
     @property
     def pose(self) -> np.ndarray:
@@ -222,157 +204,72 @@ class EkfLocalizer:
         """3x3 covariance of the scales; zeros when not estimated."""
         return self.filter.scale_covariance
 
+    @property
+    def reacquisitions(self) -> int:
+        return self.counts['reacquisitions']
+
     def map_to_odom(self) -> Optional[np.ndarray]:
         """The map->odom correction (x, y, theta) implied by the estimate: pose (+) odom^-1."""
         if self._now is None:
             return None
         return compose(self.filter.x[:3], inverse(self._now.odom_pose))
 
-    @property
-    def counters(self) -> LocalizerCounters:
-        return LocalizerCounters(last_nis=self._last_nis, **self._counts)
+    # --- anchoring ------------------------------------------------------------------------------
 
-    # --- inputs -------------------------------------------------------------------------------
+    def restart(self) -> None:
+        """Unanchored again at the filter's current state (after filter.reset): the next
+        odometry anchors it; nothing it applied before is its own any more."""
+        self._start = (self.filter.x.copy(), self.filter.P.copy())
+        self._base = self._base_key = self._now = None
+        self._after, self._outcome = {}, {}
 
-    def on_odometry(self, stamp, pose, twist) -> StepResult:
-        """Odometry at header stamp [s]: pose (x, y, theta) of base_link in odom and twist
-        (vx, vy, wz) in base_link. Predicts the filter to the stamp."""
-        t = _finite_stamp(stamp)
-        pose_array = _finite_vector(pose, 3)
-        twist_array = _finite_vector(twist, 3)
-        if t is None or pose_array is None or twist_array is None:
-            return self._refuse_odometry('odometry stamp, pose and twist must be finite '
-                                         '(3 numbers each)')
-        if self._now is None:
-            # The first odometry anchors the initial pose in time; nothing to predict yet.
-            self._seq += 1
-            self._base_key = (t, _ODOMETRY, self._seq)
-            self._base = _Checkpoint(t, self._start[0], self._start[1], pose_array, twist_array,
-                                     odom_stamp=t, q_acc=np.zeros_like(self._start[1]))
-            self._now = self._base
-            self._newest_odometry = t
-            self._counts['odometry_accepted'] += 1
-            return StepResult(True)
-        key = self._key(t, _ODOMETRY)
-        if key < self._base_key or (t == self._base_key[0] and self._base_key[1] == _ODOMETRY):
-            return self._refuse_odometry(f'odometry stamp {t:.9f} s is not newer than the '
-                                         f'buffer (starts at {self._base_key[0]:.9f} s)')
-        index = bisect.bisect(self._keys, key)
-        if index > 0 and self._keys[index - 1][:2] == (t, _ODOMETRY):
-            return self._refuse_odometry(f'odometry stamp {t:.9f} s already received')
-        event = _Event(key, _ODOMETRY, pose=pose_array, twist=twist_array)
-        self._newest_odometry = max(self._newest_odometry, t)
-        late = self._insert(index, event)
-        self._counts['odometry_accepted'] += 1
-        if late:
-            self._counts['odometry_late'] += 1
-        return StepResult(True, late=late, scans=self._take_first_applied())
+    def anchor(self, event: Input, skip=frozenset()) -> None:
+        """Anchored at an odometry input with the start state; the scans of arrival numbers
+        `skip` (those the timeline applied before it was born) are not its own."""
+        x, P = self._start
+        self._base_key, self._skip = event.key, frozenset(skip)
+        self._base = _Checkpoint(event.stamp, x, P, event.pose, event.twist,
+                                 odom_stamp=event.stamp, q_acc=np.zeros_like(P))
+        self._now = self._base
+        self.filter.set_state(x, P, self._base.q_acc)
 
-    def on_landmarks(self, stamp, detections, covariances=None) -> StepResult:
-        """A scan's detections at header stamp [s]: (M, 2) of (range [m], bearing [rad]) in
-        base_link, and optionally (M, 2, 2) covariances (used with measurement_noise
-        'detector'). Applied at the stamp; sequential updates in the given order."""
-        t = _finite_stamp(stamp)
-        if t is None:
-            return self._refuse_scan(f'scan stamp must be finite, got {stamp!r}')
-        try:
-            detections = np.asarray(detections, dtype=float).reshape(-1, 2)
-        except (TypeError, ValueError):
-            return self._refuse_scan('detections must be an (M, 2) array of (range, bearing)')
-        if covariances is not None:
-            try:
-                covariances = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-            except (TypeError, ValueError):
-                return self._refuse_scan('covariances must be an (M, 2, 2) array')
-            if len(covariances) != len(detections):
-                return self._refuse_scan(f'{len(covariances)} covariances for '
-                                         f'{len(detections)} detections')
-        if not self.has_map:
-            return self._refuse_scan('no map of posts yet')
-        if self._now is None:
-            return self._drop_scan('no odometry yet: the initial pose has no stamp')
-        if len(detections) == 0:
-            return StepResult(True)   # nothing to learn; not worth a rewind
-        arrival = self.config.scan_timing == 'arrival'
-        if arrival:
-            # The seed: applied to the latest state, whatever its stamp.
-            latest = self._now.stamp
-            late, t = t < latest, latest
-        if t > self._newest_odometry + self.config.buffer_duration:
-            # Odometry that far behind is not coming (or would not be kept for it).
-            return self._drop_scan(f'scan stamp {t:.9f} s is more than buffer_duration ahead '
-                                   f'of the newest odometry ({self._newest_odometry:.9f} s)')
-        key = self._key(t, _SCAN)
-        if key < self._base_key:
-            return self._drop_scan(f'scan stamp {t:.9f} s is older than the buffer '
-                                   f'(starts at {self._base_key[0]:.9f} s)')
-        index = bisect.bisect(self._keys, key)
-        event = _Event(key, _SCAN, detections=detections, covariances=covariances)
-        self._last_updates = ()
-        self._last_densities = None
-        replayed = self._insert(index, event)
-        if not arrival:
-            late = replayed
-        self._counts['scans_applied'] += 1
-        if late:
-            self._counts['scans_late'] += 1
-        return StepResult(True, late=late, updates=self._last_updates,
-                          densities=self._last_densities,
-                          pending=not event.applied, scans=self._take_first_applied())
+    def owns(self, event: Input) -> bool:
+        """The input is one this track applies (after its anchor; not a scan it was born
+        after)."""
+        return self._base_key is not None and event.key > self._base_key \
+            and not (event.kind == _SCAN and event.key[2] in self._skip)
 
-    # --- timeline -----------------------------------------------------------------------------
+    # --- applying -------------------------------------------------------------------------------
 
-    def _key(self, stamp: float, kind: int):
-        self._seq += 1
-        return (stamp, kind, self._seq)
+    def replay(self, events: list, start: int, end: int, new: int) -> None:
+        """Rewind to the state before events[start] and apply events[start:end] that are its
+        own; `new`: the arrival number of the input being inserted (its first application)."""
+        checkpoint = self._base
+        for j in range(start - 1, -1, -1):
+            after = self._after.get(events[j].key[2])
+            if after is not None:
+                checkpoint = after
+                break
+            if events[j].key <= self._base_key:
+                break
+        self.filter.set_state(checkpoint.x, checkpoint.P, checkpoint.q_acc)
+        self._now = checkpoint
+        for position in range(start, end):
+            event = events[position]
+            if self.owns(event):
+                self._process(events, position, event.key[2] == new)
 
-    def _refuse_odometry(self, reason: str) -> StepResult:
-        self._counts['odometry_refused'] += 1
-        return StepResult(False, reason)
-
-    def _refuse_scan(self, reason: str) -> StepResult:
-        self._counts['scans_refused'] += 1
-        return StepResult(False, reason)
-
-    def _drop_scan(self, reason: str) -> StepResult:
-        self._counts['scans_dropped'] += 1
-        return StepResult(False, reason)
-
-    def _insert(self, index: int, event: _Event) -> bool:
-        """Insert the event at its place, rewind to the state before it and replay the newer
-        events the odometry covers (scans stamped after the newest odometry stay pending);
-        returns True when applied events newer than it had to be replayed (late)."""
-        late = index < self._applied
-        self._events.insert(index, event)
-        self._keys.insert(index, event.key)
-        if index < self._applied:
-            self._applied += 1
-        # Every event stamped at or before the newest odometry can be applied now.
-        end = bisect.bisect_left(self._keys, (self._newest_odometry, _SCAN + 1))
-        start = min(index, self._applied)
-        if start < end:
-            checkpoint = self._events[start - 1].after if start > 0 else self._base
-            self.filter.set_state(checkpoint.x, checkpoint.P, checkpoint.q_acc)
-            self._now = checkpoint
-            for position in range(start, end):
-                self._process(position)
-            self._applied = end
-        self._trim()
-        return late
-
-    def _next_odometry(self, position: int) -> _Event:
-        """The first odometry event after events[position] (one exists for a covered scan
-        stamped after the current state)."""
-        for event in self._events[position + 1:]:
+    def _following_odometry(self, events: list, position: int) -> Input:
+        for event in events[position + 1:]:
             if event.kind == _ODOMETRY:
                 return event
         raise AssertionError('a scan was applied that no odometry covers')
 
-    def _process(self, position: int) -> None:
-        event = self._events[position]
-        new = not event.applied
+    def _process(self, events: list, position: int, new: bool) -> None:
+        event = events[position]
+        seq = event.key[2]
         now, ekf = self._now, self.filter
-        dt = event.key[0] - now.stamp
+        dt = event.stamp - now.stamp
         if event.kind == _ODOMETRY:
             if self.config.motion_model == 'pose_increment':
                 delta = between(now.odom_pose, event.pose)
@@ -380,23 +277,23 @@ class EkfLocalizer:
                 delta = event.twist * dt
             ekf.predict(delta, dt, count_as_step=True)
             odom_pose, twist = event.pose, event.twist
-            lost, odom_stamp = now.lost, event.key[0]
+            lost, odom_stamp = now.lost, event.stamp
         else:
             odom_pose, twist, odom_stamp = now.odom_pose, now.twist, now.odom_stamp
             pose_noise = None
             if dt > 0.0:
                 # Predict to the scan stamp along the motion the next odometry reports; that
                 # odometry then contributes the rest of its increment, from this pose.
-                following = self._next_odometry(position)
+                following = self._following_odometry(events, position)
                 if self.config.motion_model == 'pose_increment':
-                    fraction = dt / (following.key[0] - now.stamp)
+                    fraction = dt / (following.stamp - now.stamp)
                     delta = arc_fraction(between(odom_pose, following.pose), fraction)
                 else:
                     delta = following.twist * dt
                 ekf.predict(delta, dt, count_as_step=False)
                 odom_pose = compose(odom_pose, delta)
-                pose_noise = self._interpolation_variances(odom_stamp, event.key[0],
-                                                           following.key[0])
+                pose_noise = self._interpolation_variances(odom_stamp, event.stamp,
+                                                           following.stamp)
             x_prior, q_acc = ekf.x, ekf.q_acc    # replaced, not changed, by the update
             updates, P_prior = self._update_scan(event, pose_noise)
             if ekf.scan_informed:
@@ -407,14 +304,15 @@ class EkfLocalizer:
                     ekf.learn_process_noise(x_prior, P_prior, q_acc, event.detections,
                                             updates)
                 ekf.q_acc = np.zeros_like(ekf.q_acc)
-            self._account(event, updates, new)
+            self._account(seq, updates, new)
             lost = self._lost_after(now.lost, updates, new)
-            if new:
-                self._first_applied.append((event.key[0], tuple(updates)))
-        self._now = _Checkpoint(event.key[0], ekf.x.copy(), ekf.P.copy(), odom_pose, twist,
+            if new and self.collect:
+                self.first_applied.append((event.stamp, tuple(updates)))
+        self._now = _Checkpoint(event.stamp, ekf.x.copy(), ekf.P.copy(), odom_pose, twist,
                                 lost, odom_stamp, ekf.q_acc.copy())
-        event.after = self._now
-        event.applied = True
+        self._after[seq] = self._now
+        if new:
+            self.took = True
 
     def _interpolation_variances(self, start: float, stamp: float, end: float):
         """Body-frame variances (x, y, theta) of the interpolated odometry pose at `stamp`
@@ -430,7 +328,7 @@ class EkfLocalizer:
         variances = tuple((a * scale) ** 2 for a in self.config.interpolation_accel_std)
         return variances if any(v > 0.0 for v in variances) else None
 
-    def _update_scan(self, event: _Event, pose_noise) -> tuple:
+    def _update_scan(self, event: Input, pose_noise) -> tuple:
         """The scan's updates, and the prior covariance they were applied with (what the
         factor on Q learns from). pose_noise: body-frame variances of an error e of the pose the
         scan is applied at (the interpolation inside an odometry gap), common to all its
@@ -473,10 +371,6 @@ class EkfLocalizer:
         ekf.set_state(x, 0.5 * (P + P.T))
         return updates, widened
 
-    def _take_first_applied(self) -> tuple:
-        applied, self._first_applied = tuple(self._first_applied), []
-        return applied
-
     def _lost_after(self, lost: int, updates: list, new: bool) -> int:
         """The lost-scan count after a scan's updates; widens the pose covariance once the
         filter counts as lost (EkfConfig.reacquire_after_scans). Part of the checkpoint, so a
@@ -495,37 +389,321 @@ class EkfLocalizer:
         if lost >= needed:
             self.filter.inflate_pose(np.square(self.config.reacquire_std))
             if new:
-                self._counts['reacquisitions'] += 1
+                self.counts['reacquisitions'] += 1
         return lost
 
-    def _account(self, event: _Event, updates: list, new: bool) -> None:
-        """Counters follow the latest application of each buffered scan (a replay may change
+    def _account(self, seq: int, updates: list, new: bool) -> None:
+        """Counts follow the latest application of each buffered scan (a replay may change
         an outcome); the caller gets the results of its own scan."""
         outcome: dict = {}
         for update in updates:
             outcome[update.status] = outcome.get(update.status, 0) + 1
-        for status in (ACCEPTED, REJECTED, AMBIGUOUS_POST, INVALID):
-            self._counts[status] += outcome.get(status, 0) - event.outcome.get(status, 0)
-        event.outcome = outcome
+        before = self._outcome.get(seq, {})
+        for status in _OUTCOMES:
+            self.counts[status] += outcome.get(status, 0) - before.get(status, 0)
+        self._outcome[seq] = outcome
         if new:
-            self._last_updates = tuple(updates)
-            self._last_densities = self.filter.scan_densities
+            self.last_updates = tuple(updates)
+            self.last_densities = self.filter.scan_densities
             applied = [u.nis for u in updates if u.status == ACCEPTED]
             if applied:
-                self._last_nis = applied[-1]
+                self.last_nis = applied[-1]
 
-    def _trim(self) -> None:
-        """Forget applied events older than buffer_duration before the newest applied one
-        (the newest applied event and the pending scans are always kept)."""
-        if self._applied == 0:
-            return
-        cutoff = self._keys[self._applied - 1][0] - self.config.buffer_duration
+    def take_first_applied(self) -> tuple:
+        applied, self.first_applied = tuple(self.first_applied), []
+        return applied
+
+    def forget(self, dropped: list) -> None:
+        """The timeline dropped these inputs (oldest first): the base moves to the state
+        after the last of them this track applied."""
+        for event in dropped:
+            seq = event.key[2]
+            after = self._after.pop(seq, None)
+            self._outcome.pop(seq, None)
+            if after is not None:
+                self._base, self._base_key = after, event.key
+
+
+class Timeline:
+    """The inputs, once, in stamp order, and the tracks they are applied to (given with
+    each call, so the owner decides which tracks live). See the module doc."""
+
+    def __init__(self, config: EkfConfig):
+        self.config = config
+        self.events: list = []       # applied (covered) inputs, in key order
+        self.keys: list = []
+        self.pending: list = []      # scans stamped after the newest odometry, in key order
+        self.newest_odometry = -math.inf
+        self.base_key = None         # the oldest key kept (None before any odometry)
+        self._seq = 0
+
+    def _key(self, stamp: float, kind: int) -> tuple:
+        self._seq += 1
+        return (stamp, kind, self._seq)
+
+    @property
+    def started(self) -> bool:
+        return self.base_key is not None
+
+    @property
+    def latest_stamp(self) -> Optional[float]:
+        """Stamp of the newest applied input (None before any)."""
+        return self.keys[-1][0] if self.keys else None
+
+    def newest_odometry_event(self) -> Optional[Input]:
+        for event in reversed(self.events):
+            if event.kind == _ODOMETRY:
+                return event
+        return None
+
+    def odometry_at_or_before(self, stamp: float) -> Optional[tuple]:
+        """(index, input) of the last odometry stamped at or before `stamp` (1 ns of slack),
+        or None."""
+        index = bisect.bisect(self.keys, (stamp + 1e-9, _SCAN + 1))
+        for j in range(index - 1, -1, -1):
+            if self.events[j].kind == _ODOMETRY:
+                return j, self.events[j]
+        return None
+
+    def scans_after(self, index: int) -> frozenset:
+        """Arrival numbers of the applied scans after events[index]: what a track anchored
+        there and born now does not apply."""
+        return frozenset(e.key[2] for e in self.events[index + 1:] if e.kind == _SCAN)
+
+    def start_track(self, track: Track, index: int) -> None:
+        """Anchor a new track at the odometry events[index] and bring it up to the newest
+        input (the odometry after the anchor; not the scans already applied)."""
+        track.anchor(self.events[index], self.scans_after(index))
+        if index + 1 < len(self.events):
+            track.replay(self.events, index + 1, len(self.events), -1)
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def add_odometry(self, t: float, pose, twist, tracks) -> tuple:
+        """Insert checked odometry; (accepted, reason, late). Unanchored tracks anchor at it."""
+        if self.base_key is None:
+            self.base_key = self._key(t, _ODOMETRY)
+            event = Input(self.base_key, _ODOMETRY, pose=pose, twist=twist)
+            self.events.append(event)
+            self.keys.append(event.key)
+            self.newest_odometry = t
+            for track in tracks:
+                if not track.initialized:
+                    self.start_track(track, 0)
+            return True, '', False
+        key = self._key(t, _ODOMETRY)
+        if key < self.base_key or (t == self.base_key[0] and self.base_key[1] == _ODOMETRY):
+            return False, (f'odometry stamp {t:.9f} s is not newer than the buffer (starts at '
+                           f'{self.base_key[0]:.9f} s)'), False
+        index = bisect.bisect(self.keys, key)
+        if index > 0 and self.keys[index - 1][:2] == (t, _ODOMETRY):
+            return False, f'odometry stamp {t:.9f} s already received', False
+        event = Input(key, _ODOMETRY, pose=pose, twist=twist)
+        self.newest_odometry = max(self.newest_odometry, t)
+        waiting = [track for track in tracks if not track.initialized]
+        late = self._insert(index, event, tracks)
+        for track in waiting:          # the first odometry they are given anchors them
+            self.start_track(track, self.keys.index(key))
+        return True, '', late
+
+    def add_scan(self, t: float, detections, covariances, tracks) -> tuple:
+        """Insert a checked scan at stamp t (the caller placed 'arrival' scans at the latest
+        stamp); (accepted, reason, late, pending). Stamped after the newest odometry: held."""
+        if t > self.newest_odometry + self.config.buffer_duration:
+            # Odometry that far behind is not coming (or would not be kept for it).
+            return False, (f'scan stamp {t:.9f} s is more than buffer_duration ahead of the '
+                           f'newest odometry ({self.newest_odometry:.9f} s)'), False, False
+        key = self._key(t, _SCAN)
+        if key < self.base_key:
+            return False, (f'scan stamp {t:.9f} s is older than the buffer (starts at '
+                           f'{self.base_key[0]:.9f} s)'), False, False
+        event = Input(key, _SCAN, detections=detections, covariances=covariances)
+        if t > self.newest_odometry:
+            bisect.insort(self.pending, event, key=lambda e: e.key)
+            return True, '', False, True
+        late = self._insert(bisect.bisect(self.keys, key), event, tracks)
+        return True, '', late, False
+
+    def ready(self) -> bool:
+        """A held scan the odometry now covers."""
+        return bool(self.pending) and self.pending[0].stamp <= self.newest_odometry
+
+    def release(self, tracks) -> Input:
+        """Insert the oldest held scan the odometry covers (a late insertion)."""
+        event = self.pending.pop(0)
+        self._insert(bisect.bisect(self.keys, event.key), event, tracks)
+        return event
+
+    def _insert(self, index: int, event: Input, tracks) -> bool:
+        """Insert the input at its place and let every track rewind to before it and replay
+        the newer inputs; True when newer inputs had to be replayed (late)."""
+        late = index < len(self.events)
+        self.events.insert(index, event)
+        self.keys.insert(index, event.key)
+        end, seq = len(self.events), event.key[2]
+        for track in tracks:
+            track.took = False
+            if track.initialized and track.owns(event):
+                track.replay(self.events, index, end, seq)
+        self._trim(tracks)
+        return late
+
+    def _trim(self, tracks) -> None:
+        """Forget inputs older than buffer_duration before the newest one (the newest and the
+        held scans are always kept)."""
+        cutoff = self.keys[-1][0] - self.config.buffer_duration
         drop = 0
-        while drop < self._applied - 1 and self._keys[drop][0] < cutoff:
+        while drop < len(self.keys) - 1 and self.keys[drop][0] < cutoff:
             drop += 1
         if drop:
-            self._base = self._events[drop - 1].after
-            self._base_key = self._keys[drop - 1]
-            del self._events[:drop]
-            del self._keys[:drop]
-            self._applied -= drop
+            dropped = self.events[:drop]
+            self.base_key = self.keys[drop - 1]
+            del self.events[:drop]
+            del self.keys[:drop]
+            for track in tracks:
+                track.forget(dropped)
+
+
+class EkfLocalizer:
+    """The plain filter: a timeline with one track, fed by stamped odometry and scans; see
+    the module doc.
+
+    initial_pose: (x [m], y [m], theta [rad]) of base_link in map at the first odometry
+    message (the node composes map->odom with odom->base_link); required, no origin default.
+    """
+
+    def __init__(self, config: EkfConfig, initial_pose, initial_covariance=None, posts=None):
+        self.config = config
+        self.filter = LandmarkEkf(config, initial_pose, initial_covariance, posts)
+        self.track = Track(config, self.filter)
+        self.track.collect = True
+        self.timeline = Timeline(config)
+        self._counts = dict(odometry_accepted=0, odometry_refused=0, odometry_late=0,
+                            scans_applied=0, scans_late=0, scans_dropped=0, scans_refused=0)
+
+    # --- state ------------------------------------------------------------------------------
+
+    def reset(self, pose, covariance=None) -> None:
+        """Start again from pose (map) at the next odometry message; forgets the buffer,
+        keeps the map and the counters. Raises ConfigError on an invalid pose/covariance."""
+        self.filter.reset(pose, covariance)
+        self.track.restart()
+        self.timeline = Timeline(self.config)
+
+    def set_map(self, posts) -> StepResult:
+        """Replace the posts ((N, 2) in map [m]). Applies to every later update, including
+        replays of buffered scans. An invalid map is refused and the old one kept."""
+        try:
+            self.filter.set_posts(posts)
+        except ConfigError as error:
+            return StepResult(False, str(error))
+        return StepResult(True)
+
+    @property
+    def has_map(self) -> bool:
+        return self.filter.posts is not None
+
+    @property
+    def initialized(self) -> bool:
+        """True once the first odometry message anchored the initial pose in time."""
+        return self.track.initialized
+
+    @property
+    def stamp(self) -> Optional[float]:
+        """Stamp [s] of the current estimate (None before the first odometry): the newest
+        odometry's, or a scan's at that same stamp; never ahead of the odometry."""
+        return self.track.stamp
+
+    @property
+    def pending_scans(self) -> int:
+        """Scans received but stamped after the newest odometry: applied once it covers them."""
+        return len(self.timeline.pending)
+
+    pose = property(lambda self: self.track.pose, doc=Track.pose.__doc__)
+    covariance = property(lambda self: self.track.covariance, doc=Track.covariance.__doc__)
+    scales = property(lambda self: self.track.scales, doc=Track.scales.__doc__)
+    scale_covariance = property(lambda self: self.track.scale_covariance,
+                                doc=Track.scale_covariance.__doc__)
+    reacquisitions = property(lambda self: self.track.reacquisitions)
+
+    def map_to_odom(self) -> Optional[np.ndarray]:
+        """The map->odom correction (x, y, theta) implied by the estimate: pose (+) odom^-1."""
+        return self.track.map_to_odom()
+
+    @property
+    def counters(self) -> LocalizerCounters:
+        counts = self.track.counts
+        return LocalizerCounters(**self._counts, **{status: counts[status]
+                                                    for status in _OUTCOMES},
+                                 reacquisitions=counts['reacquisitions'],
+                                 last_nis=self.track.last_nis)
+
+    def on_odometry(self, stamp, pose, twist) -> StepResult:
+        """Odometry at header stamp [s]: pose (x, y, theta) of base_link in odom and twist
+        (vx, vy, wz) in base_link. Predicts the filter to the stamp."""
+        t = _finite_stamp(stamp)
+        pose_array = _finite_vector(pose, 3)
+        twist_array = _finite_vector(twist, 3)
+        if t is None or pose_array is None or twist_array is None:
+            return self._refuse('odometry_refused', 'odometry stamp, pose and twist must be '
+                                                    'finite (3 numbers each)')
+        tracks = (self.track,)
+        accepted, reason, late = self.timeline.add_odometry(t, pose_array, twist_array, tracks)
+        if not accepted:
+            return self._refuse('odometry_refused', reason)
+        self._counts['odometry_accepted'] += 1
+        if late:
+            self._counts['odometry_late'] += 1
+        while self.timeline.ready():
+            self.timeline.release(tracks)
+        return StepResult(True, late=late, scans=self.track.take_first_applied())
+
+    def on_landmarks(self, stamp, detections, covariances=None) -> StepResult:
+        """A scan's detections at header stamp [s]: (M, 2) of (range [m], bearing [rad]) in
+        base_link, and optionally (M, 2, 2) covariances (used with measurement_noise
+        'detector'). Applied at the stamp; sequential updates in the given order."""
+        t = _finite_stamp(stamp)
+        if t is None:
+            return self._refuse('scans_refused', f'scan stamp must be finite, got {stamp!r}')
+        try:
+            detections = np.asarray(detections, dtype=float).reshape(-1, 2)
+        except (TypeError, ValueError):
+            return self._refuse('scans_refused',
+                                'detections must be an (M, 2) array of (range, bearing)')
+        if covariances is not None:
+            try:
+                covariances = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+            except (TypeError, ValueError):
+                return self._refuse('scans_refused', 'covariances must be an (M, 2, 2) array')
+            if len(covariances) != len(detections):
+                return self._refuse('scans_refused', f'{len(covariances)} covariances for '
+                                                     f'{len(detections)} detections')
+        if not self.has_map:
+            return self._refuse('scans_refused', 'no map of posts yet')
+        if not self.track.initialized:
+            return self._refuse('scans_dropped', 'no odometry yet: the initial pose has no '
+                                                 'stamp')
+        if len(detections) == 0:
+            return StepResult(True)   # nothing to learn; not worth a rewind
+        arrival = self.config.scan_timing == 'arrival'
+        if arrival:
+            # The seed: applied to the latest state, whatever its stamp.
+            latest = self.track.stamp
+            late, t = t < latest, latest
+        self.track.last_updates, self.track.last_densities = (), None
+        accepted, reason, replayed, pending = self.timeline.add_scan(
+            t, detections, covariances, (self.track,))
+        if not accepted:
+            return self._refuse('scans_dropped', reason)
+        if not arrival:
+            late = replayed
+        self._counts['scans_applied'] += 1
+        if late:
+            self._counts['scans_late'] += 1
+        return StepResult(True, late=late, updates=self.track.last_updates,
+                          densities=self.track.last_densities, pending=pending,
+                          scans=self.track.take_first_applied())
+
+    def _refuse(self, counter: str, reason: str) -> StepResult:
+        self._counts[counter] += 1
+        return StepResult(False, reason)
