@@ -307,7 +307,15 @@ def analyse(trace, oracle_pose, world_to_map) -> dict:
 
 def run_cell(job) -> dict:
     """One cell on one seed (a worker's job): the figures, and the decimated paths when the
-    job asks for them (for the plot)."""
+    job asks for them (for the plot); a run that fails is reported with its reason (``error``)
+    instead of ending the experiment and losing the others."""
+    try:
+        return _run_cell(job)
+    except Exception as error:          # noqa: BLE001 - reported, with its reason
+        return dict(cell=job[0], seed=job[4], error=f'{type(error).__name__}: {error}')
+
+
+def _run_cell(job) -> dict:
     name, sensor, layout, motion, seed, quick, keep_path = job
     config, world_to_map = pipeline_config(sensor, layout, motion, seed, quick)
     pipeline = Pipeline(config)
@@ -344,7 +352,14 @@ def run_cell(job) -> dict:
 
 
 def run_global(job) -> dict:
-    """One global-start trial (module doc)."""
+    """One global-start trial (module doc); a failed one is reported with its reason."""
+    try:
+        return _run_global(job)
+    except Exception as error:          # noqa: BLE001 - reported, with its reason
+        return dict(cell=job[0], seed=job[3], error=f'{type(error).__name__}: {error}')
+
+
+def _run_global(job) -> dict:
     name, sensor, layout, seed = job
     base, posts, _ = world_and_map(layout)
     pose = Arena(posts).sample_pose(np.random.default_rng(seed))
@@ -411,20 +426,26 @@ def _meets(value, op: str, goal: float) -> bool:
 
 
 def summarize_cell(runs: list) -> dict:
-    figures = {k: _stats([r[k] for r in runs]) for k in FIGURES}
-    if runs and 'longest_blind_s' in runs[0]:
-        figures.update({k: _stats([r[k] for r in runs]) for k in WANDER_FIGURES})
-        figures['inside_room'] = all(r['inside_room'] for r in runs)
+    """Figures over the runs that ran; a run that failed (``error``) fails every goal."""
+    errors = [dict(seed=r['seed'], error=r['error']) for r in runs if 'error' in r]
+    ran = [r for r in runs if 'error' not in r]
+    figures = {k: _stats([r[k] for r in ran]) for k in FIGURES}
+    if ran and 'longest_blind_s' in ran[0]:
+        figures.update({k: _stats([r[k] for r in ran]) for k in WANDER_FIGURES})
+        figures['inside_room'] = all(r['inside_room'] for r in ran)
     goals = {}
     for key, op, goal in GOALS:
-        goals[key] = all(_meets(r[key], op, goal) for r in runs)
+        goals[key] = not errors and all(_meets(r[key], op, goal) for r in ran)
     return dict(seeds=[r['seed'] for r in runs], figures=figures, goals=goals,
-                passed=all(goals.values()), runs=[{k: v for k, v in r.items() if k != 'path'}
-                                                  for r in runs])
+                passed=all(goals.values()), errors=errors,
+                runs=[{k: v for k, v in r.items() if k != 'path'} for r in runs])
 
 
 def summarize_global(trials: list) -> dict:
+    """Over the trials that ran; a failed trial (``error``) counts as not localized."""
+    errors = [dict(seed=t['seed'], error=t['error']) for t in trials if 'error' in t]
     n = len(trials)
+    trials = [t for t in trials if 'error' not in t]
     localized = sum(t['localized'] for t in trials)
     false = sum(t['false_confidence'] for t in trials)
     fraction = localized / n if n else 0.0
@@ -435,7 +456,7 @@ def summarize_global(trials: list) -> dict:
                 false_confidence=false,
                 false_confidence_trials=sum(t['false_confidence'] > 0 for t in trials),
                 time_to_localize_s_median=float(np.median(times)) if times else None,
-                goals=goals, passed=all(goals.values()),
+                goals=goals, passed=all(goals.values()), errors=errors,
                 seeds=[t['seed'] for t in trials])
 
 
@@ -554,6 +575,12 @@ def _write(out: Path, metrics: dict, written: list) -> None:
         lines += ['', 'Goals: localized in >= 95 % of the trials, 0 false-confidence rows.', '']
     if metrics['failing']:
         lines += ['Failing cells: ' + ', '.join(f'`{n}`' for n in metrics['failing']), '']
+    errors = [(name, e) for part in ('cells', 'global_start')
+              for name, cell in metrics[part].items() for e in cell.get('errors', ())]
+    if errors:
+        lines += ['Runs that failed (they fail their cell):', '']
+        lines += [f"- `{name}` seed {e['seed']}: {e['error']}" for name, e in errors]
+        lines.append('')
     lines += [f'![{p}]({p})' for p in written]
     (out / 'report.md').write_text('\n'.join(lines) + '\n')
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')

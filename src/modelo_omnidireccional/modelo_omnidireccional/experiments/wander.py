@@ -107,7 +107,9 @@ class Wander:
         return x0 + margin <= xy[0] <= x1 - margin and y0 + margin <= xy[1] <= y1 - margin
 
     def _clear(self, a, b) -> bool:
-        """The straight path a -> b passes no landmark closer than CLEARANCE."""
+        """The straight path a -> b passes no landmark closer than CLEARANCE, or, from a start
+        already closer than that (the controller overshot a corner), closer than the start
+        is: a path that leaves the margin is clear."""
         a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
         d = b - a
         length2 = float(d @ d)
@@ -117,7 +119,8 @@ class Wander:
         else:
             s = np.clip((centres - a) @ d / length2, 0.0, 1.0)
         nearest = a + s[:, None] * d
-        return bool(np.all(np.hypot(*(centres - nearest).T) >= CLEARANCE))
+        floor = np.minimum(CLEARANCE, np.hypot(*(centres - a).T) - 1e-9)
+        return bool(np.all(np.hypot(*(centres - nearest).T) >= floor))
 
     def _random_goal(self, here):
         x0, x1, y0, y1 = self.room

@@ -55,6 +55,37 @@ def test_the_wander_is_a_function_of_its_seed():
     assert not np.array_equal(commands(4), commands(5))
 
 
+def test_the_wander_leaves_a_landmark_it_overshot_towards():
+    """A robot inside a landmark's clearance (the controller overshot a corner) still gets a
+    goal, on a path that takes it no nearer; from outside, paths keep the whole clearance."""
+    from modelo_omnidireccional.experiments.wander import CLEARANCE, Wander
+    world = robustness.world_and_map('default')[0].world
+    wander = Wander(world, robustness.CAMERA, seed=3)
+    centre = wander.circles[0, :2]
+    here = tuple(centre + (0.5 * CLEARANCE, 0.0))
+    for _ in range(20):
+        goal = np.asarray(wander._random_goal(here))
+        t = np.linspace(0.0, 1.0, 200)[:, None]
+        path = np.asarray(here) + t * (goal - np.asarray(here))
+        assert np.min(np.hypot(*(path - centre).T)) >= 0.5 * CLEARANCE - 1e-6
+    outside = tuple(centre + (CLEARANCE + 0.3, 0.0))
+    assert not wander._clear(outside, tuple(centre + (-CLEARANCE - 0.3, 0.0)))   # through it
+    assert not wander._clear(here, tuple(centre + (-0.5 * CLEARANCE, 0.0)))      # nearer
+
+
+def test_a_run_that_fails_is_reported_and_fails_its_cell_without_losing_the_others():
+    good = dict(cell='c', seed=0, **{k: 0.0 for k in robustness.FIGURES})
+    good.update(published_fraction=1.0, rmse_ratio=1.0, inside_99=1.0)
+    summary = robustness.summarize_cell([good, dict(cell='c', seed=1, error='RuntimeError: x')])
+    assert not summary['passed'] and summary['errors'] == [dict(seed=1, error='RuntimeError: x')]
+    assert summary['figures']['published_fraction']['min'] == 1.0       # from the run that ran
+    assert robustness.summarize_cell([good])['passed']
+    failed = robustness.run_cell(('lidar/default/wander', 'lidar', 'nowhere', 'wander', 0, True,
+                                  False))
+    assert failed['seed'] == 0 and failed['error'].startswith(('ConfigError', 'KeyError',
+                                                               'ValueError', 'OmniError'))
+
+
 # --- the oracle -------------------------------------------------------------------------------
 def test_the_oracle_is_a_plain_ekf_with_the_true_posts():
     """Closed form: a robot standing still, per-step process noise, two detections of known
