@@ -219,6 +219,61 @@ class Hypothesis:
         self.confirmed = self.vetted = False
         self.consistent_run = 0
 
+    def born_from(self, candidate: Candidate) -> None:
+        """Just made from a search candidate: its first score is the candidate's, and the scan
+        it was found on counts as its first consistent one."""
+        self.scores.append(candidate.log_likelihood)
+        self.consistent_run = 1
+        self.most_posts = candidate.n_paired
+        self.born_now = True
+
+    def moved_to(self, track: Track, candidate: Candidate) -> None:
+        """Restarted at a candidate within merge distance (the same hypothesis, nudged): its
+        standing and history are kept, the doubt is cleared, the scan's score is the
+        candidate's (the prediction it replaces failed)."""
+        self.track = track
+        self.inconsistent_run = 0
+        self.doubt = 0.0
+        self.last = None
+        self.pending = None
+        self.scores.append(candidate.log_likelihood)
+
+    def start_scan(self) -> None:
+        """A new scan: the previous one's pending score and birth mark no longer apply."""
+        self.pending = None
+        self.born_now = False
+
+    def missed_scan(self) -> None:
+        """The scan did not reach its filter (refused, or before its anchor)."""
+        self.start_scan()
+        self.last = None
+
+    def take_scan(self, outcome: ScanOutcome, evidence: float, limit: float,
+                  pending: Optional['_Pending'], new_view: bool) -> bool:
+        """The scan's outcome: the evidence against it (the CUSUM of the module doc, limit its
+        threshold), its window and its standing; pending: what its score needs (None: the
+        scan tells nothing either way). Returns whether it stays consistent."""
+        self.doubt = max(0.0, self.doubt - evidence)
+        consistent = self.doubt < limit
+        outcome = outcome._replace(consistent=consistent)
+        self.last = outcome
+        if pending is None:
+            return consistent
+        self.pending = pending._replace(outcome=outcome)
+        self.add_to_window(outcome)
+        if consistent:
+            self.inconsistent_run = 0
+            if self.vetted:
+                self.consistent_run += 1
+                self.most_posts = max(self.most_posts, outcome.accepted)
+                if outcome.accepted and new_view:
+                    self.views += 1
+                    self.view_pose = self.track.filter.x[:3].copy()
+        else:
+            self.inconsistent_run += 1
+            self.consistent_run = 0
+        return consistent
+
     def vet(self) -> None:
         if not self.vetted:
             self.vetted = True
@@ -339,11 +394,7 @@ class HypothesisBank:
             return None
         hypothesis = Hypothesis(self._take_id(), track, self.config, vetted=True,
                                 window_scans=self.window_scans)
-        hypothesis.scores.append(candidate.log_likelihood)
-        # The scan it was found on counts as its first consistent one.
-        hypothesis.consistent_run = 1
-        hypothesis.most_posts = candidate.n_paired
-        hypothesis.born_now = True
+        hypothesis.born_from(candidate)
         self.hypotheses.append(hypothesis)
         return hypothesis
 
@@ -354,13 +405,7 @@ class HypothesisBank:
         track = self._track_at(candidate, stamp, hypothesis)
         if track is None:
             return False
-        hypothesis.track = track
-        hypothesis.inconsistent_run = 0
-        hypothesis.doubt = 0.0
-        hypothesis.last = None
-        # The scan's score is the candidate's (the prediction it replaces failed).
-        hypothesis.pending = None
-        hypothesis.scores.append(candidate.log_likelihood)
+        hypothesis.moved_to(track, candidate)
         return True
 
     def _take_id(self) -> int:
@@ -497,7 +542,7 @@ class HypothesisBank:
 
     def _refused(self, reason: str) -> StepResult:
         for h in self.hypotheses:
-            h.pending, h.born_now, h.last = None, False, None
+            h.missed_scan()
         return StepResult(False, reason)
 
     def _after_scan(self, covariances, priors: dict, empty: bool = False) -> None:
@@ -507,21 +552,19 @@ class HypothesisBank:
         use_detector_R = (covariances is not None
                           and self.ekf_config.measurement_noise == 'detector')
         for h in self.hypotheses:
-            h.pending = None
-            h.born_now = False
             track = h.track
             filt = track.filter
-            prior_x, prior_P = priors[h]
             if not track.initialized or not (empty or track.took):
-                h.last = None
+                h.missed_scan()
                 continue
+            h.start_scan()
             updates = track.last_updates
             densities = track.last_densities
             if updates and all(u.status == INVALID for u in updates):
                 # Nothing usable in the scan (every detection NaN or out of range): no
                 # evidence for or against the pose, so it neither refutes nor confirms it.
-                h.last = ScanOutcome(len(updates), 0, 0, 0, 0, 0.0,
-                                     h.doubt < config.inconsistency_log_ratio, updates)
+                h.take_scan(ScanOutcome(len(updates), 0, 0, 0, 0, 0.0, True, updates), 0.0,
+                            config.inconsistency_log_ratio, None, False)
                 continue
             accepted, ambiguous, rejected, nis = [], [], 0, 0.0
             for u in updates:
@@ -538,32 +581,20 @@ class HypothesisBank:
                 missed, seen_in_view = self._visibility.missed_and_seen(
                     filt.x, accepted + ambiguous, filt.P, config.visibility_sigmas,
                     self._noise_std)
-            n_accepted = len(accepted)
-            h.doubt = max(0.0, h.doubt - self._evidence(densities, updates, missed))
-            consistent = h.doubt < config.inconsistency_log_ratio
-            if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
-                self._learn_detection(seen_in_view, missed)
-            outcome = ScanOutcome(len(updates), n_accepted, rejected, len(ambiguous), missed,
-                                  float(nis), consistent, updates)
+            outcome = ScanOutcome(len(updates), len(accepted), rejected, len(ambiguous), missed,
+                                  float(nis), True, updates)
             if use_detector_R:
                 rows = [i for i, u in enumerate(updates) if u.status == ACCEPTED]
                 R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
             else:
                 R = None      # the configured R for every detection (built if scored)
-            h.pending = _Pending(prior_x, prior_P, accepted, R, outcome, densities)
-            h.last = outcome
-            h.add_to_window(outcome)
-            if consistent:
-                h.inconsistent_run = 0
-                if h.vetted:
-                    h.consistent_run += 1
-                    h.most_posts = max(h.most_posts, n_accepted)
-                    if n_accepted and self._new_view(h, filt.x):
-                        h.views += 1
-                        h.view_pose = filt.x[:3].copy()
-            else:
-                h.inconsistent_run += 1
-                h.consistent_run = 0
+            prior_x, prior_P = priors[h]
+            consistent = h.take_scan(outcome, self._evidence(densities, updates, missed),
+                                     config.inconsistency_log_ratio,
+                                     _Pending(prior_x, prior_P, accepted, R, outcome, densities),
+                                     self._new_view(h, filt.x))
+            if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
+                self._learn_detection(seen_in_view, missed)
 
     def _learn_detection(self, seen: int, missed: int) -> None:
         """Count a tracked scan's expected posts; the scoring's detection probability follows
