@@ -50,15 +50,15 @@ def bench_pipeline(settings: Settings, checks: Checks) -> tuple[dict, Trace]:
 # calls it makes.
 def profile_stages() -> tuple:
     from ..core.control import WaypointFollower
-    from ..core.ekf.timeline import EkfLocalizer
+    from ..core.ekf.localization import Localization
     from ..core.kinematics import feasible_wheel_speeds
     from ..core.odometry import WheelOdometry
     return (
         ('simulator step (physics, motors, slip, encoders, LiDAR)', Simulator.advance),
         ('  of which the LiDAR scan (ray cast + noise)', Simulator._measure_scan),
         ('detector (PostDetector.detect)', PostDetector.detect),
-        ('EKF on odometry (EkfLocalizer.on_odometry)', EkfLocalizer.on_odometry),
-        ('EKF on landmarks (EkfLocalizer.on_landmarks)', EkfLocalizer.on_landmarks),
+        ('EKF on odometry (Localization.on_odometry)', Localization.on_odometry),
+        ('EKF on landmarks (Localization.on_landmarks)', Localization.on_landmarks),
         ('wheel odometry (WheelOdometry.update)', WheelOdometry.update),
         ('follower (WaypointFollower.compute)', WaypointFollower.compute),
         ('wheel limits (feasible_wheel_speeds)', feasible_wheel_speeds),
