@@ -493,16 +493,9 @@ class HypothesisBank:
         return timeline.newest_odometry if timeline.started else None
 
     def on_scan(self, stamp, detections, covariances=None) -> StepResult:
-        """A scan into the timeline; applied to every hypothesis (and each one's ``last``
-        outcome set) unless it waits for odometry (``pending``: ``release`` applies it)."""
-        if covariances is not None:
-            try:
-                covariances = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-            except (TypeError, ValueError):
-                return self._refused('covariances must be an (M, 2, 2) array')
-            if len(covariances) != len(detections):
-                return self._refused(f'{len(covariances)} covariances for '
-                                     f'{len(detections)} detections')
+        """A scan (detections (M, 2), covariances (M, 2, 2) or None, checked by the caller)
+        into the timeline; applied to every hypothesis (and each one's ``last`` outcome set)
+        unless it waits for odometry (``pending``: ``release`` applies it)."""
         timeline = self.timeline
         if not timeline.started:
             return self._refused('no odometry yet: the scan has no pose to be applied at')

@@ -167,18 +167,12 @@ class Localization:
             result = self._plain.on_odometry(stamp, pose, twist)
             scans = result.scans
         else:
-            values = _odometry_values(stamp, pose, twist)
-            if values is None:
-                result = None
-            else:
-                result = self._global.on_odometry(*values)
-            scans = () if result is None else tuple(
-                (r.stamp, r.updates) for r in self._global.applied_reports if r.accepted)
-        if result is None or not result.accepted:
+            result = self._global.on_odometry(stamp, pose, twist)
+            scans = tuple((r.stamp, r.updates) for r in self._global.applied_reports
+                          if r.accepted)
+        if not result.accepted:
             self._counts['odometry_refused'] += 1
-            reason = ('odometry stamp, pose and twist must be finite (3 numbers each)'
-                      if result is None else result.reason)
-            return Outcome(False, reason)
+            return Outcome(False, result.reason)
         self._counts['odometry_accepted'] += 1
         if result.late:
             self._counts['odometry_late'] += 1
@@ -279,16 +273,3 @@ class Localization:
         new._newest = self._newest
         return new
 
-
-def _odometry_values(stamp, pose, twist) -> Optional[tuple]:
-    """(stamp, pose, twist) as a float and two arrays of 3 finite numbers, or None."""
-    try:
-        t = float(stamp)
-        pose = np.asarray(pose, dtype=float).reshape(-1)
-        twist = np.asarray(twist, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        return None
-    if not math.isfinite(t) or pose.shape != (3,) or twist.shape != (3,) \
-            or not (np.isfinite(pose).all() and np.isfinite(twist).all()):
-        return None
-    return t, pose, twist
