@@ -64,6 +64,16 @@
     # A detection is ambiguous unless the runner-up post's squared Mahalanobis distance exceeds
     #   the best one's by this much [-]
     ambiguity_margin: 9.210340371976184
+    # A detection whose probability of being clutter under the filter's prior exceeds this moves
+    #   the pose only once corroboration_sightings earlier scans saw the same object (after a
+    #   stretch without landmarks a wide prior puts a post in the gate of any false detection);
+    #   1: never asked [-]
+    corroboration_risk: 0.001
+    # How far back the earlier sightings of a risky detection may be [s]
+    corroboration_window: 1.0
+    # Earlier scans that must have seen a risky detection's object (the same point in odom,
+    #   within the gate) [-]
+    corroboration_sightings: 2
     # Initial covariance diagonal (Sigma0), x [m^2]
     initial_variance_x: 0.01
     # Initial covariance diagonal (Sigma0), y [m^2]

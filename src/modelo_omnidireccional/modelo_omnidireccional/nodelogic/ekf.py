@@ -84,6 +84,7 @@ TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_den
                  'interpolation_accel_std': 'interpolation_accel_std'}
 SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
                  'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
+                 'corroboration_risk', 'corroboration_window', 'corroboration_sightings',
                  'scan_timing', 'buffer_duration', 'reacquire_after_scans',
                  'max_process_noise_scale')
 
@@ -316,6 +317,16 @@ PARAMS = [
     Param('ambiguity_margin', float(_D.ambiguity_margin),
           'A detection is ambiguous unless the runner-up post\'s squared Mahalanobis distance '
           'exceeds the best one\'s by this much [-]', (0.0, 1e6)),
+    Param('corroboration_risk', float(_D.corroboration_risk),
+          'A detection whose probability of being clutter under the filter\'s prior exceeds '
+          'this moves the pose only once corroboration_sightings earlier scans saw the same '
+          'object (after a stretch without landmarks a wide prior puts a post in the gate of '
+          'any false detection); 1: never asked [-]', (0.0, 1.0)),
+    Param('corroboration_window', float(_D.corroboration_window),
+          'How far back the earlier sightings of a risky detection may be [s]', (1e-3, 60.0)),
+    Param('corroboration_sightings', _D.corroboration_sightings,
+          'Earlier scans that must have seen a risky detection\'s object (the same point in '
+          'odom, within the gate) [-]', (1, 100)),
     *_triple('initial_variance', _D.initial_covariance_diagonal,
              'Initial covariance diagonal (Sigma0)', ('m^2', 'm^2', 'rad^2'), (0.0, 1e6)),
     Param('scan_timing', _D.scan_timing,

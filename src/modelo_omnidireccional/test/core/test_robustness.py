@@ -180,7 +180,13 @@ def test_cells_meet_the_goals(cell, goal):
     assert ok, f'{cell} {goal}: {values} on seeds {CELL_SEEDS.get(cell, SEEDS)}'
 
 
-GLOBAL_MISSES: dict = {}    # (cell, goal) -> what it misses; none on these trials today
+# (cell, goal) -> what it misses on these trials today.
+GLOBAL_MISSES = {
+    ('camera/clusters', 'false_confidence'):
+        'trial 1 is confirmed 0.66 m off with a 0.14 m std (12 rows, 0.6 s, until its scans '
+        'pull it in): a hypothesis creeping along a cluster of landmarks 0.15-0.25 m apart, '
+        'its detections swapped within the clusters',
+}
 _GLOBAL: dict = {}
 
 

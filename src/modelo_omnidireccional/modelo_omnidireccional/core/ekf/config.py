@@ -100,6 +100,19 @@ class EkfConfig:
     # the nearest one's by this margin. 2 ln 100 = 9.21: the runner-up is >= 100 times less
     # likely (equal S); any margin >= the gate also makes "two posts in the gate" ambiguous.
     ambiguity_margin: float = 2.0 * math.log(100.0)
+    # Second sighting, for 'joint': a detection whose probability of being clutter, under
+    # the filter's own prior and sensor model, exceeds corroboration_risk moves the pose
+    # only if corroboration_sightings earlier scans within corroboration_window seconds saw
+    # the same object (the same point in odom, within the gate of both detections' noise and
+    # the odometry's in between). The model's odds ignore the scans that saw nothing there:
+    # after a stretch without landmarks a wide prior puts a post in the gate of nearly every
+    # false detection, and one of them then pulls the pose metres off. A real landmark is
+    # seen again within a few scans; a false one or an outlier is not, and two unrelated ones
+    # agree by chance on a few % of pairs (a camera's 0.8 m^2 gate at 8 m in its 38 m^2 view),
+    # hence two earlier sightings. Risk 1 disables it [-], window [s], sightings [-].
+    corroboration_risk: float = 1e-3
+    corroboration_window: float = 1.0
+    corroboration_sightings: int = 2
 
     # --- initial uncertainty ------------------------------------------------------------------
     initial_covariance_diagonal: tuple = (0.01, 0.01, 0.01)   # Sigma0 [m^2, m^2, rad^2] seed
@@ -156,6 +169,18 @@ class EkfConfig:
         object.__setattr__(self, 'detection_probability',
                            _check_scalar('detection_probability', self.detection_probability,
                                          0.0, 1.0))
+        object.__setattr__(self, 'corroboration_risk',
+                           _check_scalar('corroboration_risk', self.corroboration_risk, 0.0, 1.0,
+                                         low_open=False, high_open=False))
+        object.__setattr__(self, 'corroboration_window',
+                           _check_scalar('corroboration_window', self.corroboration_window, 0.0,
+                                         low_open=True))
+        if (isinstance(self.corroboration_sightings, (bool, np.bool_))
+                or not isinstance(self.corroboration_sightings, (int, np.integer))
+                or self.corroboration_sightings < 1):
+            raise ConfigError('corroboration_sightings must be a whole number >= 1, got '
+                              f'{self.corroboration_sightings!r}')
+        object.__setattr__(self, 'corroboration_sightings', int(self.corroboration_sightings))
         object.__setattr__(self, 'clutter_density',
                            _check_scalar('clutter_density', self.clutter_density, 0.0))
         object.__setattr__(self, 'ambiguity_margin',
@@ -193,6 +218,8 @@ class EkfConfig:
                       association='l1', gate_probability=0.99,
                       detection_probability=0.9, clutter_density=0.1 / (5.2 * math.radians(240.0)),
                       ambiguity_margin=2.0 * math.log(100.0),
+                      corroboration_risk=1.0, corroboration_window=1.0,
+                      corroboration_sightings=2,
                       initial_covariance_diagonal=(0.01, 0.01, 0.01),
                       scan_timing='arrival', buffer_duration=1.0,
                       interpolation_accel_std=(1.0, 1.0, 1.0),

@@ -481,22 +481,44 @@ class LandmarkEkf:
             return UpdateResult(association.status, association.reason, association.post)
         return self._apply(terms, association.post)
 
-    def update_scan(self, detections, covariances=None) -> list:
+    def update_scan(self, detections, covariances=None, corroborated=None) -> list:
         """The updates of one scan's detections (M, 2) of (range [m], bearing [rad]) in
         base_link, with optional (M, 2, 2) covariances: jointly with association 'joint'
         (joint.py), else sequentially (update_scan_sequential). Returns M UpdateResults in
         the detections' order; ``scan_informed`` says whether the state changed,
         ``scan_densities`` holds each valid detection's density under the prior (the
         sum over the posts in its gate of P_D N(y; 0, S), 0 when none) for the evidence a
-        hypothesis collects (hypotheses.py)."""
+        hypothesis collects (hypotheses.py).
+
+        corroborated: with 'joint', a function of a detection's index that says whether an
+        earlier scan saw the same object (the timeline's tracks answer it). A detection
+        whose clutter probability (``clutter_risk``) exceeds EkfConfig.corroboration_risk
+        and that nobody saw before is not applied: AMBIGUOUS_POST with its likeliest post
+        and the reason 'unconfirmed'. Those risky at the prior are weighed again once the
+        scan's safe detections have tightened the pose. None: every detection counts as
+        corroborated."""
         if self.config.association == 'joint':
-            return self._update_scan_joint(detections, covariances)
+            return self._update_scan_joint(detections, covariances, corroborated)
         results = self.update_scan_sequential(detections, covariances)
         self.scan_informed = any(r.status == ACCEPTED for r in results)
         self.scan_densities = None
         return results
 
-    def _update_scan_joint(self, detections, covariances=None) -> list:
+    @staticmethod
+    def clutter_risk(options, log_pair_prior: float) -> float:
+        """Probability that a detection is clutter rather than one of the posts in its gate
+        (joint.Candidate options), under the sensor model alone: 1 / (1 + sum_j odds_j),
+        odds_j = P_D N(y_j; 0, S_j) / (lambda (1 - P_D)), the single-detection form of the
+        joint events' likelihood."""
+        total = 0.0
+        for k in options:
+            log_odds = log_pair_prior + k.log_likelihood
+            if log_odds > 700.0:
+                return 0.0
+            total += math.exp(log_odds)
+        return 1.0 / (1.0 + total)
+
+    def _update_scan_joint(self, detections, covariances=None, corroborated=None) -> list:
         """Joint association of the scan and its (mixture-collapsed) updates; joint.py."""
         if isinstance(detections, np.ndarray) and detections.dtype.kind == 'f':
             detections = detections.tolist()
@@ -525,6 +547,7 @@ class LandmarkEkf:
         config = self.config
         p_d, lam = config.detection_probability, config.clutter_density
         log_pair_prior = math.log(p_d) - math.log(lam) - math.log1p(-p_d)
+        risk_limit = config.corroboration_risk
         used: set = set()
         remaining = valid
         first = True
@@ -542,7 +565,22 @@ class LandmarkEkf:
             for i, opts in options.items():
                 if not opts:
                     results[i] = UpdateResult(REJECTED, 'no post inside the gate')
-            groups = joint.clusters([options.get(i, []) for i in range(m)])
+            deferred = {}
+            if corroborated is not None and risk_limit < 1.0:
+                for i, opts in options.items():
+                    if opts:
+                        risk = self.clutter_risk(opts, log_pair_prior)
+                        if risk > risk_limit and not corroborated(i):
+                            deferred[i] = risk
+                if deferred and all(i in deferred for i, opts in options.items() if opts):
+                    # Nothing safe left to tighten the pose: these wait for a second sighting.
+                    for i, risk in deferred.items():
+                        results[i] = UpdateResult(
+                            AMBIGUOUS_POST, f'unconfirmed: clutter at {risk:.2g} until an '
+                            'earlier scan saw it too', options[i][0].post)
+                    break
+            groups = joint.clusters([[] if i in deferred else options.get(i, [])
+                                     for i in range(m)])
             if not groups:
                 break
             easy = [g[0] for g in groups if len(g) == 1 and len(options[g[0]]) == 1]

@@ -295,7 +295,8 @@ class Track:
                 pose_noise = self._interpolation_variances(odom_stamp, event.stamp,
                                                            following.stamp)
             x_prior, q_acc = ekf.x, ekf.q_acc    # replaced, not changed, by the update
-            updates, P_prior = self._update_scan(event, pose_noise)
+            seen = self._seen_before(events, position, odom_pose)
+            updates, P_prior = self._update_scan(event, pose_noise, seen)
             if ekf.scan_informed:
                 # The factor on Q learns from each scan once (not again when replayed), with
                 # the prior the scan was applied with (widened by the interpolation's noise);
@@ -328,7 +329,78 @@ class Track:
         variances = tuple((a * scale) ** 2 for a in self.config.interpolation_accel_std)
         return variances if any(v > 0.0 for v in variances) else None
 
-    def _update_scan(self, event: Input, pose_noise) -> tuple:
+    def _seen_before(self, events: list, position: int, odom_pose):
+        """For the scan events[position], applied at odom_pose: a function of a detection's
+        index that says whether corroboration_sightings scans of this track in the
+        corroboration_window before it saw the same object, i.e. a detection of each lands on the same point of odom within
+        the gate (chi^2, gate_probability) of both detections' noise (R through the polar to
+        Cartesian Jacobian) and the odometry's own error in between (the process noise
+        densities times the learned factor; the heading's error swings the point by r dtheta).
+        The comparison is in odom, independent of the map pose: a wide prior, which puts a post
+        in the gate of any detection, does not make two unrelated detections agree. Computed
+        only when asked (a detection the filter finds risky), once per scan."""
+        event = events[position]
+        config = self.config
+        start = event.stamp - config.corroboration_window
+        cache: dict = {}
+        earlier: list = []
+
+        def points(pose, detections, covariances):
+            z = np.asarray(detections, dtype=float).reshape(-1, 2)
+            r, b = z[:, 0], z[:, 1]
+            ok = np.isfinite(r) & np.isfinite(b) & (r > 0.0)
+            angle = pose[2] + b
+            c, s = np.cos(angle), np.sin(angle)
+            p = np.stack((pose[0] + r * c, pose[1] + r * s), axis=1)
+            J = np.empty((len(z), 2, 2))                 # d(point) / d(range, bearing), odom
+            J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1] = c, -r * s, s, r * c
+            R = (np.broadcast_to(config.measurement_covariance, (len(z), 2, 2))
+                 if covariances is None else np.asarray(covariances, dtype=float))
+            C = np.einsum('kij,kjl,kml->kim', J, R, J)
+            return p, C, r, ok
+
+        def corroborated(i: int) -> bool:
+            if i in cache:
+                return cache[i]
+            if not earlier:
+                earlier.append(None)
+                for j in range(position - 1, -1, -1):
+                    before = events[j]
+                    if before.stamp < start:
+                        break
+                    after = self._after.get(before.key[2])
+                    if before.kind != _SCAN or after is None or not self.owns(before):
+                        continue
+                    p, C, _, ok = points(after.odom_pose, before.detections, before.covariances)
+                    if ok.any():
+                        earlier.append((event.stamp - before.stamp, after.odom_pose, p[ok],
+                                        C[ok]))
+            p, C, r, ok = points(odom_pose, event.detections, event.covariances)
+            found, matches = False, 0
+            if ok[i]:
+                (qx, qy, qt), (kx, ky, kt) = config.noise_density, config.noise_per_distance
+                factor = self.filter.noise.value
+                for dt, pose, p_before, C_before in earlier[1:]:
+                    moved = math.hypot(odom_pose[0] - pose[0], odom_pose[1] - pose[1])
+                    turned = abs(math.remainder(odom_pose[2] - pose[2], 2.0 * math.pi))
+                    drift = factor * (max(qx, qy) ** 2 * dt + max(kx, ky) ** 2 * moved
+                                      + (qt * qt * dt + kt * kt * turned) * r[i] * r[i])
+                    S = C_before + C[i] + drift * np.eye(2)
+                    d = p_before - p[i]
+                    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+                    d2 = (S[:, 1, 1] * d[:, 0] ** 2 - 2.0 * S[:, 0, 1] * d[:, 0] * d[:, 1]
+                          + S[:, 0, 0] * d[:, 1] ** 2) / det
+                    if np.any(d2 <= config.gate_threshold):
+                        matches += 1
+                        if matches >= config.corroboration_sightings:
+                            found = True
+                            break
+            cache[i] = found
+            return found
+
+        return corroborated
+
+    def _update_scan(self, event: Input, pose_noise, seen=None) -> tuple:
         """The scan's updates, and the prior covariance they were applied with (what the
         factor on Q learns from). pose_noise: body-frame variances of an error e of the pose the
         scan is applied at (the interpolation inside an odometry gap), common to all its
@@ -342,7 +414,7 @@ class Track:
         ekf = self.filter
         if pose_noise is None:
             P_prior = ekf.P            # replaced, not changed, by the update
-            return ekf.update_scan(event.detections, event.covariances), P_prior
+            return ekf.update_scan(event.detections, event.covariances, seen), P_prior
         x_prior, P_prior = ekf.x.copy(), ekf.P.copy()
         c, s = math.cos(x_prior[2]), math.sin(x_prior[2])
         rotation = np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
@@ -351,7 +423,7 @@ class Track:
         widened = P_prior.copy()
         widened[:3, :3] += noise
         ekf.set_state(x_prior, widened)
-        updates = ekf.update_scan(event.detections, event.covariances)
+        updates = ekf.update_scan(event.detections, event.covariances, seen)
         if not ekf.scan_informed:
             ekf.set_state(x_prior, P_prior)
             return updates, widened
