@@ -171,6 +171,13 @@
     # A landmark counts as expected only where in view by this many std of its predicted range
     #   and bearing [-]
     visibility_sigmas: 2.0
+    # Posts closer together than this many range_std count as one towards min_posts_to_confirm
+    #   (a cluster fixes the pose no better than one landmark); 0: every post counts [-]
+    distinct_post_sigmas: 3.0
+    # min_posts_to_confirm counts the distinct posts matched over a hypothesis's consistent run
+    #   while it is alone, from the scans it explains whole (one or two a scan while the robot
+    #   moves), not only in one scan
+    posts_over_run: true
     # Distance between two viewpoints of the multi-view confirmation [m]
     view_distance: 0.2
     # Turn between two viewpoints of the multi-view confirmation [rad]

@@ -176,6 +176,14 @@ _LOCALIZER_FIELDS = [
     ('visibility_sigmas', 'bank', 'visibility_sigmas',
      'A landmark counts as expected only where in view by this many std of its predicted '
      'range and bearing [-]', (0.0, 100.0)),
+    ('distinct_post_sigmas', 'bank', 'distinct_post_sigmas',
+     'Posts closer together than this many range_std count as one towards '
+     'min_posts_to_confirm (a cluster fixes the pose no better than one landmark); 0: every '
+     'post counts [-]', (0.0, 1e6)),
+    ('posts_over_run', 'bank', 'posts_over_run',
+     'min_posts_to_confirm counts the distinct posts matched over a hypothesis\'s consistent '
+     'run while it is alone, from the scans it explains whole (one or two a scan while the '
+     'robot moves), not only in one scan', None),
     ('view_distance', 'bank', 'view_distance',
      'Distance between two viewpoints of the multi-view confirmation [m]', (1e-6, 1e3)),
     ('view_angle', 'bank', 'view_angle',

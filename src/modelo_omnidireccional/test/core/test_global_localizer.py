@@ -82,6 +82,25 @@ def make(posts=POSTS, **changes):
 
 # --- the bank ---------------------------------------------------------------------------------
 
+def test_posts_closer_than_the_noise_count_once_towards_confirmation():
+    """A cluster of three landmarks 0.15-0.25 m apart fixes the pose no better than one at a
+    camera's 0.15 m range noise (distinct_post_sigmas 3: 0.45 m), so three posts of a cluster
+    and one elsewhere are 2 distinct posts; at the course LiDAR's 5 mm all four are; with
+    distinct_post_sigmas 0 every post counts."""
+    posts = np.array(((0.0, 0.0), (0.15, 0.0), (0.1, 0.2), (3.0, 1.0)))
+    camera = EkfConfig(range_std=0.15, bearing_std=0.013)
+    assert HypothesisBank(camera, posts, SCANNER, ScoringConfig()).distinct_posts(
+        [0, 1, 2, 3]) == 2
+    assert HypothesisBank(camera, posts, SCANNER, ScoringConfig()).distinct_posts([2, 1]) == 1
+    assert HypothesisBank(EkfConfig(), posts, SCANNER, ScoringConfig()).distinct_posts(
+        [0, 1, 2, 3]) == 4
+    every = BankConfig(distinct_post_sigmas=0.0)
+    assert HypothesisBank(camera, posts, SCANNER, ScoringConfig(), every).distinct_posts(
+        [0, 1, 2, 3]) == 4
+    with pytest.raises(ConfigError, match='distinct_post_sigmas'):
+        BankConfig(distinct_post_sigmas=-1.0)
+
+
 def bank_with_scores(*scores):
     bank = HypothesisBank(EkfConfig(), POSTS, SCANNER, ScoringConfig(), BankConfig())
     for k, history in enumerate(scores):

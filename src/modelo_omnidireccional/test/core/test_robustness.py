@@ -180,20 +180,14 @@ def test_cells_meet_the_goals(cell, goal):
     assert ok, f'{cell} {goal}: {values} on seeds {CELL_SEEDS.get(cell, SEEDS)}'
 
 
-# (cell, goal) -> what it misses on these trials today.
-GLOBAL_MISSES = {
-    ('camera/clusters', 'false_confidence'):
-        'trial 1 is confirmed 0.66 m off with a 0.14 m std (12 rows, 0.6 s, until its scans '
-        'pull it in): a hypothesis creeping along a cluster of landmarks 0.15-0.25 m apart, '
-        'its detections swapped within the clusters',
-}
+GLOBAL_MISSES: dict = {}    # (cell, goal) -> what it misses; none on these trials today
 _GLOBAL: dict = {}
 
 
 @pytest.mark.parametrize('cell, goal', [
     pytest.param(c, g, marks=[pytest.mark.xfail(strict=True, reason=GLOBAL_MISSES[c, g])]
                  if (c, g) in GLOBAL_MISSES else [], id=f'{c}:{g}')
-    for c in ('lidar/default', 'camera/default', 'camera/clusters')
+    for c in ('lidar/default', 'camera/default', 'camera/clusters', 'camera/sparse')
     for g, _, _ in robustness.GLOBAL_GOALS])
 def test_global_start_localizes_without_false_confidence(cell, goal):
     if cell not in _GLOBAL:

@@ -107,6 +107,17 @@ class BankConfig:
     # that misses less keeps the configured margin for occluders) [-]. 0: the configured
     # value only.
     detection_prior_posts: float = 50.0
+    # Posts closer together than this many range sigmas (the EKF's range_std) count as one
+    # towards confirmation (min_posts_to_confirm): at the sensor's noise a cluster of
+    # landmarks fixes the pose no better than one landmark, and a pose shifted along the
+    # cluster explains its detections (swapped) as well as the true one. 0: every post
+    # counts [-].
+    distinct_post_sigmas: float = 3.0
+    # min_posts_to_confirm counts the distinct posts matched over the hypothesis' consistent
+    # run while it is alone in the bank, from the scans it explains whole (one or two a scan
+    # while the robot moves: a forward sensor that never sees three at once), not only in
+    # one scan. False: in one scan.
+    posts_over_run: bool = True
 
     def __post_init__(self):
         for name, lowest in (('capacity', 1), ('history_scans', 1)):
@@ -121,7 +132,10 @@ class BankConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
-        for name in ('visibility_sigmas', 'detection_prior_posts'):
+        if not isinstance(self.posts_over_run, (bool, np.bool_)):
+            raise ConfigError(f'posts_over_run must be true or false, got {self.posts_over_run!r}')
+        object.__setattr__(self, 'posts_over_run', bool(self.posts_over_run))
+        for name in ('visibility_sigmas', 'detection_prior_posts', 'distinct_post_sigmas'):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float))
                                                and math.isfinite(value) and value >= 0):
@@ -143,6 +157,9 @@ class ScanOutcome(NamedTuple):
     nis: float                  # sum of the accepted updates' NIS [-]
     consistent: bool
     updates: tuple              # the EKF's UpdateResult per detection
+    # accepted posts (with posts_over_run, with the run's before it), those closer together
+    # than distinct_post_sigmas counting as one
+    distinct: int = 0
 
 
 class _Pending(NamedTuple):
@@ -178,7 +195,9 @@ class Hypothesis:
         self.doubt = 0.0             # the CUSUM of evidence against it (module doc)
         self.views = 0               # viewpoints with posts matched since vetted
         self.view_pose = None        # pose of the last of them
-        self.most_posts = 0          # most detections accepted in one scan since vetted
+        self.most_posts = 0          # most distinct posts accepted in one scan since vetted
+        # (or over a consistent run, BankConfig.posts_over_run)
+        self.run_posts: set = set()  # posts accepted over the current consistent run
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
@@ -219,12 +238,13 @@ class Hypothesis:
         self.confirmed = self.vetted = False
         self.consistent_run = 0
 
-    def born_from(self, candidate: Candidate) -> None:
+    def born_from(self, candidate: Candidate, distinct: int) -> None:
         """Just made from a search candidate: its first score is the candidate's, and the scan
         it was found on counts as its first consistent one."""
         self.scores.append(candidate.log_likelihood)
         self.consistent_run = 1
-        self.most_posts = candidate.n_paired
+        self.most_posts = distinct      # of the candidate's paired posts
+        self.run_posts = {int(j) for j in candidate.pairing if j >= 0}
         self.born_now = True
 
     def moved_to(self, track: Track, candidate: Candidate) -> None:
@@ -249,10 +269,12 @@ class Hypothesis:
         self.last = None
 
     def take_scan(self, outcome: ScanOutcome, evidence: float, limit: float,
-                  pending: Optional['_Pending'], new_view: bool) -> bool:
+                  pending: Optional['_Pending'], new_view: bool,
+                  run_posts: frozenset = frozenset()) -> bool:
         """The scan's outcome: the evidence against it (the CUSUM of the module doc, limit its
         threshold), its window and its standing; pending: what its score needs (None: the
-        scan tells nothing either way). Returns whether it stays consistent."""
+        scan tells nothing either way); run_posts: the posts of its run, this scan's included
+        (kept when it stays consistent). Returns whether it stays consistent."""
         self.doubt = max(0.0, self.doubt - evidence)
         consistent = self.doubt < limit
         outcome = outcome._replace(consistent=consistent)
@@ -265,13 +287,15 @@ class Hypothesis:
             self.inconsistent_run = 0
             if self.vetted:
                 self.consistent_run += 1
-                self.most_posts = max(self.most_posts, outcome.accepted)
+                self.run_posts = set(run_posts)
+                self.most_posts = max(self.most_posts, outcome.distinct)
                 if outcome.accepted and new_view:
                     self.views += 1
                     self.view_pose = self.track.filter.x[:3].copy()
         else:
             self.inconsistent_run += 1
             self.consistent_run = 0
+            self.run_posts = set()
         return consistent
 
     def vet(self) -> None:
@@ -279,6 +303,7 @@ class Hypothesis:
             self.vetted = True
             self.consistent_run = 0
             self.most_posts = 0
+            self.run_posts = set()
             self.views = 0
             self.view_pose = None
 
@@ -394,7 +419,8 @@ class HypothesisBank:
             return None
         hypothesis = Hypothesis(self._take_id(), track, self.config, vetted=True,
                                 window_scans=self.window_scans)
-        hypothesis.born_from(candidate)
+        hypothesis.born_from(candidate, self.distinct_posts(
+            [int(j) for j in candidate.pairing if j >= 0]))
         self.hypotheses.append(hypothesis)
         return hypothesis
 
@@ -574,8 +600,18 @@ class HypothesisBank:
                 missed, seen_in_view = self._visibility.missed_and_seen(
                     filt.x, accepted + ambiguous, filt.P, config.visibility_sigmas,
                     self._noise_std)
+            # Posts over the run count only while it is alone in the bank (a survivor must see
+            # them itself after its rivals went, not inherit what it saw among them), and only
+            # from scans it explains whole (no detection refused: a wrong pose that matches a
+            # pair of landmarks and refuses the rest must not add them up).
+            run_posts = frozenset()
+            if config.posts_over_run and h.vetted and len(self.hypotheses) == 1:
+                run_posts = frozenset(h.run_posts)
+                if rejected == 0:
+                    run_posts = run_posts | frozenset(accepted)
+            distinct = max(self.distinct_posts(accepted), self.distinct_posts(run_posts))
             outcome = ScanOutcome(len(updates), len(accepted), rejected, len(ambiguous), missed,
-                                  float(nis), True, updates)
+                                  float(nis), True, updates, distinct)
             if use_detector_R:
                 rows = [i for i, u in enumerate(updates) if u.status == ACCEPTED]
                 R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
@@ -585,7 +621,7 @@ class HypothesisBank:
             consistent = h.take_scan(outcome, self._evidence(densities, updates, missed),
                                      config.inconsistency_log_ratio,
                                      _Pending(prior_x, prior_P, accepted, R, outcome, densities),
-                                     self._new_view(h, filt.x))
+                                     self._new_view(h, filt.x), run_posts)
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
                 self._learn_detection(seen_in_view, missed)
 
@@ -624,6 +660,20 @@ class HypothesisBank:
         wrong = lam + expected / volume
         total = expected + sum(math.log((densities.get(i, 0.0) + lam) / wrong) for i in valid)
         return total + missed * math.log1p(-p_d)
+
+    def distinct_posts(self, posts) -> int:
+        """How many of the posts (map indices) count towards confirmation: greedily, in
+        index order, a post farther than distinct_post_sigmas range sigmas from every post
+        already counted."""
+        limit = self.config.distinct_post_sigmas * self.ekf_config.range_std
+        if limit <= 0.0 or len(posts) < 2:
+            return len(posts)
+        kept = []
+        for j in sorted(set(posts)):
+            x, y = self.posts[j]
+            if all(math.hypot(x - kx, y - ky) > limit for kx, ky in kept):
+                kept.append((x, y))
+        return len(kept)
 
     def _new_view(self, h: Hypothesis, x) -> bool:
         """The hypothesis' pose moved far enough since its last counted view for this scan

@@ -12,8 +12,10 @@ written once (GlobalLocalizer calls them; the tests check them from tables).
 A pose is published only while LOCALIZED or DEGRADED.
 
 Confirmation (``confirms``): a hypothesis alone in the bank, vetted, consistent for
-confirm_scans scans, having matched min_posts_to_confirm posts in one scan or, with
-confirm_views > 0, posts from that many viewpoints. It loses it (``unconfirms``) when
+confirm_scans scans, having matched min_posts_to_confirm distinct posts (posts closer together
+than the sensor's noise count as one) in one scan or, with the bank's posts_over_run, over its
+consistent run while alone, from the scans it explained whole; or, with confirm_views > 0,
+posts from that many viewpoints. It loses it (``unconfirms``) when
 inconsistent for lost_after_scans scans, or when its position std exceeds lost_position_std
 (> 0; 0: never on the covariance alone).
 """
