@@ -107,6 +107,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(instead of --seed)')
     parser.add_argument('--quick', action='store_true',
                         help='a shorter form of the experiment (what the tests run)')
+    parser.add_argument('--resume', action='store_true',
+                        help='robustness: keep the runs an earlier, stopped run of the same '
+                             'code wrote to DIR/runs.jsonl and make only the others (without '
+                             'it the file is started afresh)')
     from .view import add_view_arguments
     add_view_arguments(parser)
 

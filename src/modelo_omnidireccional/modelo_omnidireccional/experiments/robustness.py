@@ -62,7 +62,7 @@ import math
 import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +91,7 @@ BLIND, BLIND_QUICK = (30.0, 120.0), (32.0, 40.0)  # [s] blind stretches
 SQUARE_DURATION = 200.0          # [s] at most (a lap takes about 90 s)
 GLOBAL_DURATION = 60.0           # [s]
 GLOBAL_SEEDS = 300_000           # offset of the global trials' seeds
+RUNS_FILE = 'runs.jsonl'         # each run's result, written as it ends (--resume)
 WANDER_SEEDS = 1_000             # offset of the wander driver's seed from the run's
 CHI2_99_2DOF = 9.21
 OFF_FLOOR = 0.3                  # [m]
@@ -385,26 +386,66 @@ def _run_global(job) -> dict:
 
 
 # --- over seeds ----------------------------------------------------------------------------------
-def map_jobs(function, jobs, workers=None, known=None) -> list:
+def map_jobs(function, jobs, workers=None, known=None, store=None) -> list:
     """function(job) for each job, in worker processes ('spawn'), in order; the results are
     those of a loop (each job is a function of its arguments). ``known``: a dict of results
     already computed, by (function name, job): those are not run again, and the new ones are
-    added to it."""
+    added to it. ``store``: a JSON-lines file of results: those it holds are known, and each
+    new one is appended as soon as it is done, so a run stopped part way keeps what it
+    finished and the next one goes on from there."""
     jobs = list(jobs)
     known = {} if known is None else known
+    if store is not None:
+        known.update(load_store(store))
+        path = Path(store)
+        if path.is_file() and path.stat().st_size:
+            with open(path, 'rb+') as f:          # a record cut off: end its line
+                f.seek(-1, os.SEEK_END)
+                if f.read(1) != b'\n':
+                    f.write(b'\n')
     keys = [(function.__name__, job) for job in jobs]
     todo = [job for key, job in zip(keys, jobs) if key not in known]
+
+    def keep(job, result):
+        known[(function.__name__, job)] = result
+        if store is not None:
+            with open(store, 'a', encoding='utf-8') as f:
+                f.write(json.dumps(dict(function=function.__name__,
+                                        job=list(job) if isinstance(job, tuple) else job,
+                                        result=_clean(result))) + '\n')
+
     workers = min(len(todo), workers or os.cpu_count() or 1)
     if workers <= 1:
-        results = [function(job) for job in todo]
-    else:
+        for job in todo:
+            keep(job, function(job))
+    elif todo:
         from ..offline.bags import typestore
         typestore()
         context = multiprocessing.get_context('spawn')
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            results = list(pool.map(function, todo, chunksize=1))
-    known.update({(function.__name__, job): r for job, r in zip(todo, results)})
+            futures = {pool.submit(function, job): job for job in todo}
+            for future in as_completed(futures):
+                keep(futures[future], future.result())
     return [known[key] for key in keys]
+
+
+def load_store(store) -> dict:
+    """The results a map_jobs store holds, by (function name, job); a line that is not a
+    whole record (a run killed while writing it) is skipped."""
+    out: dict = {}
+    try:
+        lines = Path(store).read_text(encoding='utf-8').splitlines()
+    except FileNotFoundError:
+        return out
+    for line in lines:
+        try:
+            record = json.loads(line)
+            job = record['job']
+            out[(record['function'], tuple(job) if isinstance(job, list) else job)] = \
+                record['result']
+        except (ValueError, KeyError, TypeError):
+            continue
+    return out
 
 
 def _stats(values) -> dict:
@@ -463,21 +504,27 @@ def summarize_global(trials: list) -> dict:
 def main(out: Path, args) -> dict:
     seeds = args.seeds if args.seeds is not None else (args.seed,)
     trials = args.trials if args.trials is not None else (2 if args.quick else 10)
-    return run(out, seeds=tuple(seeds), trials=trials, quick=bool(args.quick))
+    return run(out, seeds=tuple(seeds), trials=trials, quick=bool(args.quick),
+               resume=bool(getattr(args, 'resume', False)))
 
 
 def run(out: Path, *, seeds=(0,), trials: int = 10, quick: bool = False,
-        only=None, workers=None, known=None) -> dict:
+        only=None, workers=None, known=None, resume: bool = False) -> dict:
     """The table over seeds; ``only``: a subset of cell names (tests), global part included
-    only when ``trials`` > 0; ``known``: runs already made (see map_jobs)."""
+    only when ``trials`` > 0; ``known``: runs already made (see map_jobs). Each run is written
+    to out/runs.jsonl as it ends; ``resume``: the runs already there are kept (the code must be
+    the same), else the file starts empty."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    store = out / RUNS_FILE
+    if not resume:
+        store.unlink(missing_ok=True)
     started = time.perf_counter()
     table = [c for c in cells() if only is None or c[0] in only]
     path_cell = 'camera/default/wander'
     jobs = [(name, s, l, m, seed, quick, name == path_cell and seed == seeds[0])
             for name, s, l, m in table for seed in seeds]
-    results = map_jobs(run_cell, jobs, workers, known)
+    results = map_jobs(run_cell, jobs, workers, known, store)
     by_cell = {name: [r for r in results if r['cell'] == name] for name, *_ in table}
     summary = {name: summarize_cell(runs) for name, runs in by_cell.items()}
     global_cells = [(f'{s}/{l}', s, l) for l in LAYOUTS for s in SENSORS] if trials > 0 else []
@@ -485,7 +532,8 @@ def run(out: Path, *, seeds=(0,), trials: int = 10, quick: bool = False,
         global_cells = [c for c in global_cells if c[0] in only]
     global_jobs = [(name, s, l, GLOBAL_SEEDS + seeds[0] + i)
                    for name, s, l in global_cells for i in range(trials)]
-    global_results = map_jobs(run_global, global_jobs, workers, known) if global_jobs else []
+    global_results = (map_jobs(run_global, global_jobs, workers, known, store) if global_jobs
+                      else [])
     global_summary = {name: summarize_global([r for r in global_results if r['cell'] == name])
                       for name, *_ in global_cells}
     failing = [n for n, c in summary.items() if not c['passed']] + \

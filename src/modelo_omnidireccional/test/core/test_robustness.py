@@ -213,6 +213,21 @@ def test_map_jobs_runs_only_the_jobs_it_does_not_know_and_keeps_their_order():
     assert known == {('_square', 1): 1, ('_square', 2): 4, ('_square', 3): 9}
 
 
+def test_map_jobs_keeps_each_result_in_its_store_and_a_later_call_goes_on_from_there(tmp_path):
+    """Each result is appended to the store as it ends; a later call (a new process: nothing
+    known in memory) runs only the jobs the store lacks; a record cut off by a killed run is
+    skipped, and its job run again."""
+    store = tmp_path / 'runs.jsonl'
+    _square.calls = []
+    assert robustness.map_jobs(_square, [3, 1], workers=1, store=store) == [9, 1]
+    with open(store, 'a', encoding='utf-8') as f:
+        f.write('{"function": "_square", "job": 2, "res')     # killed while writing
+    assert robustness.map_jobs(_square, [1, 2, 3], workers=1, store=store) == [1, 4, 9]
+    assert _square.calls == [3, 1, 2]
+    assert robustness.load_store(store) == {('_square', 3): 9, ('_square', 1): 1,
+                                            ('_square', 2): 4}
+
+
 # --- the quick form ---------------------------------------------------------------------------
 def test_the_quick_form_reports_every_cell(tmp_path):
     m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True, known=_KNOWN)
