@@ -142,6 +142,9 @@
     #   while the robot moves [-]; 0: off (not yet safe: it confirmed wrong relocalized poses
     #   with a moved post)
     confirm_views: 0
+    # Or: distinct posts matched over a consistent run while the hypothesis is alone, from the
+    #   scans it explains whole, one or two a scan while the robot moves [-]; 0: off
+    run_posts_to_confirm: 4
     # Consecutive inconsistent scans after which a confirmed pose is LOST [-]
     lost_after_scans: 3
     # Scans of the windowed NIS in the diagnostics [-]
@@ -174,10 +177,6 @@
     # Posts closer together than this many range_std count as one towards min_posts_to_confirm
     #   (a cluster fixes the pose no better than one landmark); 0: every post counts [-]
     distinct_post_sigmas: 3.0
-    # min_posts_to_confirm counts the distinct posts matched over a hypothesis's consistent run
-    #   while it is alone, from the scans it explains whole (one or two a scan while the robot
-    #   moves), not only in one scan
-    posts_over_run: true
     # Distance between two viewpoints of the multi-view confirmation [m]
     view_distance: 0.2
     # Turn between two viewpoints of the multi-view confirmation [rad]

@@ -146,6 +146,10 @@ _LOCALIZER_FIELDS = [
      'Or: viewpoints (view_distance / view_angle apart) with posts matched that confirm a '
      'pose while the robot moves [-]; 0: off (not yet safe: it confirmed wrong relocalized '
      'poses with a moved post)', (0, 1000)),
+    ('run_posts_to_confirm', '', 'run_posts_to_confirm',
+     'Or: distinct posts matched over a consistent run while the hypothesis is alone, from '
+     'the scans it explains whole, one or two a scan while the robot moves [-]; 0: off',
+     (0, 1000)),
     ('lost_after_scans', '', 'lost_after_scans',
      'Consecutive inconsistent scans after which a confirmed pose is LOST [-]', (1, 1000)),
     ('window_scans', '', 'window_scans', 'Scans of the windowed NIS in the diagnostics [-]',
@@ -180,10 +184,6 @@ _LOCALIZER_FIELDS = [
      'Posts closer together than this many range_std count as one towards '
      'min_posts_to_confirm (a cluster fixes the pose no better than one landmark); 0: every '
      'post counts [-]', (0.0, 1e6)),
-    ('posts_over_run', 'bank', 'posts_over_run',
-     'min_posts_to_confirm counts the distinct posts matched over a hypothesis\'s consistent '
-     'run while it is alone, from the scans it explains whole (one or two a scan while the '
-     'robot moves), not only in one scan', None),
     ('view_distance', 'bank', 'view_distance',
      'Distance between two viewpoints of the multi-view confirmation [m]', (1e-6, 1e3)),
     ('view_angle', 'bank', 'view_angle',

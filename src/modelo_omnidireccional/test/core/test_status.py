@@ -10,12 +10,13 @@ LIMITS = StatusLimits(confirm_scans=3, min_posts_to_confirm=3, confirm_views=0,
                       degraded_position_std=0.05, degraded_yaw_std=0.05)
 WITH_VIEWS = LIMITS._replace(confirm_views=4)
 WITH_LOST_STD = LIMITS._replace(lost_position_std=0.5)
+WITH_RUN = LIMITS._replace(run_posts_to_confirm=4)
 
 
 def standing(vetted=True, confirmed=False, consistent_run=0, inconsistent_run=0, most_posts=0,
-             views=0, position_std=0.01, yaw_std=0.01):
+             views=0, position_std=0.01, yaw_std=0.01, run_posts=0):
     return Standing(vetted, confirmed, consistent_run, inconsistent_run, most_posts, views,
-                    position_std, yaw_std)
+                    position_std, yaw_std, run_posts)
 
 
 @pytest.mark.parametrize('h, alone, limits, expected', [
@@ -28,6 +29,10 @@ def standing(vetted=True, confirmed=False, consistent_run=0, inconsistent_run=0,
     (standing(consistent_run=3, most_posts=2, views=4), True, WITH_VIEWS, True),
     (standing(consistent_run=3, most_posts=2, views=3), True, WITH_VIEWS, False),
     (standing(confirmed=True, consistent_run=9, most_posts=9), True, LIMITS, False),  # already
+    (standing(consistent_run=3, most_posts=2, run_posts=4), True, LIMITS, False),  # run off
+    (standing(consistent_run=3, most_posts=2, run_posts=4), True, WITH_RUN, True),
+    (standing(consistent_run=3, most_posts=2, run_posts=3), True, WITH_RUN, False),
+    (standing(consistent_run=3, most_posts=2, run_posts=4), False, WITH_RUN, False),  # rivals
 ])
 def test_confirmation(h, alone, limits, expected):
     assert s.confirms(h, alone, limits) is expected

@@ -96,6 +96,12 @@ class GlobalLocalizerConfig:
     # where three posts in one scan never did; a sensor that never sees three landmarks at
     # once needs it to confirm a pose from the scans alone.
     confirm_views: int = 0
+    # Or this many distinct posts matched over a consistent run while the hypothesis is
+    # alone, from the scans it explains whole (one or two a scan while the robot moves: a
+    # forward sensor that rarely sees three at once). More than min_posts_to_confirm: among
+    # six irregular posts a wrong pose matched three, one or two at a time, over 7 s of a
+    # camera's slow turn (2 of 30 global starts confirmed 2.5-5.7 m off). 0: off [-].
+    run_posts_to_confirm: int = 4
     lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
     window_scans: int = 10              # N of the windowed NIS and unassociated fraction
     window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
@@ -128,7 +134,7 @@ class GlobalLocalizerConfig:
             raise ConfigError(f'initialization must be one of {INITIALIZATIONS}, '
                               f'got {self.initialization!r}')
         for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
-                             ('confirm_views', 0),
+                             ('confirm_views', 0), ('run_posts_to_confirm', 0),
                              ('lost_after_scans', 1), ('window_scans', 1),
                              ('degraded_min_posts', 0), ('extent_detections', 0)):
             value = getattr(self, name)
@@ -402,7 +408,8 @@ class GlobalLocalizer:
         cfg = self.config
         return StatusLimits(cfg.confirm_scans, cfg.min_posts_to_confirm, cfg.confirm_views,
                             cfg.lost_after_scans, cfg.lost_position_std, cfg.degraded_min_posts,
-                            self.degraded_position_std, self.degraded_yaw_std)
+                            self.degraded_position_std, self.degraded_yaw_std,
+                            cfg.run_posts_to_confirm)
 
     @property
     def degraded_position_std(self) -> float:

@@ -113,11 +113,6 @@ class BankConfig:
     # cluster explains its detections (swapped) as well as the true one. 0: every post
     # counts [-].
     distinct_post_sigmas: float = 3.0
-    # min_posts_to_confirm counts the distinct posts matched over the hypothesis' consistent
-    # run while it is alone in the bank, from the scans it explains whole (one or two a scan
-    # while the robot moves: a forward sensor that never sees three at once), not only in
-    # one scan. False: in one scan.
-    posts_over_run: bool = True
 
     def __post_init__(self):
         for name, lowest in (('capacity', 1), ('history_scans', 1)):
@@ -132,9 +127,6 @@ class BankConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
-        if not isinstance(self.posts_over_run, (bool, np.bool_)):
-            raise ConfigError(f'posts_over_run must be true or false, got {self.posts_over_run!r}')
-        object.__setattr__(self, 'posts_over_run', bool(self.posts_over_run))
         for name in ('visibility_sigmas', 'detection_prior_posts', 'distinct_post_sigmas'):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float))
@@ -157,9 +149,7 @@ class ScanOutcome(NamedTuple):
     nis: float                  # sum of the accepted updates' NIS [-]
     consistent: bool
     updates: tuple              # the EKF's UpdateResult per detection
-    # accepted posts (with posts_over_run, with the run's before it), those closer together
-    # than distinct_post_sigmas counting as one
-    distinct: int = 0
+    distinct: int = 0           # accepted posts, those closer than distinct_post_sigmas one
 
 
 class _Pending(NamedTuple):
@@ -196,8 +186,10 @@ class Hypothesis:
         self.views = 0               # viewpoints with posts matched since vetted
         self.view_pose = None        # pose of the last of them
         self.most_posts = 0          # most distinct posts accepted in one scan since vetted
-        # (or over a consistent run, BankConfig.posts_over_run)
-        self.run_posts: set = set()  # posts accepted over the current consistent run
+        # Posts accepted over the current consistent run while alone, from the scans it
+        # explained whole (the bank's rule), and how many of them are distinct.
+        self.run_posts: frozenset = frozenset()
+        self.run_distinct = 0
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
@@ -228,7 +220,7 @@ class Hypothesis:
         P = self.track.filter.P
         return Standing(self.vetted, self.confirmed, self.consistent_run,
                         self.inconsistent_run, self.most_posts, self.views, position_std(P),
-                        math.sqrt(max(float(P[2, 2]), 0.0)))
+                        math.sqrt(max(float(P[2, 2]), 0.0)), self.run_distinct)
 
     def confirm(self) -> None:
         self.confirmed = True
@@ -244,7 +236,7 @@ class Hypothesis:
         self.scores.append(candidate.log_likelihood)
         self.consistent_run = 1
         self.most_posts = distinct      # of the candidate's paired posts
-        self.run_posts = {int(j) for j in candidate.pairing if j >= 0}
+        self.run_posts, self.run_distinct = frozenset(), 0
         self.born_now = True
 
     def moved_to(self, track: Track, candidate: Candidate) -> None:
@@ -270,11 +262,12 @@ class Hypothesis:
 
     def take_scan(self, outcome: ScanOutcome, evidence: float, limit: float,
                   pending: Optional['_Pending'], new_view: bool,
-                  run_posts: frozenset = frozenset()) -> bool:
+                  run_posts: tuple = (frozenset(), 0)) -> bool:
         """The scan's outcome: the evidence against it (the CUSUM of the module doc, limit its
         threshold), its window and its standing; pending: what its score needs (None: the
-        scan tells nothing either way); run_posts: the posts of its run, this scan's included
-        (kept when it stays consistent). Returns whether it stays consistent."""
+        scan tells nothing either way); run_posts: (the posts of its run, this scan's included,
+        how many distinct), kept when it stays consistent. Returns whether it stays
+        consistent."""
         self.doubt = max(0.0, self.doubt - evidence)
         consistent = self.doubt < limit
         outcome = outcome._replace(consistent=consistent)
@@ -287,7 +280,7 @@ class Hypothesis:
             self.inconsistent_run = 0
             if self.vetted:
                 self.consistent_run += 1
-                self.run_posts = set(run_posts)
+                self.run_posts, self.run_distinct = run_posts
                 self.most_posts = max(self.most_posts, outcome.distinct)
                 if outcome.accepted and new_view:
                     self.views += 1
@@ -295,7 +288,7 @@ class Hypothesis:
         else:
             self.inconsistent_run += 1
             self.consistent_run = 0
-            self.run_posts = set()
+            self.run_posts, self.run_distinct = frozenset(), 0
         return consistent
 
     def vet(self) -> None:
@@ -303,7 +296,7 @@ class Hypothesis:
             self.vetted = True
             self.consistent_run = 0
             self.most_posts = 0
-            self.run_posts = set()
+            self.run_posts, self.run_distinct = frozenset(), 0
             self.views = 0
             self.view_pose = None
 
@@ -605,13 +598,14 @@ class HypothesisBank:
             # from scans it explains whole (no detection refused: a wrong pose that matches a
             # pair of landmarks and refuses the rest must not add them up).
             run_posts = frozenset()
-            if config.posts_over_run and h.vetted and len(self.hypotheses) == 1:
-                run_posts = frozenset(h.run_posts)
-                if rejected == 0:
+            if h.vetted and len(self.hypotheses) == 1:
+                run_posts = h.run_posts
+                if rejected == 0 and not run_posts.issuperset(accepted):
                     run_posts = run_posts | frozenset(accepted)
-            distinct = max(self.distinct_posts(accepted), self.distinct_posts(run_posts))
+            run_distinct = (h.run_distinct if run_posts == h.run_posts
+                            else self.distinct_posts(run_posts))
             outcome = ScanOutcome(len(updates), len(accepted), rejected, len(ambiguous), missed,
-                                  float(nis), True, updates, distinct)
+                                  float(nis), True, updates, self.distinct_posts(accepted))
             if use_detector_R:
                 rows = [i for i, u in enumerate(updates) if u.status == ACCEPTED]
                 R = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)[rows]
@@ -621,7 +615,7 @@ class HypothesisBank:
             consistent = h.take_scan(outcome, self._evidence(densities, updates, missed),
                                      config.inconsistency_log_ratio,
                                      _Pending(prior_x, prior_P, accepted, R, outcome, densities),
-                                     self._new_view(h, filt.x), run_posts)
+                                     self._new_view(h, filt.x), (run_posts, run_distinct))
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
                 self._learn_detection(seen_in_view, missed)
 

@@ -13,9 +13,9 @@ A pose is published only while LOCALIZED or DEGRADED.
 
 Confirmation (``confirms``): a hypothesis alone in the bank, vetted, consistent for
 confirm_scans scans, having matched min_posts_to_confirm distinct posts (posts closer together
-than the sensor's noise count as one) in one scan or, with the bank's posts_over_run, over its
-consistent run while alone, from the scans it explained whole; or, with confirm_views > 0,
-posts from that many viewpoints. It loses it (``unconfirms``) when
+than the sensor's noise count as one) in one scan, or run_posts_to_confirm (> 0) distinct
+posts over its consistent run while alone, from the scans it explained whole; or, with
+confirm_views > 0, posts from that many viewpoints. It loses it (``unconfirms``) when
 inconsistent for lost_after_scans scans, or when its position std exceeds lost_position_std
 (> 0; 0: never on the covariance alone).
 """
@@ -43,6 +43,7 @@ class StatusLimits(NamedTuple):
     degraded_min_posts: int
     degraded_position_std: float    # [m]
     degraded_yaw_std: float         # [rad]
+    run_posts_to_confirm: int = 0   # distinct posts over a lone consistent run; 0: off
 
 
 class Standing(NamedTuple):
@@ -55,6 +56,7 @@ class Standing(NamedTuple):
     views: int                      # viewpoints with posts matched since vetted
     position_std: float             # largest position std [m]
     yaw_std: float                  # [rad]
+    run_posts: int = 0              # distinct posts over its consistent run while alone
 
 
 def lost_by_covariance(position_std: float, limits: StatusLimits) -> bool:
@@ -73,6 +75,7 @@ def confirms(h: Standing, alone: bool, limits: StatusLimits) -> bool:
     return (alone and not h.confirmed and h.vetted
             and h.consistent_run >= limits.confirm_scans
             and (h.most_posts >= limits.min_posts_to_confirm
+                 or 0 < limits.run_posts_to_confirm <= h.run_posts
                  or 0 < limits.confirm_views <= h.views))
 
 
