@@ -155,6 +155,7 @@ class Simulator:
         self._pose = tuple(float(v) for v in config.initial_pose)
         self._circles = config.world.circles()
         self._segments = config.world.segments()
+        self._static_segments = self._segments
         self._beam_angles = config.lidar.beam_angles()
         # The landmark sensor's objects: the posts (truth: their index), then the cylinders
         # (post-like objects that are not posts: UNMAPPED).
@@ -297,6 +298,16 @@ class Simulator:
         if now - stamp > self._config.motors.command_timeout:
             return CommandResult(True, 'stale: older than command_timeout, acts as zero')
         return CommandResult(True)
+
+    def set_obstacles(self, segments) -> None:
+        """Segments (K, 4) (x1, y1, x2, y2) [m] in map that the LiDAR sees besides the world's
+        walls until the next call: the bodies of other robots (fleet.py). An empty array:
+        the world alone."""
+        extra = np.asarray(segments, dtype=float).reshape(-1, 4)
+        if not np.isfinite(extra).all():
+            raise ConfigError('obstacle segments must be finite')
+        self._segments = (np.vstack((self._static_segments, extra)) if len(extra)
+                          else self._static_segments)
 
     def kick(self, dx: float, dy: float, dyaw: float) -> CommandResult:
         """Displace the true pose now by (dx, dy) [m] in map and dyaw [rad]."""
