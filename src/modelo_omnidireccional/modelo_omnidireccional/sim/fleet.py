@@ -43,21 +43,27 @@ def body_segments(pose, half_x: float, half_y: float) -> np.ndarray:
     return np.array([(*corners[k], *corners[(k + 1) % 4]) for k in range(4)])
 
 
+def check_one_world(configs) -> None:
+    """ConfigError unless the SimConfigs share one world and one physics rate."""
+    configs = list(configs)
+    if not configs or not all(isinstance(c, SimConfig) for c in configs):
+        raise ConfigError('a fleet needs one or more SimConfig')
+    world, rate = configs[0].world, configs[0].physics_rate
+    for i, c in enumerate(configs[1:], start=1):
+        if c.world != world:
+            raise ConfigError(f'robot {i} is in another world: a fleet shares one')
+        if c.physics_rate != rate:
+            raise ConfigError(f'robot {i} has physics_rate {c.physics_rate}, robot 0 '
+                              f'{rate}: a fleet steps together')
+
+
 class Fleet:
     """Robots sharing one world (the first configuration's); robots[i] is the i-th one's
     Simulator, to command and read as a lone robot's."""
 
     def __init__(self, configs, seeds=None):
         configs = list(configs)
-        if not configs or not all(isinstance(c, SimConfig) for c in configs):
-            raise ConfigError('a fleet needs one or more SimConfig')
-        world, rate = configs[0].world, configs[0].physics_rate
-        for i, c in enumerate(configs[1:], start=1):
-            if c.world != world:
-                raise ConfigError(f'robot {i} is in another world: a fleet shares one')
-            if c.physics_rate != rate:
-                raise ConfigError(f'robot {i} has physics_rate {c.physics_rate}, robot 0 '
-                                  f'{rate}: a fleet steps together')
+        check_one_world(configs)
         seeds = [None] * len(configs) if seeds is None else list(seeds)
         if len(seeds) != len(configs):
             raise ConfigError(f'{len(seeds)} seeds for {len(configs)} robots')
@@ -71,21 +77,23 @@ class Fleet:
     def time(self) -> float:
         return self.robots[0].time
 
-    def bodies(self, but: int = -1) -> np.ndarray:
-        """(4 (N - 1), 4) segments of every robot's body but robot `but`'s, at their poses."""
-        rows = [body_segments(robot.pose, *extent)
-                for k, (robot, extent) in enumerate(zip(self.robots, self._extents))
-                if k != but]
-        return np.vstack(rows) if rows else np.zeros((0, 4))
-
     def step(self) -> list:
         """One physics step of every robot: a StepOutput each, in the robots' order."""
-        out: list[StepOutput] = []
         if len(self.robots) == 1:
             return [self.robots[0].step()]
-        poses = [robot.pose for robot in self.robots]     # at the start of the step
-        for k, robot in enumerate(self.robots):
-            robot.set_obstacles(np.vstack([body_segments(p, *e) for j, (p, e) in
-                                           enumerate(zip(poses, self._extents)) if j != k]))
-            out.append(robot.step())
-        return out
+        show_each_other(self.robots, self._extents)
+        return [robot.step() for robot in self.robots]
+
+
+def show_each_other(simulators, extents=None) -> None:
+    """Before a physics step of each of these simulators (one world): every one's LiDAR is
+    given the others' bodies at their poses now (Simulator.set_obstacles). What Fleet.step
+    does, for whoever steps the simulators itself (offline.fleet)."""
+    simulators = list(simulators)
+    if len(simulators) < 2:
+        return
+    extents = [body_half_extents(s.config) for s in simulators] if extents is None \
+        else extents
+    bodies = [body_segments(s.pose, *e) for s, e in zip(simulators, extents)]
+    for k, robot in enumerate(simulators):
+        robot.set_obstacles(np.vstack([b for j, b in enumerate(bodies) if j != k]))

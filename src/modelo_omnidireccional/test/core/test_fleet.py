@@ -115,3 +115,54 @@ def test_a_fleet_refuses_what_it_cannot_step_together():
         Fleet([CONFIG, CONFIG], [1])
     with pytest.raises(ConfigError, match='finite'):
         Simulator(CONFIG).set_obstacles([(0.0, 0.0, math.nan, 1.0)])
+
+
+# --- two robots lapping their squares, in process ---------------------------------------------
+_TWO: dict = {}
+
+
+def two_robots(seed):
+    """(traces, scans in which each robot's LiDAR had the other's body in view): the run of
+    offline.fleet.two_robot_square step by step (FleetPipeline.run's loop), looking between
+    steps, once a scan period, at each robot's true ranges with and without the other body."""
+    if seed not in _TWO:
+        from modelo_omnidireccional.offline.fleet import FleetPipeline, inner_square
+        from modelo_omnidireccional.offline.pipeline import PipelineConfig
+        from modelo_omnidireccional.sim.fleet import show_each_other
+        first = PipelineConfig(seed=seed)
+        fleet = FleetPipeline([first, inner_square(first, seed + 1)])
+        sims = [p.sim for p in fleet.pipelines]
+        seen = [0, 0]
+        while not fleet.finished:
+            if sims[0].step_count % sims[0].config.steps_per_scan == 0:
+                show_each_other(sims)
+                for k, sim in enumerate(sims):
+                    with_body = sim.true_ranges()
+                    sim.set_obstacles(np.zeros((0, 4)))
+                    seen[k] += int(np.any(with_body != sim.true_ranges()))
+            fleet.step()
+        _TWO[seed] = ([p.trace() for p in fleet.pipelines], seen)
+    return _TWO[seed]
+
+
+def _ate(trace):
+    e = trace.ekf
+    published = np.asarray(e.published, dtype=bool)
+    error = np.hypot(*(e.pose[:, :2] - trace.truth[:, :2]).T)[published]
+    return float(np.sqrt(np.mean(error ** 2)))
+
+
+@pytest.mark.parametrize('seed', [0, 3])
+def test_two_robots_lap_their_squares_each_ekf_as_good_as_alone(seed):
+    """The seed's 4 m square and the 2 m square inside it, one robot each (offline/fleet.py):
+    both complete their laps (80 waypoints), each EKF's ATE <= 1 cm (alone, the 4 m
+    square's is about 3 mm), the inner robot's LiDAR has the outer robot in view in many
+    scans, and no detection that is not a post (the other robot's body) is taken for one."""
+    traces, seen = two_robots(seed)
+    for trace in traces:
+        assert trace.done and int(trace.reached[-1]) == 79
+        assert _ate(trace) <= 0.01, _ate(trace)
+        taken = sum(int(np.sum((status == 'accepted') & (truth < 0)))
+                    for truth, status in zip(trace.landmark_truth, trace.landmark_status))
+        assert taken == 0
+    assert seen[1] >= 100, seen
