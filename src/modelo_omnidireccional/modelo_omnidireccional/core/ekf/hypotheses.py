@@ -320,6 +320,7 @@ class HypothesisBank:
         self.window_scans = int(window_scans)   # scans of each hypothesis' NIS window
         self.scanner, self.scoring = scanner, scoring
         self.posts = None
+        self._near = None            # per post, the posts within the distinct limit
         self._visibility = None
         self._mean_visible = 0.0
         # (Visibility, mean_visible) by scanner model, for the current map: the learned window
@@ -353,6 +354,7 @@ class HypothesisBank:
         every hypothesis' filter."""
         self.posts = np.asarray(posts, dtype=float)
         self._models = {}
+        self._near = None
         self._build_visibility()
         for h in self.hypotheses:
             h.track.filter.set_posts(self.posts)
@@ -659,15 +661,29 @@ class HypothesisBank:
         """How many of the posts (map indices) count towards confirmation: greedily, in
         index order, a post farther than distinct_post_sigmas range sigmas from every post
         already counted."""
-        limit = self.config.distinct_post_sigmas * self.ekf_config.range_std
-        if limit <= 0.0 or len(posts) < 2:
+        if len(posts) < 2:
             return len(posts)
-        kept = []
+        near = self._near_posts()
+        if near is None:
+            return len(set(posts))
+        kept: set = set()
         for j in sorted(set(posts)):
-            x, y = self.posts[j]
-            if all(math.hypot(x - kx, y - ky) > limit for kx, ky in kept):
-                kept.append((x, y))
+            if kept.isdisjoint(near[j]):
+                kept.add(j)
         return len(kept)
+
+    def _near_posts(self) -> Optional[list]:
+        """Per post of the map, the other posts within distinct_post_sigmas range sigmas of
+        it (computed once per map); None when every post counts."""
+        limit = self.config.distinct_post_sigmas * self.ekf_config.range_std
+        if limit <= 0.0 or self.posts is None:
+            return None
+        if self._near is None:
+            points = self.posts.tolist()
+            self._near = [{k for k, (qx, qy) in enumerate(points)
+                           if k != j and not math.hypot(px - qx, py - qy) > limit}
+                          for j, (px, py) in enumerate(points)]
+        return self._near
 
     def _new_view(self, h: Hypothesis, x) -> bool:
         """The hypothesis' pose moved far enough since its last counted view for this scan
