@@ -65,14 +65,15 @@
     #   the best one's by this much [-]
     ambiguity_margin: 9.210340371976184
     # A detection whose probability of being clutter under the filter's prior exceeds this moves
-    #   the pose only once corroboration_sightings earlier scans saw the same object (after a
+    #   the pose only once corroboration_sightings other scans saw the same object (after a
     #   stretch without landmarks a wide prior puts a post in the gate of any false detection);
-    #   1: never asked [-]
+    #   it is then applied in its place; 1: never asked [-]
     corroboration_risk: 0.001
-    # How far back the earlier sightings of a risky detection may be [s]
+    # How far before or after a risky detection its other sightings may be (at most
+    #   buffer_duration is kept) [s]
     corroboration_window: 1.0
-    # Earlier scans that must have seen a risky detection's object (the same point in odom,
-    #   within the gate) [-]
+    # Other scans that must have seen a risky detection's object (the same point in odom, within
+    #   the gate) [-]
     corroboration_sightings: 2
     # Initial covariance diagonal (Sigma0), x [m^2]
     initial_variance_x: 0.01

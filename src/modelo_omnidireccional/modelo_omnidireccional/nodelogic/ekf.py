@@ -327,13 +327,15 @@ PARAMS = [
           'exceeds the best one\'s by this much [-]', (0.0, 1e6)),
     Param('corroboration_risk', float(_D.corroboration_risk),
           'A detection whose probability of being clutter under the filter\'s prior exceeds '
-          'this moves the pose only once corroboration_sightings earlier scans saw the same '
+          'this moves the pose only once corroboration_sightings other scans saw the same '
           'object (after a stretch without landmarks a wide prior puts a post in the gate of '
-          'any false detection); 1: never asked [-]', (0.0, 1.0)),
+          'any false detection); it is then applied in its place; 1: never asked [-]',
+          (0.0, 1.0)),
     Param('corroboration_window', float(_D.corroboration_window),
-          'How far back the earlier sightings of a risky detection may be [s]', (1e-3, 60.0)),
+          'How far before or after a risky detection its other sightings may be (at most '
+          'buffer_duration is kept) [s]', (1e-3, 60.0)),
     Param('corroboration_sightings', _D.corroboration_sightings,
-          'Earlier scans that must have seen a risky detection\'s object (the same point in '
+          'Other scans that must have seen a risky detection\'s object (the same point in '
           'odom, within the gate) [-]', (1, 100)),
     *_triple('initial_variance', _D.initial_covariance_diagonal,
              'Initial covariance diagonal (Sigma0)', ('m^2', 'm^2', 'rad^2'), (0.0, 1e6)),

@@ -131,3 +131,36 @@ def test_the_second_sighting_is_declared_and_validated():
                        ('corroboration_sightings', 0), ('corroboration_sightings', 1.5)):
         with pytest.raises(ConfigError, match=field):
             EkfConfig(**{field: bad})
+
+
+def test_detections_that_waited_are_applied_once_their_second_sighting_comes():
+    """Under a 1 m prior a post seen in three scans in a row: the first two wait (their
+    clutter risk is above the limit), the third has its two earlier sightings; the track then
+    replays from the first, so all three inform the pose, in order. The end state is the one
+    of the filter that never waits (learned Q off, so the replay and the first application
+    are the same arithmetic), to the bit."""
+    post = DEFAULT_POSTS[5]
+    truth = np.array((post[0], post[1] - 3.0, 0.5 * math.pi))   # the post 3 m ahead
+    ends = {}
+    for risk in (1e-3, 1.0):
+        config = camera_config(corroboration_risk=risk, max_process_noise_scale=1.0)
+        ekf = EkfLocalizer(config, compose(truth, (0.3, -0.2, 0.05)),
+                           np.diag((1.0, 1.0, 0.01)), DEFAULT_POSTS)
+        odom, statuses = np.zeros(3), []
+        ekf.on_odometry(0.0, odom, np.zeros(3))
+        rng = np.random.default_rng(3)
+        for k in range(1, 4):
+            t = 0.1 * k
+            ekf.on_odometry(t, odom, np.zeros(3))
+            z = np.array(measure_truth(truth, post)) + rng.standard_normal(2) * (0.15, 0.013)
+            statuses.append(ekf.on_landmarks(t, [z]).updates[0].status)
+        ends[risk] = (ekf.filter.x.copy(), ekf.filter.P.copy(), statuses)
+    waited, never = ends[1e-3], ends[1.0]
+    assert waited[2][:2] == [AMBIGUOUS_POST, AMBIGUOUS_POST] and waited[2][2] == ACCEPTED
+    assert never[2] == [ACCEPTED] * 3
+    assert np.array_equal(waited[0], never[0]) and np.array_equal(waited[1], never[1])
+
+
+def measure_truth(pose, post):
+    dx, dy = post[0] - pose[0], post[1] - pose[1]
+    return math.hypot(dx, dy), math.remainder(math.atan2(dy, dx) - pose[2], 2.0 * math.pi)

@@ -102,14 +102,16 @@ class EkfConfig:
     ambiguity_margin: float = 2.0 * math.log(100.0)
     # Second sighting, for 'joint': a detection whose probability of being clutter, under
     # the filter's own prior and sensor model, exceeds corroboration_risk moves the pose
-    # only if corroboration_sightings earlier scans within corroboration_window seconds saw
-    # the same object (the same point in odom, within the gate of both detections' noise and
-    # the odometry's in between). The model's odds ignore the scans that saw nothing there:
-    # after a stretch without landmarks a wide prior puts a post in the gate of nearly every
-    # false detection, and one of them then pulls the pose metres off. A real landmark is
-    # seen again within a few scans; a false one or an outlier is not, and two unrelated ones
-    # agree by chance on a few % of pairs (a camera's 0.8 m^2 gate at 8 m in its 38 m^2 view),
-    # hence two earlier sightings. Risk 1 disables it [-], window [s], sightings [-].
+    # only once corroboration_sightings other scans within corroboration_window seconds of
+    # it (before it, or after it: the track then replays from it) saw the same object (the
+    # same point in odom, within the gate of both detections' noise and the odometry's in
+    # between). The model's odds ignore the scans that saw nothing there: after a stretch
+    # without landmarks a wide prior puts a post in the gate of nearly every false
+    # detection, and one of them then pulls the pose metres off. A real landmark is seen
+    # again within a few scans; a false one or an outlier is not, and two unrelated ones
+    # agree by chance on a few % of pairs (a camera's 0.8 m^2 gate at 8 m in its 38 m^2
+    # view), hence two sightings. Only scans the timeline still holds count (a window longer
+    # than buffer_duration is cut to it). Risk 1 disables it [-], window [s], sightings [-].
     corroboration_risk: float = 1e-3
     corroboration_window: float = 1.0
     corroboration_sightings: int = 2

@@ -19,6 +19,9 @@ from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_term
                      range_bearing, velocity_increment)
 
 
+UNCONFIRMED = 'unconfirmed'   # the reason's start for a detection waiting for a second sighting
+
+
 class PredictResult(NamedTuple):
     accepted: bool
     reason: str = ''
@@ -576,8 +579,8 @@ class LandmarkEkf:
                     # Nothing safe left to tighten the pose: these wait for a second sighting.
                     for i, risk in deferred.items():
                         results[i] = UpdateResult(
-                            AMBIGUOUS_POST, f'unconfirmed: clutter at {risk:.2g} until an '
-                            'earlier scan saw it too', options[i][0].post)
+                            AMBIGUOUS_POST, f'{UNCONFIRMED}: clutter at {risk:.2g} until '
+                            'another scan sees it too', options[i][0].post)
                     break
             groups = joint.clusters([[] if i in deferred else options.get(i, [])
                                      for i in range(m)])

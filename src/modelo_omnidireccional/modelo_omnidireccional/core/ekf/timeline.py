@@ -58,7 +58,7 @@ import numpy as np
 
 from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED
 from .config import EkfConfig
-from .filter import LandmarkEkf
+from .filter import UNCONFIRMED, LandmarkEkf
 from ..errors import ConfigError
 from ..geometry import arc_fraction, between, compose, inverse
 
@@ -160,6 +160,9 @@ class Track:
         self._skip = frozenset()     # arrival numbers of scans it was born after
         self._after: dict = {}       # arrival number -> _Checkpoint after that input
         self._outcome: dict = {}     # arrival number -> {status: count} of a scan
+        # arrival number -> detections of a scan left waiting for a second sighting
+        self._unconfirmed: dict = {}
+        self._replay_from: Optional[int] = None
         self._now: Optional[_Checkpoint] = None
         self.counts = dict.fromkeys(_OUTCOMES + ('reacquisitions',), 0)
         self.last_nis: Optional[float] = None
@@ -221,7 +224,7 @@ class Track:
         odometry anchors it; nothing it applied before is its own any more."""
         self._start = (self.filter.x.copy(), self.filter.P.copy())
         self._base = self._base_key = self._now = None
-        self._after, self._outcome = {}, {}
+        self._after, self._outcome, self._unconfirmed = {}, {}, {}
 
     def anchor(self, event: Input, skip=frozenset()) -> None:
         """Anchored at an odometry input with the start state; the scans of arrival numbers
@@ -254,10 +257,16 @@ class Track:
                 break
         self.filter.set_state(checkpoint.x, checkpoint.P, checkpoint.q_acc)
         self._now = checkpoint
+        self._replay_from = None
         for position in range(start, end):
             event = events[position]
             if self.owns(event):
                 self._process(events, position, event.key[2] == new)
+        if self._replay_from is not None:
+            # A new scan gave earlier detections their second sighting: apply them in place
+            # (the replay is not a first application of anything).
+            again, self._replay_from = self._replay_from, None
+            self.replay(events, again, end, -1)
 
     def _following_odometry(self, events: list, position: int) -> Input:
         for event in events[position + 1:]:
@@ -295,7 +304,7 @@ class Track:
                 pose_noise = self._interpolation_variances(odom_stamp, event.stamp,
                                                            following.stamp)
             x_prior, q_acc = ekf.x, ekf.q_acc    # replaced, not changed, by the update
-            seen = self._seen_before(events, position, odom_pose)
+            seen = self._seen_around(events, position, odom_pose)
             updates, P_prior = self._update_scan(event, pose_noise, seen)
             if ekf.scan_informed:
                 # The factor on Q learns from each scan once (not again when replayed), with
@@ -306,6 +315,12 @@ class Track:
                                             updates)
                 ekf.q_acc = np.zeros_like(ekf.q_acc)
             self._account(seq, updates, new)
+            waiting = tuple(i for i, u in enumerate(updates) if u.status == AMBIGUOUS_POST
+                            and u.reason.startswith(UNCONFIRMED))
+            if waiting:
+                self._unconfirmed[seq] = waiting
+            else:
+                self._unconfirmed.pop(seq, None)
             lost = self._lost_after(now.lost, updates, new)
             if new and self.collect:
                 self.first_applied.append((event.stamp, tuple(updates)))
@@ -314,6 +329,11 @@ class Track:
         self._after[seq] = self._now
         if new:
             self.took = True
+            if event.kind == _SCAN:
+                earliest = self._confirmed_before(events, position)
+                if earliest is not None and (self._replay_from is None
+                                             or earliest < self._replay_from):
+                    self._replay_from = earliest
 
     def _interpolation_variances(self, start: float, stamp: float, end: float):
         """Body-frame variances (x, y, theta) of the interpolated odometry pose at `stamp`
@@ -329,76 +349,133 @@ class Track:
         variances = tuple((a * scale) ** 2 for a in self.config.interpolation_accel_std)
         return variances if any(v > 0.0 for v in variances) else None
 
-    def _seen_before(self, events: list, position: int, odom_pose):
-        """For the scan events[position], applied at odom_pose: a function of a detection's
-        index that says whether corroboration_sightings scans of this track in the
-        corroboration_window before it saw the same object, i.e. a detection of each lands on the same point of odom within
-        the gate (chi^2, gate_probability) of both detections' noise (R through the polar to
-        Cartesian Jacobian) and the odometry's own error in between (the process noise
-        densities times the learned factor; the heading's error swings the point by r dtheta).
-        The comparison is in odom, independent of the map pose: a wide prior, which puts a post
-        in the gate of any detection, does not make two unrelated detections agree. Computed
-        only when asked (a detection the filter finds risky), once per scan."""
-        event = events[position]
-        config = self.config
-        start = event.stamp - config.corroboration_window
-        cache: dict = {}
-        earlier: list = []
+    # --- second sightings --------------------------------------------------------------------
 
-        def points(pose, detections, covariances):
-            z = np.asarray(detections, dtype=float).reshape(-1, 2)
-            r, b = z[:, 0], z[:, 1]
-            ok = np.isfinite(r) & np.isfinite(b) & (r > 0.0)
-            angle = pose[2] + b
-            c, s = np.cos(angle), np.sin(angle)
-            p = np.stack((pose[0] + r * c, pose[1] + r * s), axis=1)
-            J = np.empty((len(z), 2, 2))                 # d(point) / d(range, bearing), odom
-            J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1] = c, -r * s, s, r * c
-            R = (np.broadcast_to(config.measurement_covariance, (len(z), 2, 2))
-                 if covariances is None else np.asarray(covariances, dtype=float))
-            C = np.einsum('kij,kjl,kml->kim', J, R, J)
-            return p, C, r, ok
+    def _sightings(self, event: Input, odom_pose):
+        """The scan's valid detections as points in odom: (indices, points (K, 2), their
+        covariances (K, 2, 2) through the polar to Cartesian Jacobian, ranges (K,))."""
+        z = np.asarray(event.detections, dtype=float).reshape(-1, 2)
+        r, b = z[:, 0], z[:, 1]
+        ok = np.isfinite(r) & np.isfinite(b) & (r > 0.0)
+        index = np.flatnonzero(ok)
+        r, b = r[ok], b[ok]
+        angle = odom_pose[2] + b
+        c, s = np.cos(angle), np.sin(angle)
+        points = np.stack((odom_pose[0] + r * c, odom_pose[1] + r * s), axis=1)
+        J = np.empty((len(r), 2, 2))                 # d(point) / d(range, bearing), odom
+        J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1] = c, -r * s, s, r * c
+        if event.covariances is None:
+            R = np.broadcast_to(self.config.measurement_covariance, (len(r), 2, 2))
+        else:
+            R = np.asarray(event.covariances, dtype=float).reshape(-1, 2, 2)[ok]
+        return index, points, np.einsum('kij,kjl,kml->kim', J, R, J), r
+
+    def _around(self, events: list, position: int) -> list:
+        """The other scans of this track within corroboration_window of events[position],
+        before and after it, that it applied: (position, event, odom pose at its stamp)."""
+        stamp, window = events[position].stamp, self.config.corroboration_window
+        out = []
+        for step in (-1, 1):
+            j = position + step
+            while 0 <= j < len(events) and abs(events[j].stamp - stamp) <= window:
+                other = events[j]
+                after = self._after.get(other.key[2])
+                if other.kind == _SCAN and after is not None and self.owns(other):
+                    out.append((j, other, after.odom_pose))
+                j += step
+        return out
+
+    def _matching_scans(self, point, C, r: float, pose, others) -> list:
+        """Positions of the scans among others (_around's, with their _sightings) with a
+        detection on the same point of odom: within the gate of both detections' noise and
+        the odometry's own error in between (the process noise densities times the learned
+        factor over the time and motion between them; the heading's error swings the point by
+        r dtheta)."""
+        config = self.config
+        (qx, qy, qt), (kx, ky, kt) = config.noise_density, config.noise_per_distance
+        factor = self.filter.noise.value
+        found = []
+        for position, stamp, other_pose, (_, p_other, C_other, _) in others:
+            if not len(p_other):
+                continue
+            dt = abs(stamp)
+            moved = math.hypot(pose[0] - other_pose[0], pose[1] - other_pose[1])
+            turned = abs(math.remainder(pose[2] - other_pose[2], 2.0 * math.pi))
+            drift = factor * (max(qx, qy) ** 2 * dt + max(kx, ky) ** 2 * moved
+                              + (qt * qt * dt + kt * kt * turned) * r * r)
+            S = C_other + C + drift * np.eye(2)
+            d = p_other - point
+            det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+            d2 = (S[:, 1, 1] * d[:, 0] ** 2 - 2.0 * S[:, 0, 1] * d[:, 0] * d[:, 1]
+                  + S[:, 0, 0] * d[:, 1] ** 2) / det
+            if np.any(d2 <= config.gate_threshold):
+                found.append(position)
+        return found
+
+    def _seen_around(self, events: list, position: int, odom_pose):
+        """For the scan events[position], applied at odom_pose: a function of a detection's
+        index that says whether corroboration_sightings other scans of this track within
+        corroboration_window of it, before or after, saw the same object (_matching_scans).
+        The comparison is in odom, independent of the map pose: a wide prior, which puts a
+        post in the gate of any detection, does not make two unrelated detections agree.
+        Computed only when asked (a detection the filter finds risky), once per scan."""
+        event = events[position]
+        cache: dict = {}
+        state: dict = {}
 
         def corroborated(i: int) -> bool:
             if i in cache:
                 return cache[i]
-            if not earlier:
-                earlier.append(None)
-                for j in range(position - 1, -1, -1):
-                    before = events[j]
-                    if before.stamp < start:
-                        break
-                    after = self._after.get(before.key[2])
-                    if before.kind != _SCAN or after is None or not self.owns(before):
-                        continue
-                    p, C, _, ok = points(after.odom_pose, before.detections, before.covariances)
-                    if ok.any():
-                        earlier.append((event.stamp - before.stamp, after.odom_pose, p[ok],
-                                        C[ok]))
-            p, C, r, ok = points(odom_pose, event.detections, event.covariances)
-            found, matches = False, 0
-            if ok[i]:
-                (qx, qy, qt), (kx, ky, kt) = config.noise_density, config.noise_per_distance
-                factor = self.filter.noise.value
-                for dt, pose, p_before, C_before in earlier[1:]:
-                    moved = math.hypot(odom_pose[0] - pose[0], odom_pose[1] - pose[1])
-                    turned = abs(math.remainder(odom_pose[2] - pose[2], 2.0 * math.pi))
-                    drift = factor * (max(qx, qy) ** 2 * dt + max(kx, ky) ** 2 * moved
-                                      + (qt * qt * dt + kt * kt * turned) * r[i] * r[i])
-                    S = C_before + C[i] + drift * np.eye(2)
-                    d = p_before - p[i]
-                    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-                    d2 = (S[:, 1, 1] * d[:, 0] ** 2 - 2.0 * S[:, 0, 1] * d[:, 0] * d[:, 1]
-                          + S[:, 0, 0] * d[:, 1] ** 2) / det
-                    if np.any(d2 <= config.gate_threshold):
-                        matches += 1
-                        if matches >= config.corroboration_sightings:
-                            found = True
-                            break
+            if not state:
+                state['mine'] = self._sightings(event, odom_pose)
+                state['others'] = [(j, other.stamp - event.stamp, pose,
+                                    self._sightings(other, pose))
+                                   for j, other, pose in self._around(events, position)]
+            index, points, C, r = state['mine']
+            rows = np.flatnonzero(index == i)
+            found = bool(rows.size) and len(self._matching_scans(
+                points[rows[0]], C[rows[0]], float(r[rows[0]]), odom_pose,
+                state['others'])) >= self.config.corroboration_sightings
             cache[i] = found
             return found
 
         return corroborated
+
+    def _confirmed_before(self, events: list, position: int) -> Optional[int]:
+        """After the first application of the scan events[position]: the position of the
+        earliest scan before it, within corroboration_window, with a detection that waited
+        for a second sighting and has its sightings now (this scan's among them), or None.
+        The track then replays from there, so those detections inform the pose too instead of
+        being lost (a landmark in view for a few scans would give little else)."""
+        if not self._unconfirmed:
+            return None
+        stamp, window = events[position].stamp, self.config.corroboration_window
+        needed = self.config.corroboration_sightings
+        earliest = None
+        k = position - 1
+        while k >= 0 and stamp - events[k].stamp <= window:
+            earlier = events[k]
+            waiting = self._unconfirmed.get(earlier.key[2])
+            after = self._after.get(earlier.key[2])
+            if waiting and after is not None and self._waits_no_more(events, k, after.odom_pose,
+                                                                     waiting, position, needed):
+                earliest = k
+            k -= 1
+        return earliest
+
+    def _waits_no_more(self, events, k, odom_pose, waiting, position, needed) -> bool:
+        """A detection of scan events[k] among `waiting` has its sightings now, the scan at
+        `position` among them."""
+        index, points, C, r = self._sightings(events[k], odom_pose)
+        others = [(o, other.stamp - events[k].stamp, pose, self._sightings(other, pose))
+                  for o, other, pose in self._around(events, k)]
+        for row, i in enumerate(index.tolist()):
+            if i in waiting:
+                matched = self._matching_scans(points[row], C[row], float(r[row]), odom_pose,
+                                               others)
+                if position in matched and len(matched) >= needed:
+                    return True
+        return False
 
     def _update_scan(self, event: Input, pose_noise, seen=None) -> tuple:
         """The scan's updates, and the prior covariance they were applied with (what the
@@ -492,6 +569,7 @@ class Track:
             seq = event.key[2]
             after = self._after.pop(seq, None)
             self._outcome.pop(seq, None)
+            self._unconfirmed.pop(seq, None)
             if after is not None:
                 self._base, self._base_key = after, event.key
 
