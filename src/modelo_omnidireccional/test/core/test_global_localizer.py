@@ -82,6 +82,18 @@ def make(posts=POSTS, **changes):
 
 # --- the bank ---------------------------------------------------------------------------------
 
+def test_a_new_map_forgets_the_posts_a_run_matched_in_the_old_one():
+    """The posts of a hypothesis' run are indices into the map: a map with fewer posts must
+    not be read with them (the node's /posts can change at any time)."""
+    camera = EkfConfig(range_std=0.15, bearing_std=0.013)
+    bank = HypothesisBank(camera, POSTS, SCANNER, ScoringConfig())
+    h = bank.add_known(POSTS.mean(axis=0).tolist() + [0.0])
+    h.run_posts, h.run_distinct = frozenset({3, 12, 15}), 3
+    bank.set_map(POSTS[:8])
+    assert h.run_posts == frozenset() and h.run_distinct == 0
+    assert bank.distinct_posts([1, 2, 7]) == 3
+
+
 def test_posts_closer_than_the_noise_count_once_towards_confirmation():
     """A cluster of three landmarks 0.15-0.25 m apart fixes the pose no better than one at a
     camera's 0.15 m range noise (distinct_post_sigmas 3: 0.45 m), so three posts of a cluster

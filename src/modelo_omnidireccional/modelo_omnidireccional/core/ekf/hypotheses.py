@@ -291,6 +291,10 @@ class Hypothesis:
             self.run_posts, self.run_distinct = frozenset(), 0
         return consistent
 
+    def map_replaced(self) -> None:
+        """The map changed: the posts of its run were indices into the old one."""
+        self.run_posts, self.run_distinct = frozenset(), 0
+
     def vet(self) -> None:
         if not self.vetted:
             self.vetted = True
@@ -358,6 +362,7 @@ class HypothesisBank:
         self._build_visibility()
         for h in self.hypotheses:
             h.track.filter.set_posts(self.posts)
+            h.map_replaced()
 
     def set_scanner(self, scanner: ScannerModel, count_missed: bool = True) -> None:
         """Another sensor model (SensorExtent's learned window); count_missed False: no post
