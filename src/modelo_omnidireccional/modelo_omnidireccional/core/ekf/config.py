@@ -34,6 +34,14 @@ def _check_scalar(name: str, value, low: float, high: float = math.inf,
     return v
 
 
+def _check_whole(name: str, value, lowest: int) -> int:
+    """A whole number (not a bool) >= lowest, as an int; ConfigError otherwise."""
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer))
+            or value < lowest):
+        raise ConfigError(f'{name} must be a whole number >= {lowest}, got {value!r}')
+    return int(value)
+
+
 @dataclass(frozen=True)
 class EkfConfig:
     """Parameters of the filter and of its time handling (the Localizer reads the last group).
@@ -177,12 +185,8 @@ class EkfConfig:
         object.__setattr__(self, 'corroboration_window',
                            _check_scalar('corroboration_window', self.corroboration_window, 0.0,
                                          low_open=True))
-        if (isinstance(self.corroboration_sightings, (bool, np.bool_))
-                or not isinstance(self.corroboration_sightings, (int, np.integer))
-                or self.corroboration_sightings < 1):
-            raise ConfigError('corroboration_sightings must be a whole number >= 1, got '
-                              f'{self.corroboration_sightings!r}')
-        object.__setattr__(self, 'corroboration_sightings', int(self.corroboration_sightings))
+        object.__setattr__(self, 'corroboration_sightings', _check_whole(
+            'corroboration_sightings', self.corroboration_sightings, 1))
         object.__setattr__(self, 'clutter_density',
                            _check_scalar('clutter_density', self.clutter_density, 0.0))
         object.__setattr__(self, 'ambiguity_margin',
@@ -193,12 +197,8 @@ class EkfConfig:
         object.__setattr__(self, 'max_process_noise_scale',
                            _check_scalar('max_process_noise_scale', self.max_process_noise_scale,
                                          1.0, 1e6, low_open=False))
-        if (isinstance(self.reacquire_after_scans, (bool, np.bool_))
-                or not isinstance(self.reacquire_after_scans, (int, np.integer))
-                or self.reacquire_after_scans < 0):
-            raise ConfigError('reacquire_after_scans must be a whole number >= 0, got '
-                              f'{self.reacquire_after_scans!r}')
-        object.__setattr__(self, 'reacquire_after_scans', int(self.reacquire_after_scans))
+        object.__setattr__(self, 'reacquire_after_scans',
+                           _check_whole('reacquire_after_scans', self.reacquire_after_scans, 0))
         object.__setattr__(self, 'reacquire_std',
                            _check_vector('reacquire_std', self.reacquire_std, 3))
 

@@ -385,6 +385,13 @@ class Track:
                 j += step
         return out
 
+    def _others(self, events: list, position: int) -> list:
+        """_around's scans with their time from events[position] and their _sightings:
+        (position, dt, odom pose, sightings), what _matching_scans compares with."""
+        stamp = events[position].stamp
+        return [(j, other.stamp - stamp, pose, self._sightings(other, pose))
+                for j, other, pose in self._around(events, position)]
+
     def _matching_scans(self, point, C, r: float, pose, others) -> list:
         """Positions of the scans among others (_around's, with their _sightings) with a
         detection on the same point of odom: within the gate of both detections' noise and
@@ -428,9 +435,7 @@ class Track:
                 return cache[i]
             if not state:
                 state['mine'] = self._sightings(event, odom_pose)
-                state['others'] = [(j, other.stamp - event.stamp, pose,
-                                    self._sightings(other, pose))
-                                   for j, other, pose in self._around(events, position)]
+                state['others'] = self._others(events, position)
             index, points, C, r = state['mine']
             rows = np.flatnonzero(index == i)
             found = bool(rows.size) and len(self._matching_scans(
@@ -467,8 +472,7 @@ class Track:
         """A detection of scan events[k] among `waiting` has its sightings now, the scan at
         `position` among them."""
         index, points, C, r = self._sightings(events[k], odom_pose)
-        others = [(o, other.stamp - events[k].stamp, pose, self._sightings(other, pose))
-                  for o, other, pose in self._around(events, k)]
+        others = self._others(events, k)
         for row, i in enumerate(index.tolist()):
             if i in waiting:
                 matched = self._matching_scans(points[row], C[row], float(r[row]), odom_pose,
