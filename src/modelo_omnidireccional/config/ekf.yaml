@@ -51,6 +51,10 @@
     # Random walk density of the odometry scale factor (estimate_odometry_scale), yaw
     #   [1/sqrt(s)]
     scale_noise_density_yaw: 0.001
+    # After each update, carry the covariance to the corrected pose as the invariant EKF does
+    #   (the right-invariant error on SE(2)), so one landmark seen again and again gives no
+    #   information about the rotation around it; false: the textbook update
+    invariant_update: true
     # Landmark range noise, 1 sigma [m]
     range_std: 0.005
     # Landmark bearing noise, 1 sigma [rad]

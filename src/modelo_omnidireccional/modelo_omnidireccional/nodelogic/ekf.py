@@ -82,8 +82,8 @@ TRIPLE_FIELDS = {'step_noise_std': 'step_noise_std', 'noise_density': 'noise_den
                  'scale_noise_density': 'scale_noise_density',
                  'reacquire_std': 'reacquire_std',
                  'interpolation_accel_std': 'interpolation_accel_std'}
-SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'range_std',
-                 'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
+SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'invariant_update',
+                 'range_std', 'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
                  'corroboration_risk', 'corroboration_window', 'corroboration_sightings',
                  'scan_timing', 'buffer_duration', 'reacquire_after_scans',
                  'max_process_noise_scale')
@@ -313,6 +313,10 @@ PARAMS = [
     *_triple('scale_noise_density', _D.scale_noise_density,
              'Random walk density of the odometry scale factor (estimate_odometry_scale)',
              ('1/sqrt(s)', '1/sqrt(s)', '1/sqrt(s)'), (0.0, 10.0)),
+    Param('invariant_update', _D.invariant_update,
+          'After each update, carry the covariance to the corrected pose as the invariant EKF '
+          'does (the right-invariant error on SE(2)), so one landmark seen again and again '
+          'gives no information about the rotation around it; false: the textbook update'),
     Param('range_std', float(_D.range_std), 'Landmark range noise, 1 sigma [m]', (0.0, 100.0)),
     Param('bearing_std', float(_D.bearing_std), 'Landmark bearing noise, 1 sigma [rad]',
           (0.0, math.pi)),

@@ -278,8 +278,9 @@ def test_per_second_noise_does_not_depend_on_the_odometry_rate():
 # --- single updates -------------------------------------------------------------------------
 
 def test_closed_form_update_with_one_post_straight_ahead():
+    """The textbook (additive) EKF update, invariant_update off."""
     sigma2, d = 0.04, 2.0
-    config = EkfConfig(range_std=0.1, bearing_std=0.05, **THREE_STATES)
+    config = EkfConfig(range_std=0.1, bearing_std=0.05, invariant_update=False, **THREE_STATES)
     r2, b2 = 0.1 ** 2, 0.05 ** 2
     ekf = LandmarkEkf(config, (0.0, 0.0, 0.0), initial_covariance=sigma2 * np.eye(3),
                       posts=[[d, 0.0]])
@@ -945,6 +946,53 @@ def test_seed_model_matches_filterpy_extended_kalman_filter():
             np.testing.assert_allclose(ours.K, theirs.filter.K, atol=1e-9, rtol=0)
             np.testing.assert_allclose(ours.S, theirs.filter.S, atol=1e-9, rtol=0)
     assert updates == 300
+
+
+def test_invariant_update_carries_the_covariance_to_the_corrected_estimate():
+    """invariant_update: the same state as the textbook update, and its covariance mapped by
+    T = I + (J shift) e_theta^T, J the rotation by +90 deg (LandmarkEkf.carry), in closed form."""
+    prior = np.array([[0.04, 0.01, -0.005], [0.01, 0.03, 0.002], [-0.005, 0.002, 0.02]])
+    results = []
+    for invariant in (False, True):
+        config = EkfConfig(range_std=0.1, bearing_std=0.05, invariant_update=invariant,
+                           **THREE_STATES)
+        ekf = LandmarkEkf(config, (0.5, -0.3, 0.4), initial_covariance=prior,
+                          posts=[[2.5, 1.0]])
+        assert ekf.update((2.4, 0.3), 0).accepted
+        results.append((ekf.x.copy(), ekf.P.copy()))
+    (x_textbook, P_textbook), (x_invariant, P_invariant) = results
+    np.testing.assert_allclose(x_invariant, x_textbook, atol=1e-15)
+    shift = x_textbook[:2] - np.array([0.5, -0.3])
+    assert np.hypot(*shift) > 0.01                       # the update did move the estimate
+    T = np.eye(3)
+    T[0, 2], T[1, 2] = -shift[1], shift[0]
+    np.testing.assert_allclose(P_invariant, T @ P_textbook @ T.T, atol=1e-15)
+
+
+def test_one_post_seen_again_and_again_says_nothing_of_the_rotation_around_it():
+    """A robot standing still sees one post 2000 times: turning the robot about the post (its
+    position on the circle with its heading) leaves every detection unchanged, so the std
+    along that direction must stay the prior's. The textbook update loses a fifth of it (each
+    update linearises at a moved estimate: information no detection gave); the invariant
+    one keeps it (within the few % of the direction's own change with the estimate)."""
+    post = np.array([3.0, 0.0])
+    sds = {}
+    for invariant in (False, True):
+        rng = np.random.default_rng(0)
+        config = EkfConfig(range_std=0.05, bearing_std=0.01, invariant_update=invariant,
+                           **THREE_STATES)
+        ekf = LandmarkEkf(config, (0.1, -0.2, 0.1), initial_covariance=0.04 * np.eye(3),
+                          posts=[post])
+        for _ in range(2000):
+            assert ekf.update(measurement_model(np.zeros(3), post)
+                              + rng.normal(0.0, [0.05, 0.01]), 0).accepted
+        p = ekf.x[:2]
+        rotation = np.array([-(p[1] - post[1]), p[0] - post[0], 1.0])
+        rotation /= np.linalg.norm(rotation)
+        sds[invariant] = math.sqrt(rotation @ ekf.P @ rotation)
+    prior_sd = 0.2
+    assert abs(sds[True] - prior_sd) < 0.05 * prior_sd, sds
+    assert sds[False] < 0.85 * prior_sd, sds
 
 
 # --- a seeded simulation ------------------------------------------------------------------------

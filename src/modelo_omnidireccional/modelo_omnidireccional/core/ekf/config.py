@@ -84,6 +84,14 @@ class EkfConfig:
     # Random walk of the scales, sigma^2 grows by q^2 per second [1/sqrt(s)]: the simulator's
     # are constant, a real floor's are not quite; small so the estimate still averages slip.
     scale_noise_density: tuple = (0.001, 0.001, 0.001)
+    # Carry the covariance to the corrected estimate after each update as the right-invariant
+    # error on SE(2) moves (the invariant EKF's update, LandmarkEkf.carry): the additive EKF
+    # keeps the prior's correlation of position and heading about the old estimate, so a
+    # landmark seen again from the corrected one gives information about the rotation around
+    # it that no measurement gave, and a filter that sees one landmark at a time grows
+    # confident while it drifts (its 99 % ellipse missed the truth on a third of the poses of
+    # such stretches, measured). Off in the seed's preset.
+    invariant_update: bool = True
 
     # --- measurement ------------------------------------------------------------------------
     measurement_noise: str = 'config'         # 'config': R below; 'detector': one R per detection
@@ -161,6 +169,10 @@ class EkfConfig:
             raise ConfigError('estimate_odometry_scale must be true or false, got '
                               f'{self.estimate_odometry_scale!r}')
         object.__setattr__(self, 'estimate_odometry_scale', bool(self.estimate_odometry_scale))
+        if not isinstance(self.invariant_update, (bool, np.bool_)):
+            raise ConfigError(f'invariant_update must be true or false, got '
+                              f'{self.invariant_update!r}')
+        object.__setattr__(self, 'invariant_update', bool(self.invariant_update))
         object.__setattr__(self, 'initial_scale_std',
                            _check_vector('initial_scale_std', self.initial_scale_std, 3,
                                          positive=True))
@@ -215,7 +227,7 @@ class EkfConfig:
                       noise_per_distance=(0.03, 0.10, 0.10),
                       estimate_odometry_scale=False,
                       initial_scale_std=(0.1, 0.1, 0.1),
-                      scale_noise_density=(0.001, 0.001, 0.001),
+                      scale_noise_density=(0.001, 0.001, 0.001), invariant_update=False,
                       measurement_noise='config', range_std=0.1, bearing_std=math.radians(5.0),
                       association='l1', gate_probability=0.99,
                       detection_probability=0.9, clutter_density=0.1 / (5.2 * math.radians(240.0)),

@@ -404,7 +404,31 @@ class LandmarkEkf:
 
     # --- update -----------------------------------------------------------------------------------
 
-    def _apply(self, terms, post: int) -> UpdateResult:
+    def carry(self, P, shift):
+        """P carried to an estimate moved by shift (its first two terms, the position [m]) as
+        the right-invariant error on SE(2) moves: T P T^T with T the identity but for
+        T[:2, 2] = J shift, J the rotation by +90 deg. With the right-invariant error
+        eta = X_est X_true^-1 (X in SE(2)), the pose error's own covariance does not depend
+        on the estimate, and the additive one is (dp, dtheta) = M(p_est) (v, omega) with
+        M(p) = [[-I, -J p], [0, -1]], so moving the estimate from p to p + shift maps it by
+        M(p + shift) M(p)^-1 = T. This is what makes the update the invariant EKF's (Barrau
+        and Bonnabel 2017): the prediction already maps it exactly (F = M(p_k+1) M(p_k)^-1
+        for the pose), and a landmark's rotation about itself, unobservable from one
+        detection, stays so from the corrected estimate: (J (p - l), 1) goes to
+        (J (p + shift - l), 1). Identity on the scale states; a congruence, so P stays
+        positive definite. Returns P unchanged when invariant_update is off."""
+        if not self.config.invariant_update:
+            return P
+        dx, dy = float(shift[0]), float(shift[1])
+        if dx == 0.0 and dy == 0.0:
+            return P
+        c = np.array((-dy, dx))
+        P = P.copy()
+        P[:2] += np.outer(c, P[2])
+        P[:, :2] += np.outer(P[:, 2], c)
+        return 0.5 * (P + P.T)
+
+    def _apply(self, terms, post: int, carry: bool = True) -> UpdateResult:
         """The Kalman update for one detection; terms are _innovation_terms' (innovation,
         H = [[a, b, 0], [c, e, -1]] on the pose (zero on the scales), S = H P H^T + R) and R.
         The 2x2 algebra is scalar; the n x n products stay numpy matmuls (as few calls as
@@ -436,6 +460,8 @@ class LandmarkEkf:
         I_KH = self._I - K.dot(H)
         P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
         P = 0.5 * (P + P.T)
+        if carry:
+            P = self.carry(P, x[:2] - self.x[:2])
         if not positive_definite(P):
             # Only reachable with absurd conditioning (e.g. P ~ 1e8, R ~ 1e-14); refusing
             # keeps the last valid state rather than a covariance that is no longer one.
@@ -633,12 +659,13 @@ class LandmarkEkf:
             return UpdateResult(REJECTED, f'more likely clutter (post {post} at {weight:.2g})',
                                 post)
         x_prior, P_prior = self.x, self.P
-        result = self._apply(terms + (R,), post)
+        result = self._apply(terms + (R,), post, carry=False)
         if not result.accepted:
             return result
         shift, P_post = self.x - x_prior, self.P
         shift[2] = wrap_angle(shift[2])
         mean, P = joint.collapse((weight, 1.0 - weight), P_prior, ((shift, P_post), None))
+        P = self.carry(P, mean)
         x = x_prior + mean
         x[2] = wrap_angle(x[2])
         if not positive_definite(P):
@@ -682,6 +709,7 @@ class LandmarkEkf:
                 else terms[best][2][:2]
         else:
             mean, P = joint.collapse(weights_kept, P_prior, updates)
+        P = self.carry(P, mean)
         x = x_prior + mean
         x[2] = wrap_angle(x[2])
         if not (math.isfinite(x.sum()) and positive_definite(P)):
