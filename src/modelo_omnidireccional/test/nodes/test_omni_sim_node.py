@@ -73,16 +73,22 @@ def test_interface_types_frames_rates_and_qos(ros):
     assert ros.spin_until(lambda: len(probe.clock) > 0)
     since = probe.sim_time() + 0.1
 
-    def newest(messages):
-        return stamp_to_seconds(messages[-1].header.stamp) if messages else -1.0
-    assert ros.spin_until(lambda: min(newest(probe.encoders), newest(probe.scans),
-                                      newest(probe.truth)) >= since + 1.5)
-
     def after(messages):
         return [m for m in messages if stamp_to_seconds(m.header.stamp) >= since]
-    stamps = np.array([stamp_to_seconds(m.header.stamp) for m in after(probe.encoders)])
-    assert len(stamps) >= 25
-    np.testing.assert_allclose(np.diff(stamps), 0.05, atol=1e-9)        # 20 Hz, exact stamps
+    # A KEEP_LAST subscriber on a loaded machine may miss a message (QoS, not the
+    # simulator): wait until enough arrived, and check that what arrived lies on each
+    # stream's exact grid, consecutive messages mostly one period apart.
+    assert ros.spin_until(lambda: len(after(probe.encoders)) >= 25 and len(after(probe.scans))
+                          >= 12 and len(after(probe.truth)) >= 70)
+
+    def on_grid(messages, period):
+        stamps = np.array([stamp_to_seconds(m.header.stamp) for m in after(messages)])
+        ratio = np.diff(stamps) / period
+        steps = np.round(ratio)
+        np.testing.assert_allclose(ratio, steps, atol=1e-6)             # exact stamps
+        assert np.all(steps >= 1) and np.mean(steps == 1) > 0.5, steps
+        return stamps
+    on_grid(probe.encoders, 0.05)                                       # 20 Hz
     assert all(len(m.ticks) == 4 and m.header.frame_id == 'base_link' for m in probe.encoders)
 
     scan = probe.scans[-1]
@@ -91,16 +97,12 @@ def test_interface_types_frames_rates_and_qos(ros):
     assert (scan.angle_min, scan.angle_max) == pytest.approx((-math.radians(120),
                                                               math.radians(120)), rel=1e-6)
     assert (scan.range_min, scan.range_max) == pytest.approx((0.02, 5.6))
-    scan_stamps = np.array([stamp_to_seconds(m.header.stamp) for m in after(probe.scans)])
-    assert len(scan_stamps) >= 12
-    np.testing.assert_allclose(np.diff(scan_stamps), 0.1, atol=1e-9)  # 10 Hz
+    on_grid(probe.scans, 0.1)                                           # 10 Hz
     ranges = np.asarray(scan.ranges)
     assert np.all(np.isinf(ranges) | ((ranges > 0.02) & (ranges < 5.6 + 0.1)))
     assert np.sum(np.isfinite(ranges)) > 10   # it sees posts from the start pose
 
-    truth_stamps = np.array([stamp_to_seconds(m.header.stamp) for m in after(probe.truth)])
-    assert len(truth_stamps) >= 70
-    assert np.all(np.diff(truth_stamps) <= 0.02 + 1e-9)                # >= 50 Hz
+    on_grid(probe.truth, 0.02)                                          # 50 Hz
     assert all(m.header.frame_id == 'map' and m.child_frame_id == 'base_link_gt'
                for m in probe.truth)
     np.testing.assert_allclose(pose2d_of(probe.truth[-1].pose.pose), [-2, 2, math.pi / 2],

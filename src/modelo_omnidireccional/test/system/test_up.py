@@ -119,12 +119,14 @@ def spawn():
 
     yield start
     for proc in started:
-        for pid in children_of(proc.pid):
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        # Only while it runs: once reaped, its pid may belong to another process, whose
+        # children are not ours to kill.
         if proc.poll() is None:
+            for pid in children_of(proc.pid):
+                try:
+                    os.killpg(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
             proc.kill()
         proc.communicate()
 

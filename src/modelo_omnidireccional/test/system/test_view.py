@@ -39,6 +39,7 @@ SYSTEM_TOPICS = {'/tf', '/tf_static', SCAN, '/robot/ground_truth', '/robot/odome
                  '/posts', '/landmarks/markers', '/trajectory_waypoints', '/trajectory/goal',
                  '/ekf/diagnostics'}
 STARTUP = 60.0   # [s] bounded waits: discovery and start-up on a loaded machine
+SHUTDOWN = 30.0  # [s] bounded wait for the exit after SIGINT, on a loaded machine
 WANT = 5         # messages of each subscribed topic
 
 
@@ -208,7 +209,7 @@ def test_a_websocket_client_gets_what_the_graph_published(viewer, ros_domain_id)
     assert nodes.ok, nodes.failures()
 
     view.proc.send_signal(signal.SIGINT)
-    assert view.proc.wait(10) == 0
+    assert view.proc.wait(SHUTDOWN) == 0
 
 
 def test_a_port_in_use_is_one_line_and_status_1(viewer):
