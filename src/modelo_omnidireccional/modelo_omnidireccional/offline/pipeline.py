@@ -463,7 +463,7 @@ class _Estimator:
         else:
             filt = localizer.filter   # the current state, without .pose's copies
             self.poses.append(filt.x[:3].copy())
-            self.covariances.append(filt.P[:3, :3].copy())
+            self.covariances.append(filt.published_covariance())   # what the node publishes
             self.scales.append(filt.scales)
         if self.node:
             self.status.append(processor.state)

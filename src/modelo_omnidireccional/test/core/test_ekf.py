@@ -15,6 +15,7 @@ from modelo_omnidireccional.core import ekf as ekf_module
 from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import compose, rotation, wrap_angle
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.core.ekf.models import invariant_pose_covariance
 
 from ..oracles import integrate_exact, positive_definite_cholesky
 
@@ -603,7 +604,10 @@ def test_reset_restarts_from_a_new_pose_at_the_next_odometry():
     assert not localizer.initialized
     assert localizer.on_odometry(0.02, (5.0, 5.0, 1.0), (0, 0, 0)).accepted   # new time base
     np.testing.assert_allclose(localizer.pose, (1.0, 1.0, 0.0))
-    np.testing.assert_allclose(localizer.covariance, np.diag(EkfConfig().initial_covariance_diagonal))
+    np.testing.assert_allclose(localizer.filter.P[:3, :3],
+                               np.diag(EkfConfig().initial_covariance_diagonal))
+    np.testing.assert_allclose(localizer.covariance, invariant_pose_covariance(
+        localizer.pose, localizer.filter.P[:3, :3]), atol=1e-15)      # what is published
     with pytest.raises(ConfigError):
         localizer.reset((0.0, float('inf'), 0.0))
 
@@ -993,6 +997,64 @@ def test_one_post_seen_again_and_again_says_nothing_of_the_rotation_around_it():
     prior_sd = 0.2
     assert abs(sds[True] - prior_sd) < 0.05 * prior_sd, sds
     assert sds[False] < 0.85 * prior_sd, sds
+
+
+def _exp_of_invariant_error(pose, xi):
+    """X = Exp(-xi) X_est on SE(2), xi = (v_x, v_y, omega) rows, exactly (the reference)."""
+    vx, vy, omega = -xi[:, 0], -xi[:, 1], -xi[:, 2]
+    small = np.abs(omega) < 1e-12
+    w = np.where(small, 1.0, omega)
+    a = np.where(small, 1.0, np.sin(omega) / w)
+    b = np.where(small, 0.0, (1.0 - np.cos(omega)) / w)
+    c, s = np.cos(omega), np.sin(omega)
+    x = c * pose[0] - s * pose[1] + a * vx - b * vy
+    y = s * pose[0] + c * pose[1] + b * vx + a * vy
+    return np.stack((x, y, pose[2] + omega), axis=1)
+
+
+def _invariant_error_covariance(pose, P):
+    to_xi = np.array([[-1.0, 0.0, -pose[1]], [0.0, -1.0, pose[0]], [0.0, 0.0, -1.0]])
+    return to_xi @ P @ to_xi.T
+
+
+def test_the_published_covariance_is_the_invariant_errors_second_moment():
+    """models.invariant_pose_covariance against a Monte Carlo of the invariant error's
+    distribution mapped exactly through Exp (400,000 samples): within a few % where the
+    heading is uncertain and the poses held possible curve round a landmark 2 m ahead (the
+    ellipse of P misses most of that curvature), and P itself, to first order, when small."""
+    rng = np.random.default_rng(3)
+    pose = np.array([1.0, -2.0, 0.3])
+    post = pose[:2] + 2.0 * np.array([math.cos(0.3), math.sin(0.3)])
+    # The filter's belief after one landmark seen for long: the pose turns about the post.
+    along = np.array([-(pose[1] - post[1]), pose[0] - post[0], 1.0])   # rotation about it
+    P = 0.4 ** 2 * np.outer(along, along) + np.diag([1e-4, 1e-4, 1e-5])
+    samples = _exp_of_invariant_error(pose, rng.multivariate_normal(
+        np.zeros(3), _invariant_error_covariance(pose, P), 400_000))
+    d = samples - pose
+    d[:, 2] = (d[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    reference = d.T @ d / len(d)
+    published = invariant_pose_covariance(pose, P)
+    np.testing.assert_allclose(published, reference, rtol=0.05, atol=2e-4)
+    radial = (post - pose[:2]) / 2.0
+    assert radial @ published[:2, :2] @ radial > 5.0 * radial @ P[:2, :2] @ radial
+    np.testing.assert_allclose(published[2, 2], P[2, 2], rtol=1e-12)   # the heading's own
+    small = 1e-6 * (np.outer(along, along) + np.eye(3))
+    np.testing.assert_allclose(invariant_pose_covariance(pose, small), small, rtol=1e-4,
+                               atol=1e-12)
+
+
+def test_the_published_covariance_does_not_depend_on_where_the_map_origin_is():
+    """The invariant error's distribution is a property of the pose, not of the frame: moving
+    the map by a rigid motion G moves the published covariance as it moves P."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(3, 3)) * 0.3
+    P, pose = A @ A.T, np.array([2.0, 1.0, -0.7])
+    G = (5.0, -3.0, 1.1)
+    c, s = math.cos(G[2]), math.sin(G[2])
+    J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])         # d(G pose)/d pose
+    moved = compose(G, pose)
+    np.testing.assert_allclose(invariant_pose_covariance(moved, J @ P @ J.T),
+                               J @ invariant_pose_covariance(pose, P) @ J.T, atol=1e-12)
 
 
 # --- a seeded simulation ------------------------------------------------------------------------

@@ -87,12 +87,15 @@ def test_a_run_that_fails_is_reported_and_fails_its_cell_without_losing_the_othe
 
 
 # --- the oracle -------------------------------------------------------------------------------
-def test_the_oracle_is_a_plain_ekf_with_the_true_posts():
+@pytest.mark.parametrize('invariant', [False, True])
+def test_the_oracle_is_a_plain_ekf_with_the_true_posts(invariant):
     """Closed form: a robot standing still, per-step process noise, two detections of known
     posts: x, P after the textbook EKF (F = I for a zero increment, Q added once, K = P H^T
-    S^-1, Joseph form) equal the oracle's."""
+    S^-1, Joseph form; with invariant_update, P then carried to the moved estimate by
+    T = I + (J shift) e_theta^T) equal the oracle's."""
     config = EkfConfig(estimate_odometry_scale=False, process_noise='per_step',
-                       step_noise_std=(0.02, 0.03, 0.01), range_std=0.1, bearing_std=0.02)
+                       step_noise_std=(0.02, 0.03, 0.01), range_std=0.1, bearing_std=0.02,
+                       invariant_update=invariant)
     posts = np.array([[2.0, 1.0], [-1.0, 3.0]])
     x = np.array([0.1, -0.2, 0.3])
     oracle = KnownCorrespondenceEkf(config, x, posts, world_to_map=[0, 1])
@@ -108,9 +111,14 @@ def test_the_oracle_is_a_plain_ekf_with_the_true_posts():
         y[1] = math.atan2(math.sin(y[1]), math.cos(y[1]))
         S = H @ P @ H.T + R
         K = P @ H.T @ np.linalg.inv(S)
-        x = x + K @ y
+        shift = K @ y
+        x = x + shift
         A = np.eye(3) - K @ H
         P = A @ P @ A.T + K @ R @ K.T
+        if invariant:
+            T = np.eye(3)
+            T[0, 2], T[1, 2] = -shift[1], shift[0]
+            P = T @ P @ T.T
     assert oracle.updates == 2
     assert np.allclose(oracle.pose, x, atol=1e-12, rtol=0)
     assert np.allclose(oracle.covariance, P, atol=1e-12, rtol=0)

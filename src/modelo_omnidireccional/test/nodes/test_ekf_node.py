@@ -21,6 +21,7 @@ from tf2_msgs.msg import TFMessage
 
 from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.geometry import compose, inverse, wrap_angle
+from modelo_omnidireccional.core.ekf.models import invariant_pose_covariance
 from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
 from modelo_omnidireccional.sim.world import default_world_path
 from modelo_omnidireccional.nodelogic.ekf import PARAMS, load_map_file
@@ -195,8 +196,12 @@ def test_initial_pose_is_map_to_odom_composed_with_the_first_odometry(ros):
     assert msg.header.frame_id == 'map' and msg.child_frame_id == 'base_link_ekf'
     np.testing.assert_allclose(pose2d_of(msg.pose.pose), expected, atol=1e-9)
     assert np.linalg.norm(pose2d_of(msg.pose.pose)[:2]) > 1.0          # not the origin
-    np.testing.assert_allclose(covariance_3x3(msg.pose.covariance),
+    # The filter starts from the initial covariance; what is published is its invariant
+    # error's second moment at this pose (to first order the same).
+    np.testing.assert_allclose(node.localizer.filter.P[:3, :3],
                                np.diag(EkfConfig().initial_covariance_diagonal), atol=1e-15)
+    np.testing.assert_allclose(covariance_3x3(msg.pose.covariance), invariant_pose_covariance(
+        expected, np.diag(EkfConfig().initial_covariance_diagonal)), atol=1e-15)
     assert ros.spin_until(lambda: probe.transforms('base_link_ekf'))
     tf = probe.transforms('base_link_ekf')[0]
     assert tf.header.frame_id == 'map' and tf.header.stamp == seconds_to_stamp(T0)
@@ -570,7 +575,7 @@ def test_global_initialization_then_initialpose_then_reinitialize(ros):
     publisher.publish(initial)
     assert ros.spin_until(lambda: node.localizer is not None
                           and math.dist(node.localizer.pose[:2], given[:2]) < 1e-9)
-    np.testing.assert_allclose(node.localizer.covariance, np.diag((0.25, 0.25, 0.0685)),
+    np.testing.assert_allclose(node.localizer.filter.P[:3, :3], np.diag((0.25, 0.25, 0.0685)),
                                atol=1e-12)
 
     # The service: searching again, nothing published until the pose is confirmed.

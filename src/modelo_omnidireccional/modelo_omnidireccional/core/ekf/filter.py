@@ -15,8 +15,8 @@ from .adaptive import ProcessNoiseScale
 from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED, Association, associate
 from .config import EkfConfig
 from .search.scoring import predict_measurements
-from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms, motion_terms,
-                     range_bearing, velocity_increment)
+from .models import (MIN_POST_DISTANCE, body_to_map_noise_terms, innovation_terms,
+                     invariant_pose_covariance, motion_terms, range_bearing, velocity_increment)
 
 
 UNCONFIRMED = 'unconfirmed'   # the reason's start for a detection waiting for a second sighting
@@ -261,6 +261,15 @@ class LandmarkEkf:
     def pose_covariance(self) -> np.ndarray:
         """The 3x3 (x, y, theta) block of P (a view)."""
         return self.P[:3, :3]
+
+    def published_covariance(self) -> np.ndarray:
+        """The pose covariance to publish (a new array): with invariant_update, the second
+        moment about the estimate of the invariant error's distribution
+        (models.invariant_pose_covariance: P's block to first order, wider where an
+        uncertain heading curves the poses held possible); else P's block."""
+        if self.config.invariant_update:
+            return invariant_pose_covariance(self.x[:3], self.P[:3, :3])
+        return self.P[:3, :3].copy()
 
     @property
     def scales(self) -> np.ndarray:

@@ -269,8 +269,9 @@ class GlobalLocalizer:
 
     @property
     def covariance(self) -> Optional[np.ndarray]:
+        """The reported hypothesis' pose covariance as published (Track.covariance)."""
         h = self.reported
-        return None if h is None else h.covariance
+        return None if h is None else h.track.covariance
 
     @property
     def scales(self) -> np.ndarray:
@@ -452,8 +453,7 @@ class GlobalLocalizer:
         published = self.published and h is not None
         pose = covariance = None
         if published:
-            filt = h.track.filter
-            pose, covariance = filt.x[:3].copy(), filt.P[:3, :3].copy()
+            pose, covariance = h.track.pose, h.track.covariance
         report = LocalizationReport(
             accepted=accepted, reason=reason, status=self.status, published=published,
             pose=pose, covariance=covariance,

@@ -261,12 +261,12 @@ class Localization:
             old = self._plain
             correction = old.map_to_odom()
             pose = compose(correction, self._newest[1]) if correction is not None else old.pose
-            covariance = old.covariance
+            covariance = old.filter.P[:3, :3].copy()     # the state's, not the published one
             if old.config.estimate_odometry_scale and ekf_config.estimate_odometry_scale:
                 pose = np.concatenate((pose, old.scales))
                 covariance = old.filter.P.copy()
         elif self.published:
-            pose, covariance = self.estimate.pose, self.estimate.covariance
+            pose, covariance = self.estimate.pose, self.estimate.filter.P[:3, :3].copy()
         new = Localization(ekf_config, self.posts, self.localizer_config, pose, covariance)
         engine = new._plain if new._global is None else new._global
         engine.on_odometry(*self._newest)            # the anchor, not a new input

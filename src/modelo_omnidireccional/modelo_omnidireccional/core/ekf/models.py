@@ -118,3 +118,39 @@ def body_to_map_noise(theta: float, body_variances) -> np.ndarray:
     """G diag(body_variances) G^T with G = blockdiag(R(theta), 1), as an array."""
     return np.array(body_to_map_noise_terms(math.cos(theta), math.sin(theta),
                                             *body_variances))
+
+
+def invariant_pose_covariance(pose, P) -> np.ndarray:
+    """The pose covariance the filter means, when its error is the right-invariant one on
+    SE(2) (EkfConfig.invariant_update): the second moment about the estimate X_est of
+    X = Exp(-xi) X_est, xi ~ N(0, M^-1 P M^-T), M^-1 = [[-I, J p], [0, -1]] the additive
+    error's map to xi = (v, omega) at p (J the rotation by +90 deg; LandmarkEkf.carry).
+
+    That distribution is a property of the pose, not of the map's frame (a rigid motion of
+    the map maps xi linearly), so it is computed in the estimate's own frame, where
+    M^-1 = -I and xi is the additive error with its position rotated into base_link: the
+    sigma points then do not depend on where the map's origin is. The unscented transform:
+    the 2n points +-sqrt(n) along xi's principal axes, n = 3, weights 1/6 (exact to the
+    fourth moment of a Gaussian along each axis), mapped exactly through Exp and rotated
+    back into map.
+
+    To first order this is P itself. When the heading is uncertain (tenths of a radian, after
+    a stretch with one landmark or none), the poses the filter holds possible lie on an arc
+    (about the landmark seen, or where the heading became uncertain) and the arc's
+    curvature, which P's ellipse leaves out, is in this one; the heading's variance is P's.
+    pose (3,) [m, m, rad], P (3, 3) the pose block; returns (3, 3), symmetric PSD."""
+    c0, s0 = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    to_body = np.array(((c0, s0, 0.0), (-s0, c0, 0.0), (0.0, 0.0, 1.0)))
+    P_xi = to_body.dot(P).dot(to_body.T)       # xi = -(additive error in base_link)
+    w, V = np.linalg.eigh(0.5 * (P_xi + P_xi.T))
+    L = V * np.sqrt(3.0 * np.clip(w, 0.0, None))
+    xi = np.concatenate((L.T, -L.T))           # (6, 3): the sigma points
+    vx, vy, omega = -xi[:, 0], -xi[:, 1], -xi[:, 2]   # Exp(-xi) = (R(omega), V(omega) v)
+    small = np.abs(omega) < 1e-9
+    safe = np.where(small, 1.0, omega)
+    a = np.where(small, 1.0, np.sin(omega) / safe)    # V(omega) = [[a, -b], [b, a]]
+    b = np.where(small, 0.0, (1.0 - np.cos(omega)) / safe)
+    bx, by = a * vx - b * vy, b * vx + a * vy         # the displacement in base_link
+    d = np.stack((c0 * bx - s0 * by, s0 * bx + c0 * by, omega), axis=1)
+    C = d.T.dot(d) / 6.0
+    return 0.5 * (C + C.T)

@@ -193,9 +193,9 @@ class Track:
 
     @property
     def covariance(self) -> np.ndarray:
-        """Current 3x3 covariance [m^2, m rad, rad^2] (map frame) of the pose (the scales'
-        rows, when estimated, are left out)."""
-        return self.filter.P[:3, :3].copy()
+        """Current 3x3 covariance [m^2, m rad, rad^2] (map frame) of the pose, as published
+        (LandmarkEkf.published_covariance; the scales' rows, when estimated, are left out)."""
+        return self.filter.published_covariance()
 
     @property
     def scales(self) -> np.ndarray:
