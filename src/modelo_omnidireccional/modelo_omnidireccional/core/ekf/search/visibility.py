@@ -132,29 +132,56 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
-    def count_visible(self, poses, chunk: int = 128) -> int:
+    def _view_frames(self, poses) -> np.ndarray:
+        """(P, 2) complex: ``_view_frame`` of each of poses ((P, 3) rows of x, y, theta): the
+        trigonometry once per heading, with math as _view_frame's, and the sums elementwise
+        in _view_frame's order (the same roundings)."""
+        sc = self.scanner
+        poses = np.asarray(poses, dtype=float).reshape(len(poses), -1)
+        headings, which = np.unique(poses[:, 2], return_inverse=True)
+        trig = np.array([(math.cos(th), math.sin(th), math.cos(th + sc.laser_yaw + self._centre),
+                          -math.sin(th + sc.laser_yaw + self._centre))
+                         for th in headings.tolist()]).reshape(-1, 4)[which.reshape(-1)]
+        c, s, x, y = trig[:, 0], trig[:, 1], poses[:, 0], poses[:, 1]
+        frames = np.empty((len(poses), 2), dtype=complex)
+        frames[:, 0].real = x + c * sc.laser_x - s * sc.laser_y
+        frames[:, 0].imag = y + s * sc.laser_x + c * sc.laser_y
+        frames[:, 1].real, frames[:, 1].imag = trig[:, 2], trig[:, 3]
+        return frames
+
+    def count_visible(self, poses, chunk: int = 2048) -> int:
         """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
         theta), summed over them: the same arithmetic, element by element, on a block of poses
-        at a time (each pose's frame from ``_view_frame``, as ``_in_view`` takes it)."""
+        at a time (each pose's frame as ``_view_frame`` gives it; the occlusion test of
+        ``_hidden`` on the pairs of posts in view from one pose, the nearer as the cover)."""
         low, high = self._range
         radius = self.scanner.post_radius
         total = 0
-        poses = [tuple(map(float, p[:3])) for p in poses]
-        for start in range(0, len(poses), chunk):
-            frames = np.array([self._view_frame(*p) for p in poses[start:start + chunk]])
-            relative = (self.points[None, :] - frames[:, :1]) * frames[:, 1:]   # (B, N)
+        frames = self._view_frames(poses) if len(poses) else np.zeros((0, 2), dtype=complex)
+        for start in range(0, len(frames), chunk):
+            block = frames[start:start + chunk]
+            relative = (self.points[None, :] - block[:, :1]) * block[:, 1:]    # (B, N)
             distance = np.abs(relative)
             in_view = ((distance >= low) & (distance <= high)
                        & (relative.real >= self._cos_half * distance))
-            # _hidden with rows = columns = the posts in view, as visible() calls it.
-            cos_angle = ((relative[:, :, None] * relative.conj()[:, None, :]).real
-                         / np.maximum(distance[:, :, None] * distance[:, None, :], 1e-18))
-            half = np.arcsin(np.minimum(radius / np.maximum(distance, 1e-9), 1.0))
-            reach = np.minimum(half[:, :, None] + (half[:, None, :] + self._reach_margin),
-                               math.pi)
-            covers = ((cos_angle > np.cos(reach)) & (distance[:, None, :] < distance[:, :, None])
-                      & in_view[:, None, :])
-            total += int(np.count_nonzero(in_view & ~covers.any(axis=2)))
+            # The posts in view (pose-major), and every ordered pair of them from one pose:
+            # entry a, entry b of the same pose's run of entries.
+            pose, post = in_view.nonzero()
+            counts = np.bincount(pose, minlength=len(block))
+            sizes = counts[pose]
+            first = (np.cumsum(counts) - counts)[pose]
+            a = np.repeat(np.arange(pose.size), sizes)
+            b = np.repeat(first - (np.cumsum(sizes) - sizes), sizes) + np.arange(a.size)
+            d = distance[pose, post]
+            nearer = d[b] < d[a]
+            a, b = a[nearer], b[nearer]
+            points = relative[pose, post]
+            cos_angle = (points[a] * points[b].conj()).real / np.maximum(d[a] * d[b], 1e-18)
+            half = np.arcsin(np.minimum(radius / np.maximum(d, 1e-9), 1.0))
+            reach = np.minimum(half[a] + (half[b] + self._reach_margin), math.pi)
+            hidden = np.zeros(pose.size, dtype=bool)
+            hidden[a[cos_angle > np.cos(reach)]] = True
+            total += pose.size - int(np.count_nonzero(hidden))
         return total
 
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
