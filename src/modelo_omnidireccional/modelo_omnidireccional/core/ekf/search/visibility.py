@@ -247,6 +247,41 @@ class Visibility:
         return ((cos_angle > np.cos(reach)) & (dk[None, :] < dj[:, None])).any(axis=1)
 
 
+class _Histogram:
+    """Whole counts in bins, and where their cumulative share crosses a level: the
+    np.searchsorted(cumsum / total, level) of the bins, with the same divisions, followed from
+    one call to the next (each crossing kept with the count below it) instead of summed over
+    every bin again: between two scans it moves a bin or two."""
+
+    def __init__(self, bins: int):
+        self.counts = [0] * bins
+        self._crossings: dict = {}          # (level, side) -> [bin, count below it]
+
+    def add(self, bins) -> None:
+        counts, crossings = self.counts, self._crossings.values()
+        for k in bins:
+            counts[k] += 1
+            for crossing in crossings:
+                if k < crossing[0]:
+                    crossing[1] += 1
+
+    def crossing(self, total: int, level: float, side: str) -> int:
+        """np.searchsorted(np.cumsum(counts) / total, level, side): how many bins have a
+        cumulative share <= level ('right'), or < level ('left')."""
+        below = (lambda c: c / total <= level) if side == 'right' else (lambda c: c / total < level)
+        counts = self.counts
+        state = self._crossings.setdefault((level, side), [0, 0])
+        k, under = state
+        while k > 0 and not below(under):                     # the bin before is not below
+            k -= 1
+            under -= counts[k]
+        while k < len(counts) and below(under + counts[k]):   # this bin is below
+            under += counts[k]
+            k += 1
+        state[0], state[1] = k, under
+        return k
+
+
 class SensorExtent:
     """Where the sensor really reports landmarks, learned from what it reports.
 
@@ -278,8 +313,8 @@ class SensorExtent:
         self.angle_step, self.range_step = float(angle_step), float(range_step)
         self._centre = 0.5 * (scanner.angle_min + scanner.angle_max)
         self._half = 0.5 * scanner.field_of_view
-        self._bearings = np.zeros(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
-        self._ranges = np.zeros(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
+        self._bearings = _Histogram(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
+        self._ranges = _Histogram(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
         self.count = 0
         self._built = None                    # the window the current model was built for
         self._model = scanner
@@ -302,10 +337,9 @@ class SensorExtent:
         q = self.quantile
 
         def edges(histogram):
-            cumulative = np.cumsum(histogram) / self.count
-            first = int(np.searchsorted(cumulative, q, side='right'))
-            last = int(np.searchsorted(cumulative, 1.0 - q, side='left'))
-            return first, min(last, len(histogram) - 1)
+            first = histogram.crossing(self.count, q, 'right')
+            last = histogram.crossing(self.count, 1.0 - q, 'left')
+            return first, min(last, len(histogram.counts) - 1)
         b0, b1 = edges(self._bearings)
         r0, r1 = edges(self._ranges)
         return (-self._half + b0 * self.BEARING_BIN, -self._half + (b1 + 1) * self.BEARING_BIN,
@@ -317,28 +351,32 @@ class SensorExtent:
         if self.min_detections <= 0:
             return False
         z = np.asarray(detections, dtype=float).reshape(-1, 2)
-        z = z[np.isfinite(z).all(axis=1) & (z[:, 0] > 0.0)]
+        valid = [math.isfinite(r) and math.isfinite(b) and r > 0.0 for r, b in z.tolist()]
+        if not all(valid):
+            z = z[valid]
         if not len(z):
             return False
         sc = self.configured
         # Into the sensor frame (the mount), then the bearing from the centre line.
         px = z[:, 0] * np.cos(z[:, 1]) - sc.laser_x
         py = z[:, 0] * np.sin(z[:, 1]) - sc.laser_y
-        rng = np.hypot(px, py)
-        rel = np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
-                           TWO_PI) - math.pi
-        inside = np.abs(rel) <= self._half
-        if not inside.any():
+        ranges = np.hypot(px, py).tolist()
+        bearings = (np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
+                                 TWO_PI) - math.pi).tolist()
+        # The bins as numpy's float -> int cast (towards zero) and clip put them.
+        half, last_b, last_r = self._half, len(self._bearings.counts) - 1, \
+            len(self._ranges.counts) - 1
+        b_bins, r_bins = [], []
+        for rel, rng in zip(bearings, ranges):
+            if abs(rel) <= half:
+                b_bins.append(min(max(int((rel + half) / self.BEARING_BIN), 0), last_b))
+                r_bins.append(min(max(int(rng / self.RANGE_BIN), 0), last_r))
+        if not b_bins:
             return False
-        rel, rng = rel[inside], rng[inside]
         was_learned = self.learned
-        self.count += int(rel.size)
-        b = np.clip(((rel + self._half) / self.BEARING_BIN).astype(int), 0,
-                    len(self._bearings) - 1)
-        r = np.clip((rng / self.RANGE_BIN).astype(int), 0, len(self._ranges) - 1)
-        # Whole counts in floats: bincount's sums are exact, as np.add.at's were.
-        self._bearings += np.bincount(b, minlength=len(self._bearings))
-        self._ranges += np.bincount(r, minlength=len(self._ranges))
+        self.count += len(b_bins)
+        self._bearings.add(b_bins)
+        self._ranges.add(r_bins)
         if not self.learned:
             return False
         low, high, near, far = self.window()
