@@ -190,6 +190,7 @@ class GlobalLocalizer:
                               f'got {type(config).__name__}')
         self.config = config
         self.ekf_config = ekf_config
+        self._limits = self._status_limits()     # both configs are frozen
         self.posts = None
         self.search: Optional[GlobalSearch] = None     # built with the map
         self.bank = HypothesisBank(ekf_config, None, config.scanner, config.scoring,
@@ -385,12 +386,17 @@ class GlobalLocalizer:
 
     def _update_status(self) -> None:
         limits, bank = self.limits, self.bank
-        for h in bank:
-            if decide.unconfirms(h.standing(), limits):
-                h.unconfirm()
         alone = bank.hypotheses[0] if len(bank) == 1 else None
-        if alone is not None and decide.confirms(alone.standing(), True, limits):
+        standing = None
+        for h in bank:
+            standing = h.standing()
+            if decide.unconfirms(standing, limits):
+                h.unconfirm()
+                standing = h.standing()
+        # standing: the lone hypothesis' (the last and only one of the loop), when alone.
+        if alone is not None and decide.confirms(standing, True, limits):
             alone.confirm()
+            standing = alone.standing()
         confirmed = alone is not None and alone.confirmed
         is_degraded = False
         if confirmed:
@@ -398,13 +404,16 @@ class GlobalLocalizer:
             bank.remember_scales(alone)
             nis, _, bound, _ = self.window_statistics(alone)
             last = alone.last
-            is_degraded = decide.degraded(alone.standing(), last is not None,
-                                          alone.window_accepted,
+            is_degraded = decide.degraded(standing, last is not None, alone.window_accepted,
                                           last is None or last.consistent, nis > bound, limits)
         self.status = decide.after_scan(len(bank), confirmed, self.ever_localized, is_degraded)
 
     @property
     def limits(self) -> StatusLimits:
+        """The status decisions' thresholds (of the configs given at construction)."""
+        return self._limits
+
+    def _status_limits(self) -> StatusLimits:
         cfg = self.config
         return StatusLimits(cfg.confirm_scans, cfg.min_posts_to_confirm, cfg.confirm_views,
                             cfg.lost_after_scans, cfg.lost_position_std, cfg.degraded_min_posts,
