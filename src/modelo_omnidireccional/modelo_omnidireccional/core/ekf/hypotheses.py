@@ -220,7 +220,7 @@ class Hypothesis:
         P = self.track.filter.P
         return Standing(self.vetted, self.confirmed, self.consistent_run,
                         self.inconsistent_run, self.most_posts, self.views, position_std(P),
-                        math.sqrt(max(float(P[2, 2]), 0.0)), self.run_distinct)
+                        math.sqrt(max(P.item(2, 2), 0.0)), self.run_distinct)
 
     def confirm(self) -> None:
         self.confirmed = True
@@ -270,11 +270,12 @@ class Hypothesis:
         consistent."""
         self.doubt = max(0.0, self.doubt - evidence)
         consistent = self.doubt < limit
-        outcome = outcome._replace(consistent=consistent)
+        if outcome.consistent != consistent:
+            outcome = outcome._replace(consistent=consistent)
         self.last = outcome
         if pending is None:
             return consistent
-        self.pending = pending._replace(outcome=outcome)
+        self.pending = pending if pending.outcome is outcome else pending._replace(outcome=outcome)
         self.add_to_window(outcome)
         if consistent:
             self.inconsistent_run = 0
@@ -696,8 +697,9 @@ class HypothesisBank:
         if h.view_pose is None:
             return True
         cfg = self.config
-        dx, dy = float(x[0] - h.view_pose[0]), float(x[1] - h.view_pose[1])
-        dth = abs(math.remainder(float(x[2] - h.view_pose[2]), 2.0 * math.pi))
+        (x0, y0, th0), (x1, y1, th1) = h.view_pose[:3].tolist(), x[:3].tolist()
+        dx, dy = x1 - x0, y1 - y0
+        dth = abs(math.remainder(th1 - th0, 2.0 * math.pi))
         return math.hypot(dx, dy) >= cfg.view_distance or dth >= cfg.view_angle
 
     # --- scores and pruning -----------------------------------------------------------------
@@ -810,7 +812,7 @@ class HypothesisBank:
 
 def position_std(P) -> float:
     """Largest standard deviation [m] of the position block of a pose covariance."""
-    a, b, d = P[0, 0], P[0, 1], P[1, 1]
+    a, b, d = P.item(0, 0), P.item(0, 1), P.item(1, 1)     # Python floats: no numpy scalars
     half_trace = 0.5 * (a + d)
     return math.sqrt(max(half_trace + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0)), 0.0))
 

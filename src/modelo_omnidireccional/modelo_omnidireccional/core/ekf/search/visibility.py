@@ -114,11 +114,16 @@ class Visibility:
         axis = th + sc.laser_yaw + self._centre
         return laser, complex(math.cos(axis), -math.sin(axis))
 
-    def _in_view(self, pose):
+    def _relative(self, pose) -> tuple:
+        """Every post from the sensor at pose, along and across the view's centre line
+        (complex), and its distance."""
         x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
         laser, turn = self._view_frame(x, y, th)
         relative = (self.points - laser) * turn
-        distance = np.abs(relative)
+        return relative, np.abs(relative)
+
+    def _in_view(self, pose):
+        relative, distance = self._relative(pose)
         low, high = self._range
         in_view = ((distance >= low) & (distance <= high)
                    & (relative.real >= self._cos_half * distance))
@@ -200,8 +205,12 @@ class Visibility:
         or a noisy sensor at the edge of its window, cannot be sure to see are not held
         against the pose. Returns (missed, seen_in_view): the posts of seen in view too (what
         a detection rate is learned from: seen_in_view / (seen_in_view + missed))."""
-        in_view, relative, distance = self._in_view(pose)
-        flags = in_view.tolist()
+        relative, distance = self._relative(pose)
+        # _in_view's test on the few posts of the map as Python floats (the same comparisons).
+        low, high = self._range
+        cos_half = self._cos_half
+        flags = [low <= d <= high and along >= cos_half * d
+                 for d, along in zip(distance.tolist(), relative.real.tolist())]
         total = sum(flags)
         if total == 0:
             return 0, 0
@@ -209,6 +218,7 @@ class Visibility:
         seen_in_view = sum(flags[j] for j in seen)
         if seen_in_view == total:
             return 0, seen_in_view        # the usual case when tracking: nothing to test
+        in_view = np.array(flags, dtype=bool)
         unseen = in_view.copy()
         unseen[list(seen)] = False
         rows = unseen.nonzero()[0]
