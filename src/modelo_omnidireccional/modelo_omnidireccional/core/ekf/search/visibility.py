@@ -268,26 +268,33 @@ class _Histogram:
         self._crossings: dict = {}          # (level, side) -> [bin, count below it]
 
     def add(self, bins) -> None:
-        counts, crossings = self.counts, self._crossings.values()
+        counts = self.counts
         for k in bins:
             counts[k] += 1
-            for crossing in crossings:
-                if k < crossing[0]:
-                    crossing[1] += 1
+        for crossing in self._crossings.values():
+            edge = crossing[0]
+            crossing[1] += sum(1 for k in bins if k < edge)
 
     def crossing(self, total: int, level: float, side: str) -> int:
         """np.searchsorted(np.cumsum(counts) / total, level, side): how many bins have a
         cumulative share <= level ('right'), or < level ('left')."""
-        below = (lambda c: c / total <= level) if side == 'right' else (lambda c: c / total < level)
         counts = self.counts
         state = self._crossings.setdefault((level, side), [0, 0])
         k, under = state
-        while k > 0 and not below(under):                     # the bin before is not below
-            k -= 1
-            under -= counts[k]
-        while k < len(counts) and below(under + counts[k]):   # this bin is below
-            under += counts[k]
-            k += 1
+        if side == 'right':
+            while k > 0 and under / total > level:        # the bin before is not below
+                k -= 1
+                under -= counts[k]
+            while k < len(counts) and (under + counts[k]) / total <= level:
+                under += counts[k]
+                k += 1
+        else:
+            while k > 0 and under / total >= level:
+                k -= 1
+                under -= counts[k]
+            while k < len(counts) and (under + counts[k]) / total < level:
+                under += counts[k]
+                k += 1
         state[0], state[1] = k, under
         return k
 
