@@ -114,11 +114,16 @@ class Visibility:
         axis = th + sc.laser_yaw + self._centre
         return laser, complex(math.cos(axis), -math.sin(axis))
 
-    def _in_view(self, pose):
+    def _relative(self, pose) -> tuple:
+        """Every post from the sensor at pose, along and across the view's centre line
+        (complex), and its distance."""
         x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
         laser, turn = self._view_frame(x, y, th)
         relative = (self.points - laser) * turn
-        distance = np.abs(relative)
+        return relative, np.abs(relative)
+
+    def _in_view(self, pose):
+        relative, distance = self._relative(pose)
         low, high = self._range
         in_view = ((distance >= low) & (distance <= high)
                    & (relative.real >= self._cos_half * distance))
@@ -132,29 +137,56 @@ class Visibility:
             in_view[rows[hidden]] = False
         return in_view
 
-    def count_visible(self, poses, chunk: int = 128) -> int:
+    def _view_frames(self, poses) -> np.ndarray:
+        """(P, 2) complex: ``_view_frame`` of each of poses ((P, 3) rows of x, y, theta): the
+        trigonometry once per heading, with math as _view_frame's, and the sums elementwise
+        in _view_frame's order (the same roundings)."""
+        sc = self.scanner
+        poses = np.asarray(poses, dtype=float).reshape(len(poses), -1)
+        headings, which = np.unique(poses[:, 2], return_inverse=True)
+        trig = np.array([(math.cos(th), math.sin(th), math.cos(th + sc.laser_yaw + self._centre),
+                          -math.sin(th + sc.laser_yaw + self._centre))
+                         for th in headings.tolist()]).reshape(-1, 4)[which.reshape(-1)]
+        c, s, x, y = trig[:, 0], trig[:, 1], poses[:, 0], poses[:, 1]
+        frames = np.empty((len(poses), 2), dtype=complex)
+        frames[:, 0].real = x + c * sc.laser_x - s * sc.laser_y
+        frames[:, 0].imag = y + s * sc.laser_x + c * sc.laser_y
+        frames[:, 1].real, frames[:, 1].imag = trig[:, 2], trig[:, 3]
+        return frames
+
+    def count_visible(self, poses, chunk: int = 2048) -> int:
         """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
         theta), summed over them: the same arithmetic, element by element, on a block of poses
-        at a time (each pose's frame from ``_view_frame``, as ``_in_view`` takes it)."""
+        at a time (each pose's frame as ``_view_frame`` gives it; the occlusion test of
+        ``_hidden`` on the pairs of posts in view from one pose, the nearer as the cover)."""
         low, high = self._range
         radius = self.scanner.post_radius
         total = 0
-        poses = [tuple(map(float, p[:3])) for p in poses]
-        for start in range(0, len(poses), chunk):
-            frames = np.array([self._view_frame(*p) for p in poses[start:start + chunk]])
-            relative = (self.points[None, :] - frames[:, :1]) * frames[:, 1:]   # (B, N)
+        frames = self._view_frames(poses) if len(poses) else np.zeros((0, 2), dtype=complex)
+        for start in range(0, len(frames), chunk):
+            block = frames[start:start + chunk]
+            relative = (self.points[None, :] - block[:, :1]) * block[:, 1:]    # (B, N)
             distance = np.abs(relative)
             in_view = ((distance >= low) & (distance <= high)
                        & (relative.real >= self._cos_half * distance))
-            # _hidden with rows = columns = the posts in view, as visible() calls it.
-            cos_angle = ((relative[:, :, None] * relative.conj()[:, None, :]).real
-                         / np.maximum(distance[:, :, None] * distance[:, None, :], 1e-18))
-            half = np.arcsin(np.minimum(radius / np.maximum(distance, 1e-9), 1.0))
-            reach = np.minimum(half[:, :, None] + (half[:, None, :] + self._reach_margin),
-                               math.pi)
-            covers = ((cos_angle > np.cos(reach)) & (distance[:, None, :] < distance[:, :, None])
-                      & in_view[:, None, :])
-            total += int(np.count_nonzero(in_view & ~covers.any(axis=2)))
+            # The posts in view (pose-major), and every ordered pair of them from one pose:
+            # entry a, entry b of the same pose's run of entries.
+            pose, post = in_view.nonzero()
+            counts = np.bincount(pose, minlength=len(block))
+            sizes = counts[pose]
+            first = (np.cumsum(counts) - counts)[pose]
+            a = np.repeat(np.arange(pose.size), sizes)
+            b = np.repeat(first - (np.cumsum(sizes) - sizes), sizes) + np.arange(a.size)
+            d = distance[pose, post]
+            nearer = d[b] < d[a]
+            a, b = a[nearer], b[nearer]
+            points = relative[pose, post]
+            cos_angle = (points[a] * points[b].conj()).real / np.maximum(d[a] * d[b], 1e-18)
+            half = np.arcsin(np.minimum(radius / np.maximum(d, 1e-9), 1.0))
+            reach = np.minimum(half[a] + (half[b] + self._reach_margin), math.pi)
+            hidden = np.zeros(pose.size, dtype=bool)
+            hidden[a[cos_angle > np.cos(reach)]] = True
+            total += pose.size - int(np.count_nonzero(hidden))
         return total
 
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
@@ -173,8 +205,12 @@ class Visibility:
         or a noisy sensor at the edge of its window, cannot be sure to see are not held
         against the pose. Returns (missed, seen_in_view): the posts of seen in view too (what
         a detection rate is learned from: seen_in_view / (seen_in_view + missed))."""
-        in_view, relative, distance = self._in_view(pose)
-        flags = in_view.tolist()
+        relative, distance = self._relative(pose)
+        # _in_view's test on the few posts of the map as Python floats (the same comparisons).
+        low, high = self._range
+        cos_half = self._cos_half
+        flags = [low <= d <= high and along >= cos_half * d
+                 for d, along in zip(distance.tolist(), relative.real.tolist())]
         total = sum(flags)
         if total == 0:
             return 0, 0
@@ -182,6 +218,7 @@ class Visibility:
         seen_in_view = sum(flags[j] for j in seen)
         if seen_in_view == total:
             return 0, seen_in_view        # the usual case when tracking: nothing to test
+        in_view = np.array(flags, dtype=bool)
         unseen = in_view.copy()
         unseen[list(seen)] = False
         rows = unseen.nonzero()[0]
@@ -220,6 +257,48 @@ class Visibility:
         return ((cos_angle > np.cos(reach)) & (dk[None, :] < dj[:, None])).any(axis=1)
 
 
+class _Histogram:
+    """Whole counts in bins, and where their cumulative share crosses a level: the
+    np.searchsorted(cumsum / total, level) of the bins, with the same divisions, followed from
+    one call to the next (each crossing kept with the count below it) instead of summed over
+    every bin again: between two scans it moves a bin or two."""
+
+    def __init__(self, bins: int):
+        self.counts = [0] * bins
+        self._crossings: dict = {}          # (level, side) -> [bin, count below it]
+
+    def add(self, bins) -> None:
+        counts = self.counts
+        for k in bins:
+            counts[k] += 1
+        for crossing in self._crossings.values():
+            edge = crossing[0]
+            crossing[1] += sum(1 for k in bins if k < edge)
+
+    def crossing(self, total: int, level: float, side: str) -> int:
+        """np.searchsorted(np.cumsum(counts) / total, level, side): how many bins have a
+        cumulative share <= level ('right'), or < level ('left')."""
+        counts = self.counts
+        state = self._crossings.setdefault((level, side), [0, 0])
+        k, under = state
+        if side == 'right':
+            while k > 0 and under / total > level:        # the bin before is not below
+                k -= 1
+                under -= counts[k]
+            while k < len(counts) and (under + counts[k]) / total <= level:
+                under += counts[k]
+                k += 1
+        else:
+            while k > 0 and under / total >= level:
+                k -= 1
+                under -= counts[k]
+            while k < len(counts) and (under + counts[k]) / total < level:
+                under += counts[k]
+                k += 1
+        state[0], state[1] = k, under
+        return k
+
+
 class SensorExtent:
     """Where the sensor really reports landmarks, learned from what it reports.
 
@@ -251,8 +330,8 @@ class SensorExtent:
         self.angle_step, self.range_step = float(angle_step), float(range_step)
         self._centre = 0.5 * (scanner.angle_min + scanner.angle_max)
         self._half = 0.5 * scanner.field_of_view
-        self._bearings = np.zeros(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
-        self._ranges = np.zeros(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
+        self._bearings = _Histogram(int(math.ceil(2.0 * self._half / self.BEARING_BIN)) + 1)
+        self._ranges = _Histogram(int(math.ceil(scanner.visible_range_max / self.RANGE_BIN)) + 2)
         self.count = 0
         self._built = None                    # the window the current model was built for
         self._model = scanner
@@ -275,10 +354,9 @@ class SensorExtent:
         q = self.quantile
 
         def edges(histogram):
-            cumulative = np.cumsum(histogram) / self.count
-            first = int(np.searchsorted(cumulative, q, side='right'))
-            last = int(np.searchsorted(cumulative, 1.0 - q, side='left'))
-            return first, min(last, len(histogram) - 1)
+            first = histogram.crossing(self.count, q, 'right')
+            last = histogram.crossing(self.count, 1.0 - q, 'left')
+            return first, min(last, len(histogram.counts) - 1)
         b0, b1 = edges(self._bearings)
         r0, r1 = edges(self._ranges)
         return (-self._half + b0 * self.BEARING_BIN, -self._half + (b1 + 1) * self.BEARING_BIN,
@@ -290,28 +368,32 @@ class SensorExtent:
         if self.min_detections <= 0:
             return False
         z = np.asarray(detections, dtype=float).reshape(-1, 2)
-        z = z[np.isfinite(z).all(axis=1) & (z[:, 0] > 0.0)]
+        valid = [math.isfinite(r) and math.isfinite(b) and r > 0.0 for r, b in z.tolist()]
+        if not all(valid):
+            z = z[valid]
         if not len(z):
             return False
         sc = self.configured
         # Into the sensor frame (the mount), then the bearing from the centre line.
         px = z[:, 0] * np.cos(z[:, 1]) - sc.laser_x
         py = z[:, 0] * np.sin(z[:, 1]) - sc.laser_y
-        rng = np.hypot(px, py)
-        rel = np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
-                           TWO_PI) - math.pi
-        inside = np.abs(rel) <= self._half
-        if not inside.any():
+        ranges = np.hypot(px, py).tolist()
+        bearings = (np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
+                                 TWO_PI) - math.pi).tolist()
+        # The bins as numpy's float -> int cast (towards zero) and clip put them.
+        half, last_b, last_r = self._half, len(self._bearings.counts) - 1, \
+            len(self._ranges.counts) - 1
+        b_bins, r_bins = [], []
+        for rel, rng in zip(bearings, ranges):
+            if abs(rel) <= half:
+                b_bins.append(min(max(int((rel + half) / self.BEARING_BIN), 0), last_b))
+                r_bins.append(min(max(int(rng / self.RANGE_BIN), 0), last_r))
+        if not b_bins:
             return False
-        rel, rng = rel[inside], rng[inside]
         was_learned = self.learned
-        self.count += int(rel.size)
-        b = np.clip(((rel + self._half) / self.BEARING_BIN).astype(int), 0,
-                    len(self._bearings) - 1)
-        r = np.clip((rng / self.RANGE_BIN).astype(int), 0, len(self._ranges) - 1)
-        # Whole counts in floats: bincount's sums are exact, as np.add.at's were.
-        self._bearings += np.bincount(b, minlength=len(self._bearings))
-        self._ranges += np.bincount(r, minlength=len(self._ranges))
+        self.count += len(b_bins)
+        self._bearings.add(b_bins)
+        self._ranges.add(r_bins)
         if not self.learned:
             return False
         low, high, near, far = self.window()
