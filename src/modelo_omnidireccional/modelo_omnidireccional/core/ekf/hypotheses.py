@@ -200,6 +200,8 @@ class Hypothesis:
 
     @property
     def covariance(self) -> np.ndarray:
+        """The filter's state covariance (P's pose block); what is published is
+        track.covariance (the invariant error's second moment)."""
         return self.track.filter.P[:3, :3].copy()
 
     def add_to_window(self, outcome: ScanOutcome) -> None:
