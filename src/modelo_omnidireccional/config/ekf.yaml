@@ -173,6 +173,11 @@
     #   and sees (never above detection_probability), with detection_probability as prior worth
     #   this many posts [-]; 0: detection_probability only
     detection_prior_posts: 50.0
+    # The clutter (false detections per scan) is learned from the detections the tracked pose
+    #   refuses (never below clutter_per_scan), with clutter_per_scan as prior worth this many
+    #   scans; the learned detection probability, clutter and sensor window also set the
+    #   filter's association model [-]; 0: clutter_per_scan only
+    clutter_prior_scans: 50.0
     # Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes it
     #   inconsistent [-]
     inconsistency_log_ratio: 13.815510557964274

@@ -81,24 +81,29 @@ class Camera:
     """A forward sensor (+-0.6 rad, 8 m, on base_link) that reports each post in view with
     probability p_d, with R's noise; the robot drives a circle with exact odometry."""
 
-    def __init__(self, seed, p_d=0.7, angle=0.6, reach=8.0):
+    def __init__(self, seed, p_d=0.7, angle=0.6, reach=8.0, clutter=0.0):
         self.model = ScannerModel(laser_x=0.0, angle_min=-angle, angle_max=angle,
                                   visible_range_max=reach, fov_margin=0.0)
         self.rng = np.random.default_rng(seed)
         self.p_d = p_d
         self.std = (0.15, 0.013)
+        self.clutter = clutter       # false detections per scan (Poisson), uniform in view
+        self.angle, self.reach = angle, reach
 
     def scan(self, pose):
         seen = [j for j in np.flatnonzero(self.model.visible(pose, POSTS))
                 if self.rng.random() < self.p_d]
         z = np.array([measurement_model(pose, POSTS[j]) for j in seen]).reshape(-1, 2)
-        return z + self.rng.standard_normal(z.shape) * self.std
+        z = z + self.rng.standard_normal(z.shape) * self.std
+        false = detections_in(self.rng, self.rng.poisson(self.clutter), (0.0, 0.0, 0.0),
+                              (-self.angle, self.angle), (0.1, self.reach))
+        return np.vstack((z, false))
 
 
-def track(seed, seconds=30.0, **config):
+def track(seed, seconds=30.0, clutter=0.0, **config):
     """A known start at the true pose, the EKF told the camera's R only; the statuses and
     the localizer after `seconds` of a 0.3 m/s, 0.15 rad/s circle."""
-    camera = Camera(seed)
+    camera = Camera(seed, clutter=clutter)
     start = np.array([0.0, -1.5, 0.0])
     ekf = EkfConfig(range_std=camera.std[0], bearing_std=camera.std[1])
     localizer = GlobalLocalizer(GlobalLocalizerConfig(initialization='known', **config), ekf,
@@ -143,3 +148,48 @@ def test_the_learned_detection_rate_never_rises_above_the_configured_one():
     statuses, localizer = track(1, seconds=20.0)
     camera_free = localizer.bank._configured_scoring.detection_probability
     assert localizer.bank.scoring.detection_probability <= camera_free
+
+
+@pytest.mark.parametrize('seed', range(10))
+def test_the_learned_clutter_follows_the_camera_and_so_does_the_association(seed):
+    """A camera with 0.3 false detections a scan (configured: 0.1 over the course LiDAR's
+    window): the clutter learned from the detections the tracked pose refuses comes near
+    0.3 (a mean of about 550 tracked scans with the configured rate as prior worth 50), and
+    the filters' association weighs with the learned model: the clutter density scaled by
+    the learned rate and by the learned window's smaller range x bearing, the camera's
+    detection probability."""
+    statuses, localizer = track(seed, seconds=60.0, clutter=0.3)
+    bank = localizer.bank
+    assert LOST not in statuses
+    clutter = bank.scoring.false_detections_per_scan
+    assert 0.22 <= clutter <= 0.36, clutter
+    configured = bank._configured_scoring
+    volume = bank.scanner.visible_range_max * bank.scanner.field_of_view
+    configured_volume = ScannerModel().visible_range_max * ScannerModel().field_of_view
+    assert volume < 0.6 * configured_volume          # the camera's window was learned
+    ekf = bank.ekf_config
+    expected = (ekf.clutter_density * clutter / configured.false_detections_per_scan
+                * configured_volume / volume)
+    (h,) = bank.hypotheses
+    assert h.track.filter.clutter_density == pytest.approx(expected, rel=1e-12)
+    assert h.track.filter.detection_probability == pytest.approx(
+        bank.scoring.detection_probability, rel=1e-12)
+    assert 0.6 <= h.track.filter.detection_probability <= 0.8
+
+
+def test_the_learned_clutter_never_falls_below_the_configured_one():
+    """A camera without false detections: the clutter stays at the configured rate."""
+    _, localizer = track(2, seconds=30.0, clutter=0.0)
+    bank = localizer.bank
+    assert bank.scoring.false_detections_per_scan == \
+        bank._configured_scoring.false_detections_per_scan
+    assert bank.clutter_scans > 100
+
+
+def test_with_learning_off_the_association_keeps_the_configured_model():
+    _, localizer = track(3, seconds=20.0, clutter=0.3, extent_detections=0,
+                         bank=BankConfig(detection_prior_posts=0.0, clutter_prior_scans=0.0))
+    (h,) = localizer.bank.hypotheses
+    ekf = localizer.bank.ekf_config
+    assert h.track.filter.clutter_density == ekf.clutter_density
+    assert h.track.filter.detection_probability == ekf.detection_probability

@@ -170,6 +170,10 @@ class LandmarkEkf:
             self.set_posts(posts)
         # The learned factor on Q (adaptive.py): a property of the robot, kept over resets.
         self.noise = ProcessNoiseScale(config.max_process_noise_scale)
+        # The sensor's detection model the joint association weighs with: the configured
+        # one until the localizer learns the sensor (HypothesisBank.sensor_rates).
+        self.detection_probability = config.detection_probability
+        self.clutter_density = config.clutter_density
         self.reset(initial_pose, initial_covariance)
 
     # --- state ------------------------------------------------------------------------------
@@ -281,6 +285,12 @@ class LandmarkEkf:
     def scale_covariance(self) -> np.ndarray:
         """3x3 covariance of the scales; zeros when they are not estimated."""
         return self.P[3:6, 3:6].copy() if self.dim == 6 else np.zeros((3, 3))
+
+    def set_sensor_rates(self, detection_probability: float, clutter_density: float) -> None:
+        """The detection probability [-] and clutter density [1 / (m rad)] the joint
+        association uses from now on (the localizer's learned ones; validated there)."""
+        self.detection_probability = float(detection_probability)
+        self.clutter_density = float(clutter_density)
 
     def set_posts(self, posts) -> None:
         """Replace the map: (N, 2) post centres in map [m]. Raises ConfigError if invalid."""
@@ -583,7 +593,7 @@ class LandmarkEkf:
         self.scan_informed = False
         self.scan_densities = {}
         config = self.config
-        p_d, lam = config.detection_probability, config.clutter_density
+        p_d, lam = self.detection_probability, self.clutter_density
         log_pair_prior = math.log(p_d) - math.log(lam) - math.log1p(-p_d)
         risk_limit = config.corroboration_risk
         used: set = set()

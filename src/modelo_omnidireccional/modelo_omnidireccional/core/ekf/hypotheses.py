@@ -107,6 +107,14 @@ class BankConfig:
     # that misses less keeps the configured margin for occluders) [-]. 0: the configured
     # value only.
     detection_prior_posts: float = 50.0
+    # Likewise the clutter (false detections per scan: false landmarks, outliers, objects not
+    # in the map): the detections a lone, confirmed, consistent hypothesis refuses, a mean
+    # with the configured rate as prior worth this many scans; never below the configured
+    # rate (more clutter than configured makes a lone detection that fits a post in a wide
+    # gate less trusted, less makes it no more). The learned detection probability and
+    # clutter, and the learned sensor window, also set the model the filters' joint
+    # association weighs with [-]. 0: the configured rate only.
+    clutter_prior_scans: float = 50.0
     # Posts closer together than this many range sigmas (the EKF's range_std) count as one
     # towards confirmation (min_posts_to_confirm): at the sensor's noise a cluster of
     # landmarks fixes the pose no better than one landmark, and a pose shifted along the
@@ -127,7 +135,8 @@ class BankConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
-        for name in ('visibility_sigmas', 'detection_prior_posts', 'distinct_post_sigmas'):
+        for name in ('visibility_sigmas', 'detection_prior_posts', 'clutter_prior_scans',
+                     'distinct_post_sigmas'):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float))
                                                and math.isfinite(value) and value >= 0):
@@ -334,9 +343,13 @@ class HypothesisBank:
         # moves back and forth between a few models (a quantile on a step's edge).
         self._models: dict = {}
         self.count_missed = True
-        # Posts expected in view and seen by the tracked pose (the learned detection rate).
+        # Posts expected in view and seen by the tracked pose (the learned detection rate);
+        # the detections it refused over its scans (the learned clutter).
         self.expected_posts = self.seen_posts = 0
+        self.clutter_detections = self.clutter_scans = 0
         self._configured_scoring = scoring
+        self._configured_volume = scanner.visible_range_max * scanner.field_of_view
+        self._rates = (ekf_config.detection_probability, ekf_config.clutter_density)
         self.hypotheses: list = []
         self._next_id = 0
         if posts is not None:
@@ -372,6 +385,7 @@ class HypothesisBank:
         is held against a hypothesis as missed (the sensor's extent is not known yet)."""
         self.scanner, self.count_missed = scanner, count_missed
         self._build_visibility()
+        self._update_sensor_rates()
 
     def _build_visibility(self) -> None:
         if self.posts is None:
@@ -393,8 +407,9 @@ class HypothesisBank:
     def add_known(self, pose, covariance=None) -> Hypothesis:
         """A hypothesis at a given pose (x, y, theta) in map at the first odometry: the
         known start pose of a non-global initialization. Vetted and confirmed."""
-        track = Track(self.ekf_config,
-                      LandmarkEkf(self.ekf_config, pose, covariance, posts=self.posts))
+        filter_ = LandmarkEkf(self.ekf_config, pose, covariance, posts=self.posts)
+        filter_.set_sensor_rates(*self._rates)
+        track = Track(self.ekf_config, filter_)
         hypothesis = Hypothesis(self._take_id(), track, self.config, vetted=True,
                                 confirmed=True, window_scans=self.window_scans)
         self.hypotheses.append(hypothesis)
@@ -479,6 +494,7 @@ class HypothesisBank:
         noise = source.track.filter.noise if source is not None else self._noise
         if noise is not None:
             filter_.noise.copy_from(noise)
+        filter_.set_sensor_rates(*self._rates)
         track = Track(self.ekf_config, filter_)
         self.timeline.start_track(track, index)
         return track
@@ -627,21 +643,54 @@ class HypothesisBank:
                                      _Pending(prior_x, prior_P, accepted, R, outcome, densities),
                                      self._new_view(h, filt.x), (run_posts, run_distinct))
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
-                self._learn_detection(seen_in_view, missed)
+                self._learn_sensor(seen_in_view, missed, rejected)
 
-    def _learn_detection(self, seen: int, missed: int) -> None:
-        """Count a tracked scan's expected posts; the scoring's detection probability follows
-        the learned rate (BankConfig.detection_prior_posts) in steps of 0.01."""
-        prior = self.config.detection_prior_posts
-        if prior <= 0.0 or seen + missed == 0:
-            return
-        self.seen_posts += seen
-        self.expected_posts += seen + missed
-        configured = self._configured_scoring.detection_probability
-        rate = (self.seen_posts + prior * configured) / (self.expected_posts + prior)
-        rate = min(configured, max(0.01, round(rate, 2)))
-        if rate != self.scoring.detection_probability:
-            self.scoring = dataclasses.replace(self.scoring, detection_probability=rate)
+    def _learn_sensor(self, seen: int, missed: int, refused: int) -> None:
+        """Count a tracked scan's expected posts and the detections it refused; the scoring's
+        detection probability and clutter follow the learned rates (BankConfig's
+        detection_prior_posts, clutter_prior_scans) in steps of 0.01 and 0.001, and the
+        filters' association with them (``_update_sensor_rates``)."""
+        config, scoring = self.config, self.scoring
+        rate, clutter = scoring.detection_probability, scoring.false_detections_per_scan
+        prior = config.detection_prior_posts
+        if prior > 0.0 and seen + missed > 0:
+            self.seen_posts += seen
+            self.expected_posts += seen + missed
+            configured = self._configured_scoring.detection_probability
+            rate = (self.seen_posts + prior * configured) / (self.expected_posts + prior)
+            rate = min(configured, max(0.01, round(rate, 2)))
+        prior = config.clutter_prior_scans
+        if prior > 0.0:
+            self.clutter_detections += refused
+            self.clutter_scans += 1
+            configured = self._configured_scoring.false_detections_per_scan
+            clutter = (self.clutter_detections + prior * configured) / (self.clutter_scans
+                                                                        + prior)
+            clutter = max(configured, round(clutter, 3))
+        if (rate, clutter) != (scoring.detection_probability, scoring.false_detections_per_scan):
+            self.scoring = dataclasses.replace(scoring, detection_probability=rate,
+                                               false_detections_per_scan=clutter)
+            self._update_sensor_rates()
+
+    def _update_sensor_rates(self) -> None:
+        """The filters' association model from the learned detection probability, clutter
+        and sensor window: each moves the configured EKF values by the learned ratio (the
+        clutter density by the ratio of clutter per scan and the inverse ratio of the
+        window's range x bearing), so nothing changes until something is learned."""
+        ekf, scoring, configured = self.ekf_config, self.scoring, self._configured_scoring
+        volume = self.scanner.visible_range_max * self.scanner.field_of_view
+        p_d = min(ekf.detection_probability,
+                  ekf.detection_probability * scoring.detection_probability
+                  / configured.detection_probability)
+        lam = ekf.clutter_density * (scoring.false_detections_per_scan
+                                     / configured.false_detections_per_scan)
+        if volume > 0.0 and self._configured_volume > 0.0:
+            lam *= self._configured_volume / volume
+        rates = (p_d, lam)
+        if rates != self._rates:
+            self._rates = rates
+            for h in self.hypotheses:
+                h.track.filter.set_sensor_rates(p_d, lam)
 
     def _evidence(self, densities, updates, missed: int) -> float:
         """The scan's log-likelihood ratio under the hypothesis against "it is wrong" (the
