@@ -165,6 +165,11 @@ _LOCALIZER_FIELDS = [
     ('lost_position_std', '', 'lost_position_std',
      'LOST when the largest position std exceeds this [m]; 0: never on the covariance alone, '
      'only on the evidence of the scans', (0.0, 1e6)),
+    ('wide_prior_probability', '', 'wide_prior_probability',
+     'A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a '
+     'scan of two or more detections, and the candidates inside this region of the prior '
+     '(chi^2, 3 DoF) join as rivals, so a wide prior is not matched to the wrong landmarks '
+     'unchallenged [-]; 0: off', (0.0, 1.0 - 1e-9)),
     ('sensor_extent_detections', '', 'extent_detections',
      'Detections after which the field of view and range learned from them (every detection '
      'lies inside the true ones) replace the configured sensor model where it is wider; until '

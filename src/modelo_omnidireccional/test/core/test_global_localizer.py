@@ -212,6 +212,55 @@ def test_a_kidnapping_is_detected_at_once_and_relocalized(push, turn, twist):
     assert reports[-1][1].status == LOCALIZED
 
 
+def wide_prior_trial(seed, wide_prior_probability, seconds=3.0):
+    """A known start whose covariance is wide (0.4 m, 0.4 m, 0.6 rad: as after a long stretch
+    without landmarks) with the truth drawn from it, so the prior is consistent; the robot
+    turns through the posts. Returns (published rows off by more than max(0.3 m, 3 sigma),
+    the last published error [m] or None, searches)."""
+    rng = np.random.default_rng(seed)
+    mean = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5),
+                     rng.uniform(-math.pi, math.pi)])
+    sd = np.array([0.4, 0.4, 0.6])
+    truth = mean + rng.standard_normal(3) * sd
+    localizer = GlobalLocalizer(
+        GlobalLocalizerConfig(initialization='known',
+                              wide_prior_probability=wide_prior_probability),
+        EkfConfig(), POSTS, initial_pose=mean, initial_covariance=np.diag(sd ** 2))
+    off, last = 0, None
+    for _, report, true_pose in Robot(POSTS, truth, seed).run(localizer, seconds,
+                                                              twist=(0.2, 0.0, 0.3)):
+        if report.published:
+            last = error(report, true_pose)
+            sigma = math.sqrt(np.linalg.eigvalsh(np.asarray(report.covariance)[:2, :2])[-1])
+            off += last > max(0.3, 3.0 * sigma)
+    return off, last, localizer.searches
+
+
+def test_a_wide_prior_gets_the_rivals_it_allows_and_ends_on_the_truth():
+    """20 seeded wide priors: with the search on wide priors every run ends within 5 cm of
+    the truth and publishes nothing off. Without it (wide_prior_probability 0) the tracker
+    alone matches the first scans to the wrong posts: most runs end more than 5 cm off and
+    some publish poses off by more than 3 sigma (what the search is for)."""
+    on = [wide_prior_trial(seed, 0.999) for seed in range(20)]
+    assert sum(off for off, _, _ in on) == 0
+    assert all(last is not None and last <= 0.05 for _, last, _ in on), on
+    assert all(searches >= 1 for _, _, searches in on)
+    off_runs = [wide_prior_trial(seed, 0.0) for seed in range(20)]
+    assert all(searches == 0 for _, _, searches in off_runs)
+    assert sum(last is None or last > 0.05 for _, last, _ in off_runs) >= 10
+    assert sum(off > 0 for off, _, _ in off_runs) >= 1
+
+
+def test_a_tight_prior_runs_no_search():
+    """A tracked pose within the DEGRADED limits asks for no search (the tracking cost)."""
+    start = (-2.0, 2.0, math.pi / 2)
+    localizer = GlobalLocalizer(GlobalLocalizerConfig(initialization='known'), EkfConfig(),
+                                POSTS, initial_pose=start,
+                                initial_covariance=np.diag([0.02 ** 2, 0.02 ** 2, 0.02 ** 2]))
+    Robot(POSTS, start, 8).run(localizer, 5.0, twist=(0.2, 0.1, 0.2))
+    assert localizer.searches == 0 and localizer.status == LOCALIZED
+
+
 def test_clutter_does_not_unsettle_a_localized_robot():
     localizer = make()
     robot = Robot(POSTS, (0.5, -0.5, 2.0), 6, clutter=1)
@@ -239,7 +288,9 @@ def test_windowed_nis_and_unassociated_fraction():
 
 
 def test_known_initialization_tracks_exactly_like_the_ekf_localizer():
-    """One confirmed hypothesis and no search: the same filter on the same inputs."""
+    """One confirmed hypothesis: the same filter on the same inputs. One search, on the first
+    scan, whose prior (Sigma0: 0.1 m, 0.1 rad) is wider than the DEGRADED limits of the
+    course LiDAR (5 cm, 0.05 rad): it finds no rival, and nothing changes."""
     start = (-2.0, 2.0, math.pi / 2)
     mine = GlobalLocalizer(GlobalLocalizerConfig(initialization='known'), EkfConfig(), POSTS,
                            initial_pose=start)
@@ -249,7 +300,7 @@ def test_known_initialization_tracks_exactly_like_the_ekf_localizer():
     b.run(reference, 5.0, twist=(0.2, 0.1, 0.2))
     np.testing.assert_allclose(mine.pose, reference.pose, atol=1e-12)
     np.testing.assert_allclose(mine.covariance, reference.covariance, atol=1e-15)
-    assert mine.searches == 0 and all(r.status == LOCALIZED for _, r, _ in reports)
+    assert mine.searches == 1 and all(r.status == LOCALIZED for _, r, _ in reports)
 
 
 def test_known_initialization_needs_a_pose_and_configs_are_validated():

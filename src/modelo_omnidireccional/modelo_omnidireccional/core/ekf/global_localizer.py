@@ -123,6 +123,14 @@ class GlobalLocalizerConfig:
     # and the search uses the configured scanner model. 0: the configured model from the
     # start, never learned [-].
     extent_detections: int = 20
+    # A tracked pose whose prior at a scan is wider than the DEGRADED limits (after a stretch
+    # without landmarks) can match the scan's detections to the wrong landmarks, each fit
+    # well inside its wide gate, and the update then collapses the covariance on the wrong
+    # pose. On such a scan (two or more detections) the search runs too, and its candidates
+    # that the prior allows (inside its wide_prior_probability region, chi^2 with 3 DoF)
+    # join the bank as rivals: the scans that follow decide, AMBIGUOUS meanwhile. A candidate
+    # on the tracked pose is the same hypothesis. 0: off [-].
+    wide_prior_probability: float = 0.999
 
     def __post_init__(self):
         for name, kind in (('search', SearchConfig), ('scanner', ScannerModel),
@@ -142,6 +150,9 @@ class GlobalLocalizerConfig:
                     or value < lowest:
                 raise ConfigError(f'{name} must be a whole number >= {lowest}, got {value!r}')
             object.__setattr__(self, name, int(value))
+        if not 0.0 <= self.wide_prior_probability < 1.0:
+            raise ConfigError('wide_prior_probability must be in [0, 1), '
+                              f'got {self.wide_prior_probability!r}')
         if not 0.0 < self.window_nis_probability < 1.0:
             raise ConfigError('window_nis_probability must be in (0, 1), '
                               f'got {self.window_nis_probability!r}')
@@ -191,6 +202,8 @@ class GlobalLocalizer:
         self.config = config
         self.ekf_config = ekf_config
         self._limits = self._status_limits()     # both configs are frozen
+        self._wide_gate = (chi2_ppf(config.wide_prior_probability, 3)
+                           if config.wide_prior_probability > 0.0 else 0.0)
         self.posts = None
         self.search: Optional[GlobalSearch] = None     # built with the map
         self.bank = HypothesisBank(ekf_config, None, config.scanner, config.scoring,
@@ -348,8 +361,10 @@ class GlobalLocalizer:
             len(bank) == 0
             or (scored and not any(h.last.consistent for h in scored))
             or any(h.last.consistent and not h.vetted for h in scored))
+        # Only the wide prior of a tracked pose asks: the candidates must lie inside it.
+        wide = [] if need_search or len(z) < 2 else self._wide_priors(scored)
         searched, seconds, cpu, found = False, 0.0, 0.0, 0
-        if need_search:
+        if need_search or wide:
             searched = True
             started, started_cpu = time.perf_counter(), time.process_time()
             # The search's detection noise is the sensor's: the EKF's R, unless the
@@ -362,6 +377,10 @@ class GlobalLocalizer:
             self.searches += 1
             self.search_log.append((t, seconds, cpu))
             self.last_search = result
+            if wide:
+                result = result._replace(candidates=tuple(
+                    c for c in result.candidates
+                    if any(self._inside(c.pose, prior) for prior in wide)))
             found = len(result.candidates)
             self._absorb(result, t)
             for h in scored:
@@ -373,6 +392,34 @@ class GlobalLocalizer:
         return self._report(True, '', searched, seconds, found, late=late, cpu=cpu, stamp=t)
 
     # --- internals ----------------------------------------------------------------------------
+
+    def _wide_priors(self, scored) -> list:
+        """The priors (x, P) at this scan of the consistent, vetted hypotheses whose prior was
+        wider than the DEGRADED limits (see wide_prior_probability)."""
+        if self.config.wide_prior_probability <= 0.0:
+            return []
+        limits = self.limits
+        out = []
+        for h in scored:
+            pending = h.pending
+            if pending is None or not (h.last.consistent and h.vetted):
+                continue
+            P = pending.P
+            if (position_std(P) > limits.degraded_position_std
+                    or math.sqrt(max(P.item(2, 2), 0.0)) > limits.degraded_yaw_std):
+                out.append((pending.x[:3], P[:3, :3]))
+        return out
+
+    def _inside(self, pose, prior) -> bool:
+        """pose (x, y, theta) inside the prior's wide_prior_probability region."""
+        x, P = prior
+        d = np.asarray(pose, dtype=float)[:3] - x
+        d[2] = math.remainder(d[2], 2.0 * math.pi)
+        try:
+            d2 = float(d @ np.linalg.solve(P, d))
+        except np.linalg.LinAlgError:
+            return False
+        return d2 <= self._wide_gate
 
     def _absorb(self, result: SearchResult, stamp: float) -> None:
         """New hypotheses from the search's candidates; a candidate on an existing hypothesis
