@@ -141,11 +141,15 @@ def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
 # --- a few cells, held to the goals -----------------------------------------------------------
 SEEDS = (0, 1)
 # A cell whose misses the table shows on other seeds is held on those (the full table's
-# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world goes off on seeds 2 and 4).
-CELL_SEEDS = {'lidar360/sparse/wander': (2, 4)}
+# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world published 0.73 of seed 4
+# before the learned detection model and the search on wide priors, 1.0 with them;
+# the camera told only its R, on the square, published 0.67 of seed 8 with the configured
+# detection model, 1.0 with the learned one).
+CELL_SEEDS = {'lidar360/sparse/wander': (2, 4), 'camera_r/default/square': (8,)}
 LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
                'lidar/moved_post/square', 'lidar360/sparse/wander')
-CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander')
+CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander',
+                'camera_r/default/square')
 
 
 # Every run this module made, by job (robustness.map_jobs): the quick form below reuses the
@@ -169,10 +173,7 @@ def _meets(runs, key):
 
 
 # What the localizer misses on these cells, by figure.
-TODAY_MISSES = {
-    ('lidar360/sparse/wander', 'published_fraction'):
-        'published 1.0 and 0.727 of the rows on seeds 2 and 4 (goal >= 0.95)',
-}
+TODAY_MISSES: dict = {}
 
 
 def _case(cell, goal):
