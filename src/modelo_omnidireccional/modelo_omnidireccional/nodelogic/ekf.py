@@ -180,10 +180,11 @@ _LOCALIZER_FIELDS = [
      'expects and sees (never above detection_probability), with detection_probability as '
      'prior worth this many posts [-]; 0: detection_probability only', (0.0, 1e9)),
     ('clutter_prior_scans', 'bank', 'clutter_prior_scans',
-     'The clutter (false detections per scan) is learned from the detections the tracked '
-     'pose refuses (never below clutter_per_scan), with clutter_per_scan as prior worth this '
-     'many scans; the learned detection probability, clutter and sensor window also set the '
-     "filter's association model [-]; 0: clutter_per_scan only", (0.0, 1e9)),
+     "The filter's association weighs with a clutter (false detections per scan) learned "
+     'from the detections the tracked pose refuses (never below clutter_per_scan; the '
+     'evidence keeps clutter_per_scan), with clutter_per_scan as prior worth this many '
+     'scans, and with the learned detection probability and sensor window [-]; 0: '
+     'clutter_per_scan only', (0.0, 1e9)),
     ('inconsistency_log_ratio', 'bank', 'inconsistency_log_ratio',
      "Evidence against a pose (Page's CUSUM of the scans' log-likelihood ratios) that makes "
      'it inconsistent [-]', (1e-6, 1e6)),

@@ -153,16 +153,19 @@ def test_the_learned_detection_rate_never_rises_above_the_configured_one():
 @pytest.mark.parametrize('seed', range(10))
 def test_the_learned_clutter_follows_the_camera_and_so_does_the_association(seed):
     """A camera with 0.3 false detections a scan (configured: 0.1 over the course LiDAR's
-    window): the clutter learned from the detections the tracked pose refuses comes near
-    0.3 (a mean of about 550 tracked scans with the configured rate as prior worth 50), and
-    the filters' association weighs with the learned model: the clutter density scaled by
+    window): the association's clutter, learned from the detections the tracked pose refuses,
+    comes near 0.3 (a mean of about 550 tracked scans with the configured rate as prior worth
+    50), and the filters' association weighs with the learned model: the clutter density scaled by
     the learned rate and by the learned window's smaller range x bearing, the camera's
     detection probability."""
     statuses, localizer = track(seed, seconds=60.0, clutter=0.3)
     bank = localizer.bank
     assert LOST not in statuses
-    clutter = bank.scoring.false_detections_per_scan
+    clutter = bank.clutter_rate
     assert 0.22 <= clutter <= 0.36, clutter
+    # The evidence keeps the configured clutter (a wrong pose must not learn its way out).
+    assert bank.scoring.false_detections_per_scan == \
+        bank._configured_scoring.false_detections_per_scan
     configured = bank._configured_scoring
     volume = bank.scanner.visible_range_max * bank.scanner.field_of_view
     configured_volume = ScannerModel().visible_range_max * ScannerModel().field_of_view
@@ -181,8 +184,7 @@ def test_the_learned_clutter_never_falls_below_the_configured_one():
     """A camera without false detections: the clutter stays at the configured rate."""
     _, localizer = track(2, seconds=30.0, clutter=0.0)
     bank = localizer.bank
-    assert bank.scoring.false_detections_per_scan == \
-        bank._configured_scoring.false_detections_per_scan
+    assert bank.clutter_rate == bank._configured_scoring.false_detections_per_scan
     assert bank.clutter_scans > 100
 
 

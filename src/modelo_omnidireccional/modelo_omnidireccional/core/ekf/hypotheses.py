@@ -348,6 +348,7 @@ class HypothesisBank:
         self.expected_posts = self.seen_posts = 0
         self.clutter_detections = self.clutter_scans = 0
         self._configured_scoring = scoring
+        self.clutter_rate = scoring.false_detections_per_scan   # learned, per scan
         self._configured_volume = scanner.visible_range_max * scanner.field_of_view
         self._rates = (ekf_config.detection_probability, ekf_config.clutter_density)
         self.hypotheses: list = []
@@ -651,7 +652,7 @@ class HypothesisBank:
         detection_prior_posts, clutter_prior_scans) in steps of 0.01 and 0.001, and the
         filters' association with them (``_update_sensor_rates``)."""
         config, scoring = self.config, self.scoring
-        rate, clutter = scoring.detection_probability, scoring.false_detections_per_scan
+        rate, clutter = scoring.detection_probability, self.clutter_rate
         prior = config.detection_prior_posts
         if prior > 0.0 and seen + missed > 0:
             self.seen_posts += seen
@@ -667,9 +668,10 @@ class HypothesisBank:
             clutter = (self.clutter_detections + prior * configured) / (self.clutter_scans
                                                                         + prior)
             clutter = max(configured, round(clutter, 3))
-        if (rate, clutter) != (scoring.detection_probability, scoring.false_detections_per_scan):
-            self.scoring = dataclasses.replace(scoring, detection_probability=rate,
-                                               false_detections_per_scan=clutter)
+        if rate != scoring.detection_probability:
+            self.scoring = dataclasses.replace(scoring, detection_probability=rate)
+        if (rate, clutter) != (scoring.detection_probability, self.clutter_rate):
+            self.clutter_rate = clutter
             self._update_sensor_rates()
 
     def _update_sensor_rates(self) -> None:
@@ -682,8 +684,7 @@ class HypothesisBank:
         p_d = min(ekf.detection_probability,
                   ekf.detection_probability * scoring.detection_probability
                   / configured.detection_probability)
-        lam = ekf.clutter_density * (scoring.false_detections_per_scan
-                                     / configured.false_detections_per_scan)
+        lam = ekf.clutter_density * (self.clutter_rate / configured.false_detections_per_scan)
         if volume > 0.0 and self._configured_volume > 0.0:
             lam *= self._configured_volume / volume
         rates = (p_d, lam)
