@@ -14,7 +14,7 @@ from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.geometry import (between, compose, quaternion_to_yaw,
                                                   yaw_to_quaternion)
 from modelo_omnidireccional.core.kinematics import MecanumGeometry, feasible_wheel_speeds
-from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.core.ekf.localization import Localization
 from modelo_omnidireccional.core.odometry import WheelOdometry
 from modelo_omnidireccional.offline.pipeline import (EstimatorSpec, Pipeline, PipelineConfig,
                                                   replay_estimator, run_pipeline)
@@ -92,6 +92,7 @@ def reference_run(config: PipelineConfig):
     quaternion), then the scan (its float32 fields; laser_detector_node's float32
     landmarks)."""
     sim = Simulator(config.sim, seed=config.seed)
+    node_defaults = Pipeline(config).ekf_processor.config
     geometry = MecanumGeometry()
     odometry = WheelOdometry()
     detector = PostDetector()
@@ -121,8 +122,10 @@ def reference_run(config: PipelineConfig):
                 pose = np.array([update.pose[0], update.pose[1],
                                  _yaw_through_quaternion(update.pose[2])])
                 if localizer is None:
-                    localizer = EkfLocalizer(EkfConfig(), compose(map_to_odom, pose),
-                                             posts=sim.posts)
+                    # The estimator ekf_node runs with its default parameters (the global
+                    # layer, started at the known pose).
+                    localizer = Localization(EkfConfig(), sim.posts, node_defaults.localizer,
+                                             compose(map_to_odom, pose))
                 localizer.on_odometry(stamp, pose, update.twist)
                 published = True
                 for key, value in (('t', stamp), ('truth', out.ground_truth.pose_map),
@@ -143,8 +146,8 @@ def reference_run(config: PipelineConfig):
             if localizer is not None:
                 localizer.on_landmarks(_stamp(scan.stamp), z)
         if published:
-            rows['ekf'].append(localizer.pose)
-            rows['cov'].append(localizer.covariance)
+            rows['ekf'].append(localizer.estimate.pose)
+            rows['cov'].append(localizer.estimate.covariance)
     return {key: np.array(value) for key, value in rows.items()}, landmarks
 
 
@@ -258,8 +261,9 @@ def test_without_a_pose_the_follower_holds_still():
 
 def test_an_extra_estimator_sees_the_same_inputs_and_replay_reproduces_it():
     """With 30 ms of scan latency the localizer rewinds for every scan; an extra estimator
-    with the primary's configuration, and an offline replay of the recorded inputs, give
-    the primary's trace exactly. Another initial pose gives another trace."""
+    (the plain filter) with the primary's configuration and an offline replay of the recorded
+    inputs give the same trace exactly, within 1e-6 of the primary's (whose global layer
+    associates with the learned sensor model). Another initial pose gives another trace."""
     sim = SimConfig(faults=FaultConfig(lidar_latency=0.03))
     extras = (EstimatorSpec('copy', EkfConfig()),
               EstimatorSpec('seed_origin', EkfConfig.seed(), initial_pose=(0.0, 0.0, 0.0)))
@@ -267,12 +271,15 @@ def test_an_extra_estimator_sees_the_same_inputs_and_replay_reproduces_it():
     np.testing.assert_allclose(trace.scan_delivered - trace.scan_t, 0.03, atol=1e-9)
     replayed = replay_estimator(trace, EkfConfig())
     seed_replayed = replay_estimator(trace, EkfConfig.seed(), initial_pose=(0.0, 0.0, 0.0))
-    for other, reference in ((trace.estimates['copy'], trace.ekf), (replayed, trace.ekf),
+    for other, reference in ((replayed, trace.estimates['copy']),
                              (seed_replayed, trace.estimates['seed_origin'])):
         np.testing.assert_array_equal(other.pose, reference.pose)
         np.testing.assert_array_equal(other.covariance, reference.covariance)
         np.testing.assert_array_equal(other.nis, reference.nis)
         np.testing.assert_array_equal(other.update_t, reference.update_t)
+    copy = trace.estimates['copy']
+    np.testing.assert_allclose(copy.pose, trace.ekf.pose, atol=1e-6, rtol=0)
+    np.testing.assert_array_equal(copy.update_t, trace.ekf.update_t)
     assert trace.ekf.nis.size > 100
     assert not np.allclose(trace.estimates['seed_origin'].pose, trace.ekf.pose)
 

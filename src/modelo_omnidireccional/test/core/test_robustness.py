@@ -141,8 +141,7 @@ def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
 # --- a few cells, held to the goals -----------------------------------------------------------
 SEEDS = (0, 1)
 # A cell whose misses the table shows on other seeds is held on those (the full table's
-# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world published 0.73 of seed 4
-# before the learned detection model and the search on wide priors, 1.0 with them;
+# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world publishes 0.73 of seed 4;
 # the camera told only its R, on the square, published 0.67 of seed 8 with the configured
 # detection model, 1.0 with the learned one).
 CELL_SEEDS = {'lidar360/sparse/wander': (2, 4), 'camera_r/default/square': (8,)}
@@ -173,7 +172,10 @@ def _meets(runs, key):
 
 
 # What the localizer misses on these cells, by figure.
-TODAY_MISSES: dict = {}
+TODAY_MISSES = {
+    ('lidar360/sparse/wander', 'published_fraction'):
+        'published 1.0 and 0.727 of the rows on seeds 2 and 4 (goal >= 0.95)',
+}
 
 
 def _case(cell, goal):

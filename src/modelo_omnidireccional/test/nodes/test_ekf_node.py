@@ -2,7 +2,7 @@
 
 The true path starts at the course scene's map -> odom and moves with a constant twist; the
 odometry reports a scaled (biased) twist, integrated the same way, and each scan gives exact
-range/bearing to the nearest posts from the true pose. An in-process EkfLocalizer fed the
+range/bearing to the nearest posts from the true pose. An in-process Localization fed the
 same values is the reference the node must reproduce.
 """
 import math
@@ -22,7 +22,7 @@ from tf2_msgs.msg import TFMessage
 from modelo_omnidireccional.core.ekf import EkfConfig
 from modelo_omnidireccional.core.geometry import compose, inverse, wrap_angle
 from modelo_omnidireccional.core.ekf.models import invariant_pose_covariance
-from modelo_omnidireccional.core.ekf.timeline import EkfLocalizer
+from modelo_omnidireccional.core.ekf.localization import Localization
 from modelo_omnidireccional.sim.world import default_world_path
 from modelo_omnidireccional.nodelogic.ekf import PARAMS, load_map_file
 from modelo_omnidireccional.nodes.ekf_node import EkfNode
@@ -234,16 +234,20 @@ def test_initial_pose_from_the_parameter_needs_no_tf(ros):
 
 def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
     node, probe, path = started(ros)
-    reference = EkfLocalizer(EkfConfig(), compose(MAP_ODOM, wire_pose(path.odom)), posts=POSTS)
+    # The estimator the node runs (its configs: the global layer, started at the known pose).
+    config = node.processor.config
+    reference = Localization(config.ekf, POSTS, config.localizer,
+                             compose(MAP_ODOM, wire_pose(path.odom)))
     reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
     for k in range(60):
         path.step()
         # The estimate at this odometry stamp, with the scan before it (now covered) applied.
         probe.odometry(path.stamp, path.odom, path.odom_twist)
         reference.on_odometry(path.stamp, wire_pose(path.odom), path.odom_twist)
-        np.testing.assert_allclose(pose2d_of(probe.ekf[-1].pose.pose), reference.pose, atol=1e-9)
+        np.testing.assert_allclose(pose2d_of(probe.ekf[-1].pose.pose), reference.estimate.pose,
+                                   atol=1e-9)
         np.testing.assert_allclose(covariance_3x3(probe.ekf[-1].pose.covariance),
-                                   reference.covariance, atol=1e-12)
+                                   reference.estimate.covariance, atol=1e-12)
         if k % 2 == 0:
             # Stamped half a period after this odometry: it waits for the next one (never
             # applied to an extrapolated pose), so nothing is published for it yet.
@@ -259,7 +263,7 @@ def test_landmarks_correct_a_biased_odometry_and_the_node_matches_the_core(ros):
     assert odometry_error > 0.2, odometry_error        # the bias is visible
     assert ekf_error < 0.2 * odometry_error, (ekf_error, odometry_error)   # mostly removed
     assert abs(wrap_angle(node.localizer.pose[2] - truth[2])) < 0.05
-    assert node.counters()['accepted'] == reference.counters.accepted > 100
+    assert node.counters()['accepted'] == reference.counters()['accepted'] > 100
     # 6x6 covariance: the (x, y, yaw) block is the filter's, z/roll/pitch are "unknown".
     cov = np.asarray(probe.ekf[-1].pose.covariance).reshape(6, 6)
     np.testing.assert_allclose(cov[np.ix_([0, 1, 5], [0, 1, 5])], node.localizer.covariance,
