@@ -171,7 +171,7 @@ class LandmarkEkf:
         # The learned factor on Q (adaptive.py): a property of the robot, kept over resets.
         self.noise = ProcessNoiseScale(config.max_process_noise_scale)
         # The sensor's detection model the joint association weighs with: the configured
-        # one until the localizer learns the sensor (HypothesisBank.sensor_rates).
+        # one until the localizer learns the sensor (HypothesisBank._update_sensor_rates).
         self.detection_probability = config.detection_probability
         self.clutter_density = config.clutter_density
         self.reset(initial_pose, initial_covariance)

@@ -107,13 +107,14 @@ class BankConfig:
     # that misses less keeps the configured margin for occluders) [-]. 0: the configured
     # value only.
     detection_prior_posts: float = 50.0
-    # Likewise the clutter (false detections per scan: false landmarks, outliers, objects not
-    # in the map): the detections a lone, confirmed, consistent hypothesis refuses, a mean
-    # with the configured rate as prior worth this many scans; never below the configured
-    # rate (more clutter than configured makes a lone detection that fits a post in a wide
-    # gate less trusted, less makes it no more). The learned detection probability and
-    # clutter, and the learned sensor window, also set the model the filters' joint
-    # association weighs with [-]. 0: the configured rate only.
+    # The clutter (false detections per scan: false landmarks, outliers, objects not in the
+    # map) the filters' joint association weighs with: the detections a lone, confirmed,
+    # consistent hypothesis refuses, a mean with the configured rate as prior worth this
+    # many scans; never below the configured rate. More clutter only makes a lone detection
+    # that fits a post in a wide gate less trusted. The evidence keeps the configured rate:
+    # learned from a wrong pose (its refused detections are the posts it mismatches) it
+    # would make that pose harder to refute. The learned detection probability and sensor
+    # window also set the association's model [-]. 0: the configured rate only.
     clutter_prior_scans: float = 50.0
     # Posts closer together than this many range sigmas (the EKF's range_std) count as one
     # towards confirmation (min_posts_to_confirm): at the sensor's noise a cluster of
@@ -648,9 +649,9 @@ class HypothesisBank:
 
     def _learn_sensor(self, seen: int, missed: int, refused: int) -> None:
         """Count a tracked scan's expected posts and the detections it refused; the scoring's
-        detection probability and clutter follow the learned rates (BankConfig's
-        detection_prior_posts, clutter_prior_scans) in steps of 0.01 and 0.001, and the
-        filters' association with them (``_update_sensor_rates``)."""
+        detection probability and ``clutter_rate`` (the association's only) follow the
+        learned rates (BankConfig's detection_prior_posts, clutter_prior_scans) in steps of
+        0.01 and 0.001, and the filters' association with them (``_update_sensor_rates``)."""
         config, scoring = self.config, self.scoring
         rate, clutter = scoring.detection_probability, self.clutter_rate
         prior = config.detection_prior_posts
