@@ -56,3 +56,10 @@
     # Prepended to each of this node's frames but map_frame, so that robots share one TF tree
     #   (e.g. 'r2/': r2/odom, r2/base_link); empty: the frames as named
     frame_prefix: ''
+    # Robots stepped in this one world, each in a namespace of its own: entries 'NS' or 'NS={x:
+    #   X, y: Y, yaw_deg: YAW}' separated by ';' (e.g. 'r1; r2={x: 1.0, y: -1.0, yaw_deg:
+    #   -90.0}'), NS relative to this node's namespace, the start pose in map [m, deg] (default:
+    #   the world's); robot k (from 0) draws its random streams from seed + k, its topics are
+    #   under NS and its frames get frame_prefix + NS/, and each one's LiDAR sees the others'
+    #   bodies; empty: one robot in this node's namespace, as the course scene has
+    robots: ''

@@ -12,12 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigError
-from ..sim import EncoderReading, GroundTruth, LandmarkScan, Scan, Simulator
+from ..sim import EncoderReading, GroundTruth, LandmarkScan, Scan
+from ..sim.fleet import body_half_extents, check_one_world, show_each_other
 from ..sim.world import default_world_path
 from . import detector, ekf, follower, odometry
 from .lockstep import node_key
 from .messages import ODOMETRY_T, set_pose, stamp_msg, tf_msg
-from .names import frame_prefix_param, prefixed
+from .names import frame_prefix_param, namespace, prefixed, relative
 from .params import Param
 
 NODE_NAME = 'omni_sim'
@@ -86,6 +87,14 @@ PARAMS = [
     Param('ground_truth_frame', 'base_link_gt', 'Frame of the true body pose', read_only=True),
     Param('laser_frame', 'front_laser', 'Frame of the LiDAR scans', read_only=True),
     frame_prefix_param(),
+    Param('robots', '',
+          "Robots stepped in this one world, each in a namespace of its own: entries 'NS' or "
+          "'NS={x: X, y: Y, yaw_deg: YAW}' separated by ';' (e.g. 'r1; r2={x: 1.0, y: -1.0, "
+          "yaw_deg: -90.0}'), NS relative to this node's namespace, the start pose in map [m, "
+          "deg] (default: the world's); robot k (from 0) draws its random streams from seed + "
+          "k, its topics are under NS and its frames get frame_prefix + NS/, and each one's "
+          "LiDAR sees the others' bodies; empty: one robot in this node's namespace, as the "
+          "course scene has", read_only=True),
 ]
 
 
@@ -105,6 +114,113 @@ class SimNodeConfig:
     ground_truth_tf_rate: float
     publish_map_to_odom: bool
     frames: dict
+    robots: tuple = ()           # (Robot, ...); one Robot('', None) for the course scene's one
+    frame_prefix: str = ''
+
+    def robot_frames(self, robot: 'Robot') -> dict:
+        """A robot's frames: frame_prefix + its namespace + '/' before each but the map."""
+        if not robot.namespace:
+            return self.frames
+        return {
+            name: frame if name == 'map_frame'
+            else self.frame_prefix + robot.namespace + '/' + frame[len(self.frame_prefix):]
+            for name, frame in self.frames.items()}
+
+
+@dataclass(frozen=True)
+class Robot:
+    """One robot of the simulator: its namespace relative to the node's ('' the node's own)
+    and its start pose (x [m], y [m], yaw [rad]) in map, None for the world's."""
+    namespace: str
+    pose: tuple | None = None
+
+    def topic(self, topic: str) -> str:
+        """The name this robot's publisher or subscription of a root-namespace topic constant
+        uses: relative, under the robot's namespace; the graph-wide topics stay global."""
+        name = relative(topic)
+        if not self.namespace or name.startswith('/'):
+            return name
+        return self.namespace + '/' + name
+
+
+def parse_robots(text: str) -> tuple:
+    """The `robots` parameter as (Robot, ...), or ConfigError saying which entry is wrong."""
+    import yaml
+    entries = [e.strip() for e in (text or '').split(';')]
+    if not any(entries):
+        return (Robot(''),)
+    robots = []
+    for entry in entries:
+        if not entry:
+            raise ConfigError(f'robots: an empty entry in {text!r} (entries are separated by '
+                              "one ';')")
+        name, _, pose_text = entry.partition('=')
+        name = name.strip()
+        if name.startswith('/'):
+            raise ConfigError(f'robots: {name!r} must be relative to the simulator\'s namespace '
+                              '(no leading /)')
+        try:
+            namespace(name)
+        except ConfigError:
+            raise ConfigError(f'robots: {name!r} is not a namespace (letters, digits and '
+                              'underscores, not starting with a digit, e.g. r2)') from None
+        pose = None
+        if pose_text.strip():
+            try:
+                mapping = yaml.safe_load(pose_text)
+            except yaml.YAMLError:
+                mapping = None
+            keys = ('x', 'y', 'yaw_deg')
+            if not isinstance(mapping, dict) or set(mapping) != set(keys) or not all(
+                    isinstance(mapping[k], (int, float)) and not isinstance(mapping[k], bool)
+                    and math.isfinite(mapping[k]) for k in keys):
+                raise ConfigError(f'robots: the pose of {name} must be {{x: X, y: Y, yaw_deg: '
+                                  f'YAW}} with finite numbers, got {pose_text.strip()!r}')
+            pose = (float(mapping['x']), float(mapping['y']),
+                    math.radians(float(mapping['yaw_deg'])))
+        robots.append(Robot(name, pose))
+    names = [r.namespace for r in robots]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f'robots: {", ".join(twice)} named twice: each robot needs a '
+                          'namespace of its own')
+    return tuple(robots)
+
+
+def robots_text(robots) -> str:
+    """The `robots` parameter of (Robot, ...): parse_robots' inverse."""
+    def entry(robot: Robot) -> str:
+        if robot.pose is None:
+            return robot.namespace
+        x, y, yaw = robot.pose
+        return f'{robot.namespace}={{x: {x!r}, y: {y!r}, yaw_deg: {math.degrees(yaw)!r}}}'
+    return '; '.join(entry(r) for r in robots)
+
+
+def check_apart(robots, configs) -> None:
+    """ConfigError if two robots start with their bodies overlapping (their footprints'
+    circumscribed circles intersect): configs[k] is robot k's SimConfig."""
+    for i in range(len(configs)):
+        for j in range(i + 1, len(configs)):
+            a, b = configs[i], configs[j]
+            gap = math.dist(a.initial_pose[:2], b.initial_pose[:2])
+            need = math.hypot(*body_half_extents(a)) + math.hypot(*body_half_extents(b))
+            if gap <= need:
+                raise ConfigError(
+                    f'robots: {robots[i].namespace or "(this namespace)"} and '
+                    f'{robots[j].namespace or "(this namespace)"} start {gap:.2f} m apart, '
+                    f'closer than their bodies allow ({need:.2f} m): give each a pose')
+
+
+# Two robots in the default world (./omni up --robots 2, the square experiment's --robots 2,
+# offline.fleet): r1 laps the seed's 4 m square from the world's start pose, r2 the course
+# statement's 2 m square inside it from the corner opposite r1's start. The paths are 1 m
+# apart (less the bodies) and the inner robot's LiDAR, facing out as the waypoints do, has the
+# outer robot in view for much of its lap.
+INNER_HALF_SIDE = 1.0                       # [m] the course statement's 2 m square
+INNER_START = (1.0, -1.0, -0.5 * math.pi)   # its corner opposite the world's start pose
+TWO_ROBOTS = (Robot('r1'), Robot('r2', INNER_START))
+TWO_ROBOT_HALF_SIDES = (2.0, INNER_HALF_SIDE)   # [m] each one's square (the follower's)
 
 
 def build_config(v: dict) -> SimNodeConfig:
@@ -131,28 +247,32 @@ def build_config(v: dict) -> SimNodeConfig:
                          nodes, participants, v['sync_timeout'], v['sync_start_timeout'],
                          v['sync_timeout_action'], v['step_period'],
                          v['ground_truth_rate'], v['ground_truth_tf_rate'],
-                         v['publish_map_to_odom'], frames)
+                         v['publish_map_to_odom'], frames, parse_robots(v['robots']),
+                         v['frame_prefix'])
 
 
 class SimMessages:
     """The simulator's outputs as messages (through a message factory: rclpy's in the node)."""
 
-    def __init__(self, config: SimNodeConfig, messages, float32_array=lambda a: a):
+    def __init__(self, config: SimNodeConfig, messages, float32_array=lambda a: a,
+                 robot: Robot | None = None):
         self.config = config
+        # The frames of one robot (the node's own, or one of its robots: robot_frames).
+        self.frames = config.frames if robot is None else config.robot_frames(robot)
         self.messages = messages
         self.float32_array = float32_array   # a float32 numpy array as the factory wants it
 
     def encoders(self, reading):
         msg = self.messages.new(ENCODERS_T)
         msg.header.stamp = stamp_msg(self.messages, reading.stamp)
-        msg.header.frame_id = self.config.frames['base_frame']
+        msg.header.frame_id = self.frames['base_frame']
         msg.ticks = reading.ticks.astype(int).tolist()
         return msg
 
     def scan(self, scan):
         msg = self.messages.new(SCAN_T)
         msg.header.stamp = stamp_msg(self.messages, scan.stamp)
-        msg.header.frame_id = self.config.frames['laser_frame']
+        msg.header.frame_id = self.frames['laser_frame']
         msg.angle_min, msg.angle_max = float(scan.angle_min), float(scan.angle_max)
         msg.angle_increment = float(scan.angle_increment)
         msg.time_increment, msg.scan_time = float(scan.time_increment), float(scan.scan_time)
@@ -165,7 +285,7 @@ class SimMessages:
         map, child base_link_gt) and/or the TF odom -> base_link_gt, or map -> base_link_gt
         when this simulator does not publish map -> odom (odom is then the EKF's, which moves
         with its corrections: the truth hung off it would not be the truth)."""
-        f = self.config.frames
+        f = self.frames
         out = []
         if odometry:
             msg = self.messages.new(ODOMETRY_T)   # no covariance: the truth is certain
@@ -186,7 +306,7 @@ class SimMessages:
 
     def static_transforms(self, laser_pose, map_to_odom):
         """/tf_static: base_link -> laser, and map -> odom (the start pose) when published."""
-        f = self.config.frames
+        f = self.frames
         zero = stamp_msg(self.messages, 0.0)
         msg = tf_msg(self.messages, f['base_frame'], f['laser_frame'], laser_pose, zero)
         if self.config.publish_map_to_odom:
@@ -200,7 +320,7 @@ class SimMessages:
         scan (sim.landmarks.LandmarkScan): what a landmark detector would publish."""
         msg = self.messages.new(LANDMARKS_T)
         msg.header.stamp = stamp_msg(self.messages, scan.stamp)
-        msg.header.frame_id = self.config.frames['base_frame']
+        msg.header.frame_id = self.frames['base_frame']
         items = []
         for r, b in zip(scan.ranges.tolist(), scan.bearings.tolist()):
             landmark = self.messages.new(LANDMARK_T)
@@ -211,7 +331,7 @@ class SimMessages:
 
     def posts(self, posts):
         msg = self.messages.new(POSE_ARRAY_T)
-        msg.header.frame_id = self.config.frames['map_frame']
+        msg.header.frame_id = self.frames['map_frame']
         msg.header.stamp = stamp_msg(self.messages, 0.0)
         items = []
         for x, y in np.asarray(posts, dtype=float):
@@ -269,20 +389,27 @@ class InstantStepper:
     returns it as an Instant. truth_every / truth_tf_every: physics steps between two
     ground-truth samples for /robot/ground_truth and for the truth TF (0: none)."""
 
-    def __init__(self, sim: Simulator, truth_every: int = 0, truth_tf_every: int = 0):
-        self.sim = sim
+    def __init__(self, sim, truth_every: int = 0, truth_tf_every: int = 0):
+        # One Simulator, or several sharing one world (sim.fleet.check_one_world): those are
+        # stepped together, each one's LiDAR given the others' bodies before every physics step
+        # (sim.fleet's rule), and advance_all gives an Instant per robot.
+        self.sims = tuple(sim) if isinstance(sim, (list, tuple)) else (sim,)
+        if len(self.sims) > 1:
+            check_one_world([s.config for s in self.sims])
+        self.sim = self.sims[0]
+        self._extents = [body_half_extents(s.config) for s in self.sims]
         self.truth_every = int(truth_every)
         self.truth_tf_every = int(truth_tf_every)
-        rate = sim.config.physics_rate
+        rate = self.sim.config.physics_rate
         self._rate = rate
         self.ns_per_step = 1e9 / rate
         self._max_steps = round(1e9 / self.ns_per_step)   # a second of sim time
 
     @classmethod
-    def at_rates(cls, sim: Simulator, ground_truth_rate: float,
+    def at_rates(cls, sim, ground_truth_rate: float,
                  ground_truth_tf_rate: float) -> 'InstantStepper':
         """The node's stepper: the truth rates [Hz] rounded to whole physics steps."""
-        physics = sim.config.physics_rate
+        physics = (sim[0] if isinstance(sim, (list, tuple)) else sim).config.physics_rate
         return cls(sim, max(1, round(physics / ground_truth_rate)),
                    max(1, round(physics / ground_truth_tf_rate)))
 
@@ -296,13 +423,14 @@ class InstantStepper:
 
     def advance(self, limit: int | None = None) -> Instant:
         """Step to the next instant; limit: the physics step of the earliest timer (None:
-        none). The physics always steps at least once."""
+        none). The physics always steps at least once. One robot's Instant (the first's, when
+        there are several: see advance_all)."""
+        if len(self.sims) > 1:
+            return self.advance_all(limit)[0]
         sim = self.sim
         advance = sim.advance
         step = sim.step_count
-        last = step + self._max_steps
-        if limit is not None:
-            last = min(last, max(step + 1, limit))
+        last = self._last_step(step, limit)
         every, tf_every = self.truth_every, self.truth_tf_every
         truth = []
         while True:
@@ -318,3 +446,40 @@ class InstantStepper:
                     or step >= last:
                 break
         return Instant(step, self.clock_ns(step), tuple(truth), encoders, scan, landmarks)
+
+    def advance_all(self, limit: int | None = None) -> tuple:
+        """advance() for every robot: (Instant, ...) in the robots' order, all at one step.
+        The instant is the next step at which any robot has a reading (or `limit`); the robots
+        of one world share their sensors' rates, so they read at the same steps."""
+        sims = self.sims
+        if len(sims) == 1:
+            return (self.advance(limit),)
+        sim = sims[0]
+        step = sim.step_count
+        last = self._last_step(step, limit)
+        every, tf_every = self.truth_every, self.truth_tf_every
+        truths = [[] for _ in sims]
+        extents = self._extents
+        while True:
+            show_each_other(sims, extents)
+            readings = [s.advance() for s in sims]
+            step = sim.step_count
+            if every or tf_every:
+                odometry = bool(every) and step % every == 0
+                transform = bool(tf_every) and step % tf_every == 0
+                if odometry or transform:
+                    for out, s in zip(truths, sims):
+                        out.append(TruthSample(step, s.ground_truth(), odometry, transform))
+            landmarks = [s.landmarks for s in sims]
+            if step >= last or any(r[1] is not None or r[2] is not None for r in readings) \
+                    or any(scan is not None for scan in landmarks):
+                break
+        clock = self.clock_ns(step)
+        return tuple(Instant(step, clock, tuple(truth), r[1], r[2], scan)
+                     for truth, r, scan in zip(truths, readings, landmarks))
+
+    def _last_step(self, step: int, limit: int | None) -> int:
+        last = step + self._max_steps
+        if limit is not None:
+            last = min(last, max(step + 1, limit))
+        return last

@@ -16,6 +16,13 @@ Topics are relative, named here as they resolve at the root namespace (under /r2
 /r2/robot/...); /tf, /tf_static, /clock and /lockstep/* are global. frame_prefix (e.g. r2/) prefixes every
 frame of the node but map (nodelogic/names.py).
 
+Several robots in one world (the robots parameter, e.g. 'r1; r2={x: 1.0, y: -1.0, yaw_deg:
+-90.0}'): every robot's topics above under its namespace (/r1/robot/encoders, /r1/posts, ...),
+its frames prefixed frame_prefix + r1/, its wheel commands its own, its random streams from
+seed + k; one /clock and one lock-step for all, each robot's LiDAR seeing the others' bodies
+(sim/fleet.py), its encoder readings and scans published in one batch with the others' of the
+same instant (each robot's nodes take only their own).
+
 This node is the clock; it runs on wall time itself. Two ways to move the clock:
 - wall time (sync false): a wall timer steps the simulator so that sim time runs
   real_time_factor times faster than wall time, whether or not the nodes keep up;
@@ -35,6 +42,7 @@ This node is the clock; it runs on wall time itself. Two ways to move the clock:
 from __future__ import annotations
 
 import array
+import dataclasses
 import time
 
 from geometry_msgs.msg import PoseArray
@@ -52,8 +60,8 @@ from ..nodelogic.lockstep import ACK_TOPIC, INSTANT_TOPIC, Ack, Coordinator
 from ..nodelogic.messages import RclpyMessages
 from ..nodelogic.names import relative, resolve_node
 from ..nodelogic.sim import (CLOCK, ENCODERS, GROUND_TRUTH, LANDMARKS, NODE_NAME, PARAMS, POSTS,
-                             SCAN, TF, TF_STATIC, InstantStepper, SimMessages, SimNodeConfig,
-                             build_config)
+                             SCAN, TF, TF_STATIC, InstantStepper, Robot, SimMessages,
+                             SimNodeConfig, build_config, check_apart)
 from ..ros import qos
 from ..ros.lockstep import ACK_QOS, LockstepNode, LockstepParticipant
 from ..ros.node_main import run
@@ -69,6 +77,41 @@ def _float32_array(values) -> array.array:
     return out
 
 
+class _RobotIO:
+    """One robot of the simulator: its Simulator, messages (its frames) and publishers, its
+    topics under its namespace (Robot.topic)."""
+
+    def __init__(self, node, robot: Robot, sim: Simulator, cfg: SimNodeConfig,
+                 landmark_sensor: bool):
+        self.robot, self.sim = robot, sim
+        self.build = SimMessages(cfg, RclpyMessages(), _float32_array, robot)
+        name = robot.topic
+        self.encoder_pub = node.create_publisher(MultiEncoderTicks, name(ENCODERS), qos.DEFAULT)
+        self.scan_pub = node.create_publisher(LaserScan, name(SCAN), qos.DEFAULT)
+        # The world's landmark sensor, when it has one: its detections straight on /landmarks
+        # (what a landmark detector publishes), after the scan of the same instant.
+        self.landmarks_pub = None
+        if landmark_sensor:
+            self.landmarks_pub = node.create_publisher(LandmarkArray, name(LANDMARKS),
+                                                       qos.DEFAULT)
+        self.truth_pub = node.create_publisher(Odometry, name(GROUND_TRUTH), qos.DEFAULT)
+        self.posts_pub = node.create_publisher(PoseArray, name(POSTS), qos.LATCHED)
+        # Each sensor topic of an instant: its publisher (None: not published) and message.
+        self.outputs = {ENCODERS: (self.encoder_pub, self.build.encoders),
+                        SCAN: (self.scan_pub, self.build.scan),
+                        LANDMARKS: (self.landmarks_pub, self.build.landmarks)}
+        self.label = robot.namespace or 'the robot'
+
+    def sensor_messages(self, instant) -> list:
+        """(topic, publisher, message) of an instant's readings, in the stepper's order."""
+        out = []
+        for topic, reading in instant.batches:
+            publisher, build = self.outputs[topic]
+            if publisher is not None:
+                out.append((topic, publisher, build(reading)))
+        return out
+
+
 class OmniSimNode(LockstepNode):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -82,31 +125,32 @@ class OmniSimNode(LockstepNode):
             sim_config = load_world(cfg.world)
         except ConfigError as exc:
             raise ParameterError(f'world: {exc}') from None
-        self.sim = Simulator(sim_config, seed=None if cfg.seed < 0 else cfg.seed)
-        self.stepper = InstantStepper.at_rates(self.sim, cfg.ground_truth_rate,
+        # Robot k: the world's configuration at its start pose, its random streams from the
+        # seed + k (the first robot's exactly the lone robot's).
+        configs = [sim_config if r.pose is None else dataclasses.replace(sim_config,
+                                                                          initial_pose=r.pose)
+                   for r in cfg.robots]
+        try:
+            check_apart(cfg.robots, configs)
+        except ConfigError as exc:
+            raise ParameterError(str(exc)) from None
+        base_seed = sim_config.seed if cfg.seed < 0 else cfg.seed
+        sims = [Simulator(c, seed=(None if cfg.seed < 0 else cfg.seed) if k == 0
+                          else base_seed + k) for k, c in enumerate(configs)]
+        self.sim = sims[0]
+        self.stepper = InstantStepper.at_rates(sims, cfg.ground_truth_rate,
                                                cfg.ground_truth_tf_rate)
-        self.build = SimMessages(cfg, RclpyMessages(), _float32_array)
+        self.build = SimMessages(cfg, RclpyMessages(), _float32_array)   # the clock's
+        self.robots = [_RobotIO(self, r, sim, cfg, sim_config.landmark_sensor.enabled)
+                       for r, sim in zip(cfg.robots, sims)]
         self.clock_pub = self.create_publisher(Clock, relative(CLOCK), qos.DEFAULT)
-        self.encoder_pub = self.create_publisher(MultiEncoderTicks, relative(ENCODERS), qos.DEFAULT)
-        self.scan_pub = self.create_publisher(LaserScan, relative(SCAN), qos.DEFAULT)
-        # The world's landmark sensor, when it has one: its detections straight on /landmarks
-        # (what a landmark detector publishes), after the scan of the same instant.
-        self.landmarks_pub = None
-        if sim_config.landmark_sensor.enabled:
-            self.landmarks_pub = self.create_publisher(LandmarkArray, relative(LANDMARKS),
-                                                       qos.DEFAULT)
-        self.truth_pub = self.create_publisher(Odometry, relative(GROUND_TRUTH), qos.DEFAULT)
-        self.posts_pub = self.create_publisher(PoseArray, relative(POSTS), qos.LATCHED)
         self.tf_pub = self.create_publisher(TFMessage, relative(TF), qos.TF)
         self.tf_static_pub = self.create_publisher(TFMessage, relative(TF_STATIC), qos.TF_STATIC)
-        # Each sensor topic of an instant: its publisher (None: not published) and message.
-        self._sensor_outputs = {ENCODERS: (self.encoder_pub, self.encoder_msg),
-                                SCAN: (self.scan_pub, self.scan_msg),
-                                LANDMARKS: (self.landmarks_pub, self.build.landmarks)}
-        for index, name in enumerate(WHEEL_NAMES):
-            self.create_subscription(Float64, relative(f'/robot/{name}_wheel/cmd_vel'),
-                                     lambda msg, i=index: self.on_wheel_command(i, msg),
-                                     qos.DEFAULT)
+        for io in self.robots:
+            for index, name in enumerate(WHEEL_NAMES):
+                self.create_subscription(
+                    Float64, io.robot.topic(f'/robot/{name}_wheel/cmd_vel'),
+                    lambda msg, i=index, r=io: self.on_wheel_command(r, i, msg), qos.DEFAULT)
         self.lockstep = None
         if cfg.sync:
             self.lockstep = Coordinator([resolve_node(n, self.get_namespace())
@@ -116,9 +160,16 @@ class OmniSimNode(LockstepNode):
             # Our own messages, counted from here on, the latched ones below included.
             self.counter = LockstepParticipant(self, acknowledge=False)
 
-        self.tf_static_pub.publish(self.build.static_transforms(self.sim.laser_pose,
-                                                                self.sim.map_to_odom))
-        self.posts_pub.publish(self.build.posts(self.sim.posts))
+        static = None
+        for io in self.robots:   # one latched /tf_static message holds every robot's
+            msg = io.build.static_transforms(io.sim.laser_pose, io.sim.map_to_odom)
+            if static is None:
+                static = msg
+            else:
+                static.transforms = list(static.transforms) + list(msg.transforms)
+        self.tf_static_pub.publish(static)
+        for io in self.robots:
+            io.posts_pub.publish(io.build.posts(io.sim.posts))
 
         self.anchor_wall = time.monotonic()
         self.anchor_sim = self.sim.time
@@ -135,19 +186,22 @@ class OmniSimNode(LockstepNode):
             waited = ', '.join(sorted(self.lockstep.expected)) if cfg.sync_nodes \
                 else f'{cfg.sync_participants} participants'
             mode = f'lock-step with {waited}, '
+        robots = '' if len(self.robots) == 1 and not cfg.robots[0].namespace else \
+            f'robots {", ".join(f"{io.label} (seed {io.sim.seed})" for io in self.robots)}, '
         self.get_logger().info(
             f'world {cfg.world}, seed {self.sim.seed}, {len(self.sim.posts)} posts, '
-            f'{mode}{rate}')
+            f'{robots}{mode}{rate}')
 
     def on_change(self, config: SimNodeConfig, changed: set[str]) -> None:
         if 'real_time_factor' in changed:   # re-anchor so sim time does not jump
             self.anchor_wall, self.anchor_sim = time.monotonic(), self.sim.time
 
-    def on_wheel_command(self, wheel: int, msg: Float64) -> None:
-        result = self.sim.set_wheel_command(wheel, msg.data)
+    def on_wheel_command(self, io: _RobotIO, wheel: int, msg: Float64) -> None:
+        result = io.sim.set_wheel_command(wheel, msg.data)
         if not result.accepted:
-            self.get_logger().warn(f'{WHEEL_NAMES[wheel]} wheel command refused: {result.reason}',
-                                   throttle_duration_sec=2.0)
+            where = '' if len(self.robots) == 1 else f'{io.label}: '
+            self.get_logger().warn(f'{where}{WHEEL_NAMES[wheel]} wheel command refused: '
+                                   f'{result.reason}', throttle_duration_sec=2.0)
         if self.lockstep is not None and self._phase == 'settling':
             self._sync_check()   # this may have been the last message the instant waited for
 
@@ -159,9 +213,9 @@ class OmniSimNode(LockstepNode):
         # Never catch up more than a quarter of a wall second at once: if the machine cannot
         # keep the factor, sim time slows down instead of the node freezing in a backlog.
         max_steps = max(1, int(0.25 * cfg.real_time_factor / self.sim.dt))
-        outputs = []   # an Instant per physics step, in the stepper's order
+        outputs = []   # the robots' Instants per physics step, in the stepper's order
         while self.sim.time + 0.5 * self.sim.dt <= target and len(outputs) < max_steps:
-            outputs.append(self.stepper.advance(self.sim.step_count + 1))
+            outputs.append(self.stepper.advance_all(self.sim.step_count + 1))
         if len(outputs) == max_steps and self.sim.time + self.sim.dt < target:
             self.get_logger().warn(
                 f'cannot keep real_time_factor {cfg.real_time_factor:g}: running slower',
@@ -170,8 +224,9 @@ class OmniSimNode(LockstepNode):
         if not outputs:
             return
         self.publish_clock()
-        for instant in outputs:
-            self.publish_instant(instant)
+        for instants in outputs:
+            for io, instant in zip(self.robots, instants):
+                self.publish_instant(io, instant)
         self._report_rate(wall)
 
     def _report_rate(self, wall: float) -> None:
@@ -304,16 +359,20 @@ class OmniSimNode(LockstepNode):
         spacing. Then one batch per sensor reading, in the stepper's order."""
         stepper = self.stepper
         next_timer = self.lockstep.next_timer_ns()
-        instant = stepper.advance(None if next_timer is None else stepper.step_at(next_timer))
-        self._clock_ns = instant.clock_ns
-        self._truth = [item for sample in instant.truth
-                       for item in self.truth_messages(sample.ground_truth, sample.odometry,
-                                                       sample.transform)]
-        self._batches = []
-        for topic, reading in instant.batches:
-            publisher, build = self._sensor_outputs[topic]
-            if publisher is not None:
-                self._batches.append([(publisher, build(reading))])
+        instants = stepper.advance_all(None if next_timer is None
+                                       else stepper.step_at(next_timer))
+        self._clock_ns = instants[0].clock_ns
+        self._truth = [item for io, instant in zip(self.robots, instants)
+                       for sample in instant.truth
+                       for item in self.truth_messages(io, sample.ground_truth,
+                                                       sample.odometry, sample.transform)]
+        # One batch per sensor topic, every robot's reading of it together: each robot's
+        # nodes take only their own, so the robots' reactions do not depend on each other.
+        batches: dict = {}
+        for io, instant in zip(self.robots, instants):
+            for topic, publisher, msg in io.sensor_messages(instant):
+                batches.setdefault(topic, []).append((publisher, msg))
+        self._batches = list(batches.values())
 
     def _on_watchdog(self) -> None:
         """Wall-time checks of a lock-step run: nodes that do not answer, lost clocks."""
@@ -371,33 +430,26 @@ class OmniSimNode(LockstepNode):
     def publish_clock(self) -> None:
         self.clock_pub.publish(self.build.clock(self.stepper.clock_ns(self.sim.step_count)))
 
-    def publish_instant(self, instant) -> None:
-        """Everything an instant of one physics step holds, at once (wall time): its sensor
-        readings in the stepper's order, then its ground truth."""
-        for topic, reading in instant.batches:
-            publisher, build = self._sensor_outputs[topic]
-            if publisher is not None:
-                publisher.publish(build(reading))
+    def publish_instant(self, io: _RobotIO, instant) -> None:
+        """Everything an instant of one physics step holds for one robot, at once (wall
+        time): its sensor readings in the stepper's order, then its ground truth."""
+        for _topic, publisher, msg in io.sensor_messages(instant):
+            publisher.publish(msg)
         for sample in instant.truth:
-            for publisher, msg in self.truth_messages(sample.ground_truth, sample.odometry,
-                                                      sample.transform):
+            for publisher, msg in self.truth_messages(io, sample.ground_truth,
+                                                      sample.odometry, sample.transform):
                 publisher.publish(msg)
 
-    def truth_messages(self, gt, odometry: bool, transform: bool) -> list:
-        """The ground-truth messages due (the stepper says which): (publisher, message).
-        /robot/ground_truth is for observers (recorders, viewers): built only for them."""
-        odometry = odometry and self.truth_pub.get_subscription_count() > 0
+    def truth_messages(self, io: _RobotIO, gt, odometry: bool, transform: bool) -> list:
+        """A robot's ground-truth messages due (the stepper says which): (publisher,
+        message). /robot/ground_truth is for observers (recorders, viewers): built only for
+        them."""
+        odometry = odometry and io.truth_pub.get_subscription_count() > 0
         if not (odometry or transform):
             return []
-        publisher = {GROUND_TRUTH: self.truth_pub, TF: self.tf_pub}
-        return [(publisher[topic], msg) for topic, msg in self.build.truth(gt, odometry,
-                                                                          transform)]
-
-    def encoder_msg(self, encoders) -> MultiEncoderTicks:
-        return self.build.encoders(encoders)
-
-    def scan_msg(self, scan) -> LaserScan:
-        return self.build.scan(scan)
+        publisher = {GROUND_TRUTH: io.truth_pub, TF: self.tf_pub}
+        return [(publisher[topic], msg) for topic, msg in io.build.truth(gt, odometry,
+                                                                        transform)]
 
 
 def main(args=None) -> int:

@@ -11,9 +11,8 @@ lap (the outer one's, facing out, never has the inner one); each with its own se
 from __future__ import annotations
 
 import dataclasses
-import math
-
 from ..core.errors import ConfigError
+from ..nodelogic.sim import INNER_HALF_SIDE, INNER_START   # the two-robot layout, one home
 from ..sim.fleet import check_one_world, show_each_other
 from .pipeline import Pipeline, PipelineConfig, Trace
 
@@ -45,10 +44,6 @@ class FleetPipeline:
         while not self.finished:
             self.step()
         return [p.trace() for p in self.pipelines]
-
-
-INNER_HALF_SIDE = 1.0                       # [m] the course statement's 2 m square
-INNER_START = (1.0, -1.0, -0.5 * math.pi)   # its corner opposite the first robot's start
 
 
 def inner_square(config: PipelineConfig, seed: int) -> PipelineConfig:
