@@ -3,7 +3,7 @@
     ros2 launch modelo_omnidireccional omni_ekf.launch.py [use_sim:=true|false]
         [use_sim_time:=true|false] [pose_source:=odom|ekf] [params_file:=FILE]
         [real_time_factor:=X|max] [sync:=true|false] [rviz:=true] [map_to_odom:=static|ekf]
-        [namespace:=NS] [frame_prefix:=PREFIX/]
+        [namespace:=NS] [frame_prefix:=PREFIX/] [robots:=1|2]
 
 - use_sim (default true): start omni_sim_node, the stand-in for the course's CoppeliaSim scene.
   With use_sim:=false the scene or a robot provides the topics.
@@ -33,6 +33,9 @@
 - frame_prefix (default: the namespace's, r2/ for r2; none at the root): prepended to every
   robot frame (r2/odom, r2/base_link, r2/front_laser, r2/base_link_ekf), map stays shared, so
   robots share one TF tree.
+- robots (default 1): 2 runs two robots in one simulated world, robot k's four nodes in
+  NS/rk with frames PREFIX + rk/ (r1 laps the 4 m square, r2 the 2 m square inside it); each
+  one's LiDAR sees the other's body. Needs the simulator; not with map_to_odom:=ekf or rviz.
 
 It fails loudly: arguments that cannot run are refused in one line before any process starts
 (the checks of `./omni up`, one table: modelo_omnidireccional.launching.CHECKS), and `ros2
@@ -53,8 +56,8 @@ from launch_ros.actions import Node
 from modelo_omnidireccional.launching import (CONFIG_FILES, MAP_TO_ODOM,  # noqa: E402
                                               PACKAGE, POSE_SOURCES,
                                               RVIZ_CONFIG, RVIZ_PACKAGE,
-                                              SIMULATOR, LaunchError, node_overrides,
-                                              options_from_launch_arguments, system_executables)
+                                              LaunchError, node_plan,
+                                              options_from_launch_arguments)
 
 # Launch argument -> (default, description). Empty: not given (see options_from_launch_arguments).
 ARGUMENTS = {
@@ -73,6 +76,7 @@ ARGUMENTS = {
     'namespace': ('', 'namespace of every node, e.g. r2 (empty: the root)'),
     'frame_prefix': ('', "prefix of every robot frame, e.g. r2/ (empty: the namespace's, "
                          "none at the root)"),
+    'robots': ('1', 'robots in one simulated world: 1, or 2 (each in namespace r1 / r2)'),
 }
 
 
@@ -96,23 +100,21 @@ def _nodes(context, *args, **kwargs):
     options = options_from_launch_arguments(
         {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS})
     share = get_package_share_directory(PACKAGE)
-    chosen = system_executables(options)
-    participants = sum(1 for exe in chosen if exe != SIMULATOR)
     actions = []
-    for executable in chosen:
+    for planned in node_plan(options):
+        executable = planned.executable
         parameters = []
         defaults = os.path.join(share, 'config', CONFIG_FILES[executable])
         if os.path.isfile(defaults):
             parameters.append(defaults)
         if options.params_file:
             parameters.append(options.params_file)
-        overrides = node_overrides(options, executable, participants)
-        if overrides:
-            parameters.append(overrides)
+        if planned.overrides:
+            parameters.append(dict(planned.overrides))
         actions.append(Node(package=PACKAGE, executable=executable, output='screen',
                             emulate_tty=True, parameters=parameters,
-                            namespace=options.ros_namespace,
-                            on_exit=_on_exit(executable)))
+                            namespace=planned.namespace,
+                            on_exit=_on_exit(planned.label)))
     if options.rviz:
         actions.append(Node(package=RVIZ_PACKAGE, executable='rviz2', output='screen',
                             arguments=['-d', os.path.join(share, 'config', RVIZ_CONFIG)],

@@ -84,6 +84,7 @@ class SystemOptions:
     map_to_odom: str = 'static'             # who publishes map -> odom (MAP_TO_ODOM)
     namespace: str = '/'                    # of every node ('r2' or '/r2'; '/' the root)
     frame_prefix: str | None = None         # of every robot frame; None: from the namespace
+    robots: int = 1                         # 2: two robots in one world (ROBOT_COUNTS)
 
     @property
     def sim_time(self) -> bool:
@@ -154,6 +155,11 @@ def _bad_rtf(o: SystemOptions) -> bool:
         math.isfinite(o.real_time_factor) and o.real_time_factor >= 0)
 
 
+# Robots one simulator can run here: one, or two in the default world's layout
+# (nodelogic.sim.TWO_ROBOTS: each in namespace r1 / r2, each lapping its own square).
+ROBOT_COUNTS = (1, 2)
+
+
 # In order: the first that refuses gives the reason.
 CHECKS: tuple[Check, ...] = (
     Check('pose_source',
@@ -199,12 +205,23 @@ CHECKS: tuple[Check, ...] = (
           '{opt[params_file]} {o.params_file} keys entries by bare node names, which the nodes '
           'in namespace {o.namespace} do not read: key them /**/NAME (any namespace), or with '
           'the namespace (/r2/ekf_localizer), or /** for every node'),
+    Check('robots', lambda o: o.robots not in ROBOT_COUNTS,
+          '{opt[robots]} must be one of ' + ', '.join(map(str, ROBOT_COUNTS))
+          + ' (two: r1 on the 4 m square, r2 on the 2 m square inside it), got {o.robots!r}'),
+    Check('robots_need_sim', lambda o: o.robots > 1 and not o.use_sim,
+          '{opt[robots]} {o.robots} needs the simulator ({opt[no_sim]}: the course scene has '
+          'one robot; start each robot\'s nodes with {opt[namespace]} instead)'),
+    Check('robots_map_to_odom_ekf', lambda o: o.robots > 1 and o.map_to_odom == 'ekf',
+          '{opt[robots]} {o.robots} with {opt[map_to_odom]} ekf is not supported: each EKF '
+          'would need its robot\'s start pose as initial_pose (run the robots with the '
+          'default static map -> odom)'),
     Check('rviz_root_namespace',
-          lambda o: o.rviz and (o.namespace not in ('', '/') or bool(o.frame_prefix)),
+          lambda o: o.rviz and (o.namespace not in ('', '/') or bool(o.frame_prefix)
+                                or o.robots > 1),
           '{opt[rviz]} shows the root namespace\'s topics and unprefixed frames (config/'
           + RVIZ_CONFIG + '); with {opt[namespace]} {o.namespace!r} and {opt[frame_prefix]} '
-          '{o.frames_prefix!r} it would show nothing of this robot: start RViz yourself with '
-          'its topics and frames'),
+          '{o.frames_prefix!r} (or several robots) it would show nothing of a robot: start RViz '
+          'yourself with its topics and frames'),
     Check('rviz_installed',
           lambda o: o.rviz and not rviz_installed(),
           '{opt[rviz]} needs RViz, but package ' + RVIZ_PACKAGE + ' is not installed (no '
@@ -216,12 +233,14 @@ UP_SPELLING = {'pose_source': '--pose-source', 'map_to_odom': '--map-to-odom',
                'params_file': 'parameters file',
                'real_time_factor': 'the real-time factor (--rtf)', 'no_sim': '--no-sim',
                'no_sync': '--no-sync', 'no_sim_time': '--no-sim-time', 'rviz': '--rviz',
-               'namespace': '--namespace', 'frame_prefix': '--frame-prefix'}
+               'namespace': '--namespace', 'frame_prefix': '--frame-prefix',
+               'robots': '--robots'}
 LAUNCH_SPELLING = {'pose_source': 'pose_source', 'map_to_odom': 'map_to_odom',
                    'params_file': 'params_file',
                    'real_time_factor': 'real_time_factor', 'no_sim': 'use_sim:=false',
                    'no_sync': 'sync:=false', 'no_sim_time': 'use_sim_time:=false',
-                   'rviz': 'rviz:=true', 'namespace': 'namespace', 'frame_prefix': 'frame_prefix'}
+                   'rviz': 'rviz:=true', 'namespace': 'namespace', 'frame_prefix': 'frame_prefix',
+                   'robots': 'robots'}
 
 
 def refusal(options: SystemOptions, spelling: Mapping[str, str] = UP_SPELLING) -> str | None:
@@ -268,13 +287,21 @@ def options_from_launch_arguments(args: Mapping[str, str]) -> SystemOptions:
                 raise LaunchError('launch argument real_time_factor must be a number or max, '
                                   f'got {rtf_text!r}') from None
     params_file = text('params_file') or None
+    robots = 1
+    if text('robots'):
+        try:
+            robots = int(text('robots'))
+        except ValueError:
+            raise LaunchError('launch argument robots must be a whole number, got '
+                              f'{text("robots")!r}') from None
     options = SystemOptions(
         use_sim=flag('use_sim', True), use_sim_time=flag('use_sim_time', None),
         pose_source=text('pose_source') or None, real_time_factor=real_time_factor,
         params_file=os.path.abspath(params_file) if params_file else None,
         sync=flag('sync', True), rviz=flag('rviz', False),
         map_to_odom=text('map_to_odom') or 'static',
-        namespace=text('namespace') or '/', frame_prefix=text('frame_prefix') or None)
+        namespace=text('namespace') or '/', frame_prefix=text('frame_prefix') or None,
+        robots=robots)
     check_options(options, LAUNCH_SPELLING)
     return options
 
@@ -316,10 +343,50 @@ def node_overrides(options: SystemOptions, executable: str,
     return overrides
 
 
-def namespace_arguments(options: SystemOptions) -> list[str]:
-    """The ROS arguments that put a node in the run's namespace (none at the root)."""
+@dataclass(frozen=True)
+class PlannedNode:
+    """One node of a run: what ./omni up and the launch file start, from one plan."""
+    executable: str
+    namespace: str                 # as ROS writes it ('/', '/r1')
+    overrides: dict                # over its parameters files
+    label: str                     # names it in output and reports ('ekf_node', 'r1/ekf_node')
+
+
+def node_plan(options: SystemOptions, executables: Iterable[str] | None = None,
+              extra_participants: int = 0) -> list[PlannedNode]:
+    """The nodes a run starts, in start order: the simulator (when use_sim) and each robot's
+    four nodes. One robot: every node in the run's namespace. Two (robots 2): the simulator in
+    the run's namespace stepping both (its `robots` parameter, nodelogic.sim.TWO_ROBOTS), and
+    robot k's nodes in NS/rk with frame prefix PREFIX + rk/ and its own square (the
+    follower's half_side). With sync the simulator waits for every node started here plus
+    `extra_participants` (an experiment's recorder)."""
+    chosen = system_executables(options)
+    if executables is not None:
+        wanted = list(executables)
+        unknown = set(wanted) - set(chosen)
+        if unknown:
+            raise LaunchError(f'not part of the system: {", ".join(sorted(unknown))}')
+        chosen = [exe for exe in chosen if exe in wanted]
+    robot_nodes = [exe for exe in chosen if exe != SIMULATOR]
+    participants = len(robot_nodes) * options.robots + extra_participants
     ns = options.ros_namespace
-    return [] if ns == '/' else ['-r', f'__ns:={ns}']
+    if options.robots == 1:
+        return [PlannedNode(exe, ns, node_overrides(options, exe, participants), exe)
+                for exe in chosen]
+    plan = []
+    if SIMULATOR in chosen:
+        overrides = node_overrides(options, SIMULATOR, participants)
+        overrides['robots'] = sim.robots_text(sim.TWO_ROBOTS)
+        plan.append(PlannedNode(SIMULATOR, ns, overrides, SIMULATOR))
+    for robot, half_side in zip(sim.TWO_ROBOTS, sim.TWO_ROBOT_HALF_SIDES):
+        robot_ns = ('' if ns == '/' else ns) + '/' + robot.namespace
+        for exe in robot_nodes:
+            overrides = node_overrides(options, exe, participants)
+            overrides['frame_prefix'] = options.frames_prefix + robot.namespace + '/'
+            if exe == follower.EXECUTABLE:
+                overrides['half_side'] = float(half_side)
+            plan.append(PlannedNode(exe, robot_ns, overrides, f'{robot.namespace}/{exe}'))
+    return plan
 
 
 # --- what to start ------------------------------------------------------------------------------
@@ -367,12 +434,23 @@ def ros_value(value) -> str:
         return repr(value)
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(ros_value(v) for v in value) + ']'
+    if isinstance(value, str) and not _reads_as_itself(value):
+        # rcl reads the value as YAML: a text YAML would read otherwise is single-quoted.
+        return "'" + value.replace("'", "''") + "'"
     return str(value)
+
+
+def _reads_as_itself(text: str) -> bool:
+    import yaml
+    try:
+        return bool(text) and yaml.safe_load(text) == text
+    except yaml.YAMLError:
+        return False
 
 
 def node_spec(executable: str, *, params_files: Sequence[str] = (),
               overrides: Mapping[str, object] | None = None,
-              ros_args: Sequence[str] = ()) -> ProcessSpec:
+              ros_args: Sequence[str] = (), name: str | None = None) -> ProcessSpec:
     """`EXE --ros-args --params-file <its yaml> [--params-file F]... [-p k:=v]... [ros_args]`:
     later files override earlier ones, `-p` overrides every file (rcl applies them in order)."""
     argv = [executable_path(executable), '--ros-args']
@@ -382,7 +460,7 @@ def node_spec(executable: str, *, params_files: Sequence[str] = (),
     for key, value in (overrides or {}).items():
         argv += ['-p', f'{key}:={ros_value(value)}']
     argv += list(ros_args)
-    return ProcessSpec(executable, tuple(argv))
+    return ProcessSpec(name or executable, tuple(argv))
 
 
 def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
@@ -390,7 +468,7 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
                  executables: Iterable[str] | None = None, sync: bool = True,
                  sync_extra: Sequence[str] = (), use_sim_time: bool | None = None,
                  map_to_odom: str = 'static',
-                 namespace: str = '/', frame_prefix: str | None = None,
+                 namespace: str = '/', frame_prefix: str | None = None, robots: int = 1,
                  spelling: Mapping[str, str] = UP_SPELLING) -> list[ProcessSpec]:
     """The course system: the simulator (when use_sim) and the four nodes, with use_sim_time on
     every node but the simulator when use_sim (use_sim_time: True or False sets it either way,
@@ -406,20 +484,13 @@ def system_specs(*, use_sim: bool = True, pose_source: str | None = None,
     options = SystemOptions(use_sim=use_sim, use_sim_time=use_sim_time, pose_source=pose_source,
                             real_time_factor=real_time_factor, params_file=params_file,
                             sync=sync, map_to_odom=map_to_odom, namespace=namespace,
-                            frame_prefix=frame_prefix)
+                            frame_prefix=frame_prefix, robots=robots)
     check_options(options, spelling)
-    chosen = system_executables(options)
-    if executables is not None:
-        wanted = list(executables)
-        unknown = set(wanted) - set(chosen)
-        if unknown:
-            raise LaunchError(f'not part of the system: {", ".join(sorted(unknown))}')
-        chosen = [exe for exe in chosen if exe in wanted]
     files = [os.path.abspath(params_file)] if params_file else []
-    participants = sum(1 for e in chosen if e != SIMULATOR) + len(sync_extra)
-    return [node_spec(exe, params_files=files,
-                      overrides=node_overrides(options, exe, participants),
-                      ros_args=namespace_arguments(options)) for exe in chosen]
+    return [node_spec(n.executable, params_files=files, overrides=n.overrides,
+                      ros_args=[] if n.namespace == '/' else ['-r', f'__ns:={n.namespace}'],
+                      name=n.label)
+            for n in node_plan(options, executables, len(sync_extra))]
 
 
 # --- supervision --------------------------------------------------------------------------------

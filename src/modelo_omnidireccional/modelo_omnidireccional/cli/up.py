@@ -7,7 +7,8 @@ Each child gets `--ros-args --params-file <its config/*.yaml> [--params-file FIL
 -p sync_participants:=N` (lock-step with the N nodes started here, whatever their names;
 --no-sync: wall time); its output is prefixed with its name. --namespace NS puts every node in
 NS (topics relative to it; /tf, /tf_static, /clock stay global) and, unless --frame-prefix
-says otherwise, prefixes the robot's frames with NS/. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
+says otherwise, prefixes the robot's frames with NS/. --robots 2 runs two robots in the one
+simulator, robot k's nodes in NS/rk with frames PREFIX + rk/. Ctrl-C or SIGTERM stops every child (SIGINT, then SIGTERM, then SIGKILL after
 bounded waits; a second Ctrl-C skips the waits). When a child exits on its own the others are
 stopped too. Exit status 0 when every node ran until asked to stop and stopped cleanly, 1
 otherwise (a node crashed, died early or had to be killed). Arguments that cannot run are
@@ -57,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frame-prefix', default=None, metavar='PREFIX/',
                         help="prefix of every robot frame but map, e.g. r2/ (default: the "
                              "namespace's, none at the root; '' for none)")
+    parser.add_argument('--robots', type=int, default=1, metavar='N',
+                        help='robots in one simulated world: 1 (default), or 2: r1 laps the '
+                             '4 m square and r2 the 2 m square inside it, each robot\'s nodes in '
+                             'its namespace (NS/r1, NS/r2) with its frames prefixed (r1/, r2/), '
+                             "each one's LiDAR seeing the other's body")
     from .view import add_view_arguments
     add_view_arguments(parser)
 
@@ -68,7 +74,8 @@ def main(args: argparse.Namespace) -> int:
     specs = system_specs(use_sim=not args.no_sim, pose_source=args.pose_source,
                          real_time_factor=args.rtf, params_file=args.params, sync=args.sync,
                          use_sim_time=args.use_sim_time, map_to_odom=args.map_to_odom,
-                         namespace=args.namespace, frame_prefix=args.frame_prefix)
+                         namespace=args.namespace, frame_prefix=args.frame_prefix,
+                         robots=args.robots)
     from .view import viewing
     nodes = NodeSet(specs)
     with StopSignals(lambda _name, count: nodes.hurry() if count > 1 else None) as stop, \

@@ -50,6 +50,12 @@ EXAMPLES = {
     'params_file_in_a_namespace': ({'params_file': BARE_KEYS, 'namespace': 'r2'},
                                    {'params_file': BARE_KEYS, 'namespace': 'r2'},
                                    ('--params', BARE_KEYS, '--namespace', 'r2')),
+    'robots': ({'robots': 3}, {'robots': '3'}, ('--robots', '3')),
+    'robots_need_sim': ({'robots': 2, 'use_sim': False}, {'robots': '2', 'use_sim': 'false'},
+                        ('--robots', '2', '--no-sim')),
+    'robots_map_to_odom_ekf': ({'robots': 2, 'map_to_odom': 'ekf'},
+                               {'robots': '2', 'map_to_odom': 'ekf'},
+                               ('--robots', '2', '--map-to-odom', 'ekf')),
     'rviz_root_namespace': ({'rviz': True, 'namespace': 'r2'},
                             {'rviz': 'true', 'namespace': 'r2'}, None),
     'rviz_installed': ({'rviz': True}, {'rviz': 'true'}, None),
@@ -96,7 +102,9 @@ def test_the_runs_the_readme_names_pass_every_check(tmp_path):
                    {'use_sim_time': False, 'sync': False},
                    {'use_sim': False, 'use_sim_time': True, 'pose_source': 'ekf'},
                    {'use_sim': False, 'params_file': str(params)},
-                   {'map_to_odom': 'ekf', 'pose_source': 'ekf'}):
+                   {'map_to_odom': 'ekf', 'pose_source': 'ekf'},
+                   {'robots': 2, 'pose_source': 'ekf', 'real_time_factor': 0.0},
+                   {'robots': 2, 'namespace': 'fleet'}):
         assert launching.refusal(launching.SystemOptions(**fields)) is None, fields
 
 
@@ -108,8 +116,10 @@ def test_launch_arguments_as_options():
     assert parse({'use_sim': 'false'}).sim_time is False
     assert parse({'real_time_factor': 'MAX'}).real_time_factor == 0.0
     assert parse({'map_to_odom': 'ekf'}).map_to_odom == 'ekf'
+    assert parse({'robots': '2'}).robots == 2
     for arguments, words in (({'use_sim': 'maybe'}, 'use_sim must be true or false'),
-                             ({'real_time_factor': 'fast'}, 'must be a number or max')):
+                             ({'real_time_factor': 'fast'}, 'must be a number or max'),
+                             ({'robots': 'two'}, 'robots must be a whole number')):
         with pytest.raises(launching.LaunchError, match=words):
             parse(arguments)
 
@@ -143,6 +153,50 @@ def test_map_to_odom_ekf_moves_map_to_odom_from_the_simulator_to_the_ekf():
                    for o in overrides().values())   # the default tree: the parameters files'
     assert all(set(rep105[exe]) == set(overrides()[exe])
                for exe in rep105 if exe not in (launching.SIMULATOR, 'ekf_node'))
+
+
+def test_two_robots_plan_the_simulator_once_and_each_robots_nodes_in_its_namespace():
+    """robots 2: the simulator in the run's namespace stepping r1 and r2 (its robots
+    parameter, read back as nodelogic.sim.TWO_ROBOTS), each robot's four nodes in NS/rk with
+    the frame prefix PREFIX + rk/ and its own square, the lock-step waiting for all eight
+    nodes (and the extra participants); one robot: the plan of before."""
+    from modelo_omnidireccional.nodelogic import sim
+    for namespace, ns, prefix in (('/', '', ''), ('fleet', '/fleet', 'fleet/')):
+        options = launching.SystemOptions(robots=2, namespace=namespace, pose_source='ekf')
+        plan = launching.node_plan(options, extra_participants=1)
+        assert [p.executable for p in plan] == [launching.SIMULATOR] + 2 * list(launching.NODES)
+        assert len({p.label for p in plan}) == len(plan)
+        simulator = plan[0]
+        assert simulator.namespace == (ns or '/')
+        assert sim.parse_robots(simulator.overrides['robots']) == sim.TWO_ROBOTS
+        assert simulator.overrides['sync_participants'] == 8 + 1
+        for k, robot in enumerate(sim.TWO_ROBOTS):
+            nodes = plan[1 + 4 * k:5 + 4 * k]
+            assert {p.namespace for p in nodes} == {f'{ns}/{robot.namespace}'}
+            assert {p.overrides['frame_prefix'] for p in nodes} == {
+                f'{prefix}{robot.namespace}/'}
+            follower = next(p for p in nodes if p.executable == 'trajectory_follower_node')
+            assert follower.overrides['half_side'] == sim.TWO_ROBOT_HALF_SIDES[k]
+            assert follower.overrides['pose_source'] == 'ekf'
+    one = launching.SystemOptions(namespace='r2')
+    plan = launching.node_plan(one)
+    assert [(p.executable, p.namespace, p.label) for p in plan] == [
+        (exe, '/r2', exe) for exe in launching.system_executables(one)]
+    assert all(p.overrides == launching.node_overrides(one, p.executable, 4) for p in plan)
+
+
+def test_a_text_parameter_reaches_rcl_as_the_same_text():
+    """-p name:=VALUE is read as YAML: a text YAML would read as something else (a mapping,
+    a number, true) or not at all is quoted, so the node gets the text itself."""
+    import yaml
+    for text in ('odom', 'r2/', sim_robots(), 'true', '1.5', "it's", "a: b", '', '[x]'):
+        assert yaml.safe_load(launching.ros_value(text)) == (text if text else '')
+    assert launching.ros_value('odom') == 'odom'   # plain words stay as they are
+
+
+def sim_robots() -> str:
+    from modelo_omnidireccional.nodelogic import sim
+    return sim.robots_text(sim.TWO_ROBOTS)
 
 
 @needs_every_node

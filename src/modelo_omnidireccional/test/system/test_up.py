@@ -379,12 +379,12 @@ def _constants(path: Path) -> dict:
 
 
 def test_launch_file_takes_the_packages_tables():
-    """The launch file starts what ./omni up starts because it reads the same tables."""
+    """The launch file starts what ./omni up starts because it reads the same tables and the
+    same plan of nodes (launching.node_plan: executables, namespaces, overrides)."""
     tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
     imported = {alias.name for node in tree.body if isinstance(node, ast.ImportFrom)
                 and node.module == 'modelo_omnidireccional.launching' for alias in node.names}
-    assert {'CONFIG_FILES', 'PACKAGE', 'SIMULATOR', 'node_overrides',
-            'options_from_launch_arguments', 'system_executables'} <= imported
+    assert {'CONFIG_FILES', 'PACKAGE', 'node_plan', 'options_from_launch_arguments'} <= imported
     c = _constants(LAUNCH_FILE)
     assert not {'NODES', 'SIMULATOR', 'NODE_NAMES', 'CHECKS', 'POSE_SOURCES'} & set(c), \
         'a table of its own'
