@@ -107,6 +107,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(instead of --seed)')
     parser.add_argument('--quick', action='store_true',
                         help='a shorter form of the experiment (what the tests run)')
+    parser.add_argument('--robots', type=int, default=1, metavar='N',
+                        help='square: 2 runs two robots in one world, r1 on the 4 m square and '
+                             'r2 on the 2 m square inside it, each with its nodes in its '
+                             'namespace; DIR/r1 and DIR/r2 hold each one\'s metrics.json (1)')
     parser.add_argument('--resume', action='store_true',
                         help='robustness: keep the runs an earlier, stopped run of the same '
                              'code wrote to DIR/runs.jsonl and make only the others (without '
@@ -118,7 +122,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import importlib
 
+    from ..core.errors import OmniError
+
     check_run_arguments(args)
+    if args.robots != 1 and args.name != 'square':
+        raise OmniError(f'--robots is for the square experiment, not {args.name}')
+    if args.robots not in (1, 2):
+        raise OmniError(f'--robots must be 1 or 2, got {args.robots}')
     module = importlib.import_module(f'..experiments.{EXPERIMENTS[args.name][0]}', __package__)
     out = Path(args.out or Path('results') / args.name)
     out.mkdir(parents=True, exist_ok=True)

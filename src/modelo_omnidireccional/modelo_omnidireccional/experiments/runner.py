@@ -77,6 +77,7 @@ class RunSpec:
     watch_topics: dict = field(default_factory=dict)   # topic -> message class, for stop_when
     label: str = 'run'
     progress_every: float = 10.0               # [s] of sim time between progress lines
+    robots: int = 1                            # 2: two robots in one world (launching)
 
 
 @dataclass
@@ -173,7 +174,7 @@ class LiveRun:
         specs = system_specs(use_sim=True, pose_source=spec.pose_source,
                              real_time_factor=spec.real_time_factor if spec.sync else CRAWL_RTF,
                              params_file=params_file, executables=spec.executables,
-                             sync=spec.sync, sync_extra=[node_name])
+                             sync=spec.sync, sync_extra=[node_name], robots=spec.robots)
         stop_requested = StopSignals().__enter__()
         context = rclpy.Context()
         rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -356,7 +357,7 @@ class LiveRun:
         (Path(spec.out_dir) / 'run.json').write_text(json.dumps(
             {'t0_s': t0, 't_end_s': t_end, 'wall_s': record.wall_s,
              'real_time_factor': spec.real_time_factor, 'sync': spec.sync,
-             'executables': list(spec.executables),
+             'executables': list(spec.executables), 'robots': spec.robots,
              'pose_source': spec.pose_source, 'messages': record.counts,
              'real_time_factor_seen': rtf_seen, 'largest_twist_gap_s': gaps.largest},
             indent=2) + '\n')
@@ -404,6 +405,53 @@ class BagData:
             for _, msg in self.get(topic):
                 timeline.add(topic, msg)
         return timeline
+
+
+GLOBAL_TOPICS = ('/tf', '/tf_static', '/clock')
+
+
+def robot_view(data: BagData, namespace: str) -> BagData:
+    """One robot's run out of a bag of several (robots in namespaces, frames prefixed
+    NAMESPACE/): its topics under /NAMESPACE as the root's names, the transforms of its
+    frames with the prefix removed (map stays), /clock as it is; what the single-robot
+    analyses read."""
+    import dataclasses
+    ns = namespace.strip('/')
+    under, prefix = f'/{ns}/', f'{ns}/'
+
+    def own(frame: str) -> str | None:
+        frame = frame.lstrip('/')
+        if frame.startswith(prefix):
+            return frame[len(prefix):]
+        return frame if frame == 'map' else None
+
+    topics: dict = {}
+    for topic, messages in data.topics.items():
+        if topic in ('/tf', '/tf_static'):
+            kept = []
+            for t, msg in messages:
+                transforms = []
+                for tr in msg.transforms:
+                    parent, child = own(tr.header.frame_id), own(tr.child_frame_id)
+                    if parent is not None and child is not None and child != 'map':
+                        transforms.append(dataclasses.replace(
+                            tr, header=dataclasses.replace(tr.header, frame_id=parent),
+                            child_frame_id=child))
+                if transforms:
+                    kept.append((t, dataclasses.replace(msg, transforms=transforms)))
+            topics[topic] = kept
+        elif topic in GLOBAL_TOPICS:
+            topics[topic] = messages
+        elif topic.startswith(under):
+            topics['/' + topic[len(under):]] = messages
+    return BagData(topics)
+
+
+def robot_topics(topics: Sequence[str], namespace: str) -> tuple:
+    """Root-namespace topic names as a robot in `namespace` publishes them (the graph-wide
+    /tf, /tf_static and /clock stay)."""
+    ns = namespace.strip('/')
+    return tuple(t if t in GLOBAL_TOPICS else f'/{ns}{t}' for t in topics)
 
 
 def read_bag(path, topics: Optional[Sequence[str]] = None) -> BagData:
