@@ -4,7 +4,8 @@ from setuptools import find_packages, setup
 
 package_name = 'modelo_omnidireccional'
 
-# ros2 run modelo_omnidireccional <name>: the seed's executable names, plus the simulator.
+# ros2 run modelo_omnidireccional <name>: the seed's executable names, plus the simulator; each
+# one's main behind nodes/entry.py's stop handler (a stop while starting is a clean exit).
 NODES = {
     'omni_odometry_node': 'omni_odometry_node',
     'omni_sim_node': 'omni_sim_node',
@@ -33,7 +34,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            f'{exe} = {package_name}.nodes.{module}:main' for exe, module in NODES.items()
+            f'{exe} = {package_name}.nodes.entry:{module}' for exe, module in NODES.items()
         ],
     },
 )
