@@ -226,12 +226,16 @@ def wide_prior_trial(seed, wide_prior_probability, seconds=3.0):
         GlobalLocalizerConfig(initialization='known',
                               wide_prior_probability=wide_prior_probability),
         EkfConfig(), POSTS, initial_pose=mean, initial_covariance=np.diag(sd ** 2))
-    off, last = 0, None
-    for _, report, true_pose in Robot(POSTS, truth, seed).run(localizer, seconds,
-                                                              twist=(0.2, 0.0, 0.3)):
+    off, last, sigmas = 0, None, []
+
+    def published_sigma(report, _robot):   # the covariance published with this scan's pose
+        sigmas.append(math.sqrt(np.linalg.eigvalsh(localizer.covariance[:2, :2])[-1])
+                      if report.published else None)
+    for (_, report, true_pose), sigma in zip(
+            Robot(POSTS, truth, seed).run(localizer, seconds, twist=(0.2, 0.0, 0.3),
+                                          on_scan=published_sigma), sigmas):
         if report.published:
             last = error(report, true_pose)
-            sigma = math.sqrt(np.linalg.eigvalsh(np.asarray(report.covariance)[:2, :2])[-1])
             off += last > max(0.3, 3.0 * sigma)
     return off, last, localizer.searches
 

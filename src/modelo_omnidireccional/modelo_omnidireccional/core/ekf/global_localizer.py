@@ -172,8 +172,9 @@ class LocalizationReport(NamedTuple):
     reason: str
     status: str
     published: bool             # status is LOCALIZED or DEGRADED
-    pose: Optional[np.ndarray]  # published pose (x, y, theta) in map, else None
-    covariance: Optional[np.ndarray]   # its 3x3 covariance, else None
+    pose: Optional[np.ndarray]  # published pose (x, y, theta) in map, else None (its
+    # covariance: the localizer's `covariance`, computed when asked: the published one is
+    # the invariant error's second moment, about 50 us, which a scan's report does not need)
     hypotheses: int
     window_nis: float           # sum of NIS over the window [-]
     window_dof: int             # 2 x accepted updates in the window
@@ -507,12 +508,10 @@ class GlobalLocalizer:
         h = self.reported
         nis, dof, bound, unassociated = self.window_statistics(h)
         published = self.published and h is not None
-        pose = covariance = None
-        if published:
-            pose, covariance = h.track.pose, h.track.covariance
+        pose = h.track.pose if published else None
         report = LocalizationReport(
             accepted=accepted, reason=reason, status=self.status, published=published,
-            pose=pose, covariance=covariance,
+            pose=pose,
             hypotheses=len(self.bank), window_nis=nis, window_dof=dof, window_nis_bound=bound,
             unassociated_fraction=unassociated, searched=searched, search_seconds=seconds,
             search_cpu_seconds=cpu,
