@@ -334,6 +334,40 @@ def test_ros2_launch_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_la
 @needs_every_node
 @pytest.mark.system
 @pytest.mark.ros
+def test_ros2_launch_with_two_robots_laps_both_squares_each_in_its_namespace(
+        graph, launch, tmp_path):  # noqa: F811
+    """robots:=2: one simulator at the root, each robot's four nodes in /r1 and /r2 with
+    frames r1/... and r2/..., both laps (small: 2 waypoints a side, from a parameters file for
+    every follower) complete on the EKF's pose, and Ctrl-C stops everything with 0."""
+    params = tmp_path / 'small.yaml'
+    params.write_text('/**/trajectory_follower:\n  ros__parameters:\n'
+                      '    waypoints_per_side: 2\n')
+    watches = {ns: Watch(graph, f'/{ns}/trajectory/waypoints_reached') for ns in ('r1', 'r2')}
+    proc = launch('robots:=2', 'pose_source:=ekf', 'real_time_factor:=max',
+                  f'params_file:={params}')
+    assert graph.spin_until(lambda: all(w.lap_done(8) for w in watches.values())
+                            or proc.poll() is not None, 600.0), \
+        {ns: w.reached[-1:] for ns, w in watches.items()}
+    assert proc.poll() is None, proc.communicate()
+    nodes = set(graph.node.get_node_names_and_namespaces())
+    robot_nodes = node_names([exe for exe in SYSTEM if exe != launching.SIMULATOR])
+    for ns in ('r1', 'r2'):
+        assert {(name, f'/{ns}') for name in robot_nodes} <= nodes, nodes
+    assert ('omni_sim', '/') in nodes
+    edges = watches['r1'].edges
+    assert edges['/tf_static'] == {('r1/base_link', 'r1/front_laser'), ('map', 'r1/odom'),
+                                   ('r2/base_link', 'r2/front_laser'), ('map', 'r2/odom')}
+    assert graph.spin_until(lambda: {('map', 'r1/base_link_ekf'),
+                                     ('map', 'r2/base_link_ekf')} <= edges['/tf'], 10.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=40)
+    assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
+
+
+@needs_ros2_launch
+@needs_every_node
+@pytest.mark.system
+@pytest.mark.ros
 def test_ros2_launch_for_the_course_scene_runs_the_nodes_on_sim_time(graph, launch,
                                                                     tmp_path):  # noqa: F811
     """use_sim:=false use_sim_time:=true: no simulator, and the nodes follow /clock (read back
