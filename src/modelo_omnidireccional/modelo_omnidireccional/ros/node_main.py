@@ -16,7 +16,9 @@ ros2/rclpy#456). So the first stop signal also arms a watchdog: if the process i
 STOP_GRACE later, it prints every thread's stack (where it hung) and one line, and exits. When
 the hang holds the GIL the watchdog cannot run either; the first signal therefore also gives
 SIGTERM back its default action, so a supervisor's SIGTERM (`./omni up` sends one after 10 s)
-still ends the process, with the status "terminated by SIGTERM".
+still ends the process, with the status "terminated by SIGTERM". Once stopping, further
+SIGINTs are ignored to the end of the process (a Ctrl-C reaches a launched node twice: from
+the terminal and from ros2 launch).
 """
 from __future__ import annotations
 
@@ -137,7 +139,14 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
     with StopSignals(on_signal) as stop:
-        return _run(node_factory, name, args, stop)
+        status = _run(node_factory, name, args, stop)
+    if stop:
+        # Already stopping: more SIGINTs come (a terminal's Ctrl-C reaches every process of
+        # its group, and ros2 launch then sends each node one of its own), and one arriving
+        # once Python finalizes, which puts back SIGINT's default action, would end the exit
+        # with -2 instead of its status. An ignored SIGINT stays ignored through finalization.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return status
 
 
 def _run(node_factory, name: str, args, stop: StopSignals) -> int:

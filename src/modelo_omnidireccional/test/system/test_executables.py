@@ -1,5 +1,6 @@
 """The installed executables: invalid parameters stop them with one line; signals stop them cleanly."""
 import signal
+import subprocess
 import time
 
 import pytest
@@ -36,11 +37,16 @@ def test_invalid_parameter_at_start_stops_with_one_line(processes, exe, name, va
     assert lines[0].startswith(f'{exe}: invalid parameter') and name in lines[0]
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, 'SIGINT, again and again'])
 def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_domain_id, sig):
+    """A signal stops a running node with status 0. So do repeated SIGINTs: a terminal's
+    Ctrl-C reaches every process of the foreground group, nodes included, and `ros2 launch`
+    then sends each node its own; a SIGINT that comes while a node is already stopping, even
+    as its interpreter finalizes, must not end it by the signal's default action (-2)."""
+    repeated = isinstance(sig, str)
     # A namespace of its own tells this process's node from endpoints of earlier tests that
     # discovery may still list; its topics are relative, so they move there with it.
-    namespace = f'/signal_test_{sig.name.lower()}'
+    namespace = f'/signal_test_{"repeated" if repeated else sig.name.lower()}'
     proc = processes('omni_odometry_node', '--ros-args', '-r', f'__ns:={namespace}')
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
@@ -57,7 +63,16 @@ def test_node_with_no_arguments_runs_and_stops_cleanly_on_signal(processes, ros_
         while time.monotonic() < deadline and not appeared():
             executor.spin_once(timeout_sec=0.05)
         assert appeared(), 'the node never appeared'
-        proc.send_signal(sig)
+        if repeated:
+            deadline = time.monotonic() + 10
+            while proc.poll() is None and time.monotonic() < deadline:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=0.002)
+                except subprocess.TimeoutExpired:
+                    pass
+        else:
+            proc.send_signal(sig)
         proc.wait(timeout=10)
         assert proc.returncode == 0, proc.stderr.read()
     finally:

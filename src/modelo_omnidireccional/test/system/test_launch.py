@@ -281,8 +281,12 @@ def started_processes(output: str) -> list[str]:
 @needs_every_node
 @pytest.mark.system
 @pytest.mark.ros
+@pytest.mark.parametrize('ctrl_c', ['to launch', 'to the process group'])
 def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
-        graph, launch):  # noqa: F811
+        graph, launch, ctrl_c):  # noqa: F811
+    """Ctrl-C, as a script sends it (SIGINT to ros2 launch, which sends each node its own)
+    and as a terminal does (SIGINT to every process of the group: each node gets it twice,
+    from the terminal and from launch): every node finishes cleanly and launch exits 0."""
     expected = node_names(SYSTEM)
     assert graph.spin_until(lambda: not expected & graph.names(), 10.0), 'stale nodes'
     reached = []
@@ -299,7 +303,10 @@ def test_ros2_launch_starts_the_lap_and_ctrl_c_stops_every_node_with_status_0(
     assert proc.poll() is None, proc.communicate()
     kids = children_of(proc.pid)
     assert len(kids) == len(SYSTEM)
-    proc.send_signal(signal.SIGINT)
+    if ctrl_c == 'to launch':
+        proc.send_signal(signal.SIGINT)
+    else:
+        os.killpg(proc.pid, signal.SIGINT)    # launch leads its own group (the fixture)
     stdout, stderr = proc.communicate(timeout=40)
     assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
     assert not [pid for pid in kids if alive(pid)]
