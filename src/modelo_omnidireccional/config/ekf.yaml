@@ -165,6 +165,12 @@
     # LOST when the largest position std exceeds this [m]; 0: never on the covariance alone,
     #   only on the evidence of the scans
     lost_position_std: 0.0
+    # Prior probability that the robot jumped away from a confirmed, tracked pose between two
+    #   scans (carried, or its odometry failed): a search candidate outside the tracked pose's
+    #   prior starts with these odds against it, so a pose refuted for one scan is not left
+    #   AMBIGUOUS against a mirror pose the odometry gives no reason for; a kidnap still
+    #   switches within a scan or two [-]; 0: off
+    jump_probability: 1e-06
     # A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a
     #   scan of two or more detections, and the candidates inside this region of the prior
     #   (chi^2, 3 DoF) join as rivals, so a wide prior is not matched to the wrong landmarks

@@ -165,6 +165,12 @@ _LOCALIZER_FIELDS = [
     ('lost_position_std', '', 'lost_position_std',
      'LOST when the largest position std exceeds this [m]; 0: never on the covariance alone, '
      'only on the evidence of the scans', (0.0, 1e6)),
+    ('jump_probability', '', 'jump_probability',
+     'Prior probability that the robot jumped away from a confirmed, tracked pose between two '
+     'scans (carried, or its odometry failed): a search candidate outside the tracked pose\'s '
+     'prior starts with these odds against it, so a pose refuted for one scan is not left '
+     'AMBIGUOUS against a mirror pose the odometry gives no reason for; a kidnap still '
+     'switches within a scan or two [-]; 0: off', (0.0, 1.0 - 1e-9)),
     ('wide_prior_probability', '', 'wide_prior_probability',
      'A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a '
      'scan of two or more detections, and the candidates inside this region of the prior '

@@ -132,6 +132,45 @@ def test_score_differences_sum_over_the_scans_both_hypotheses_lived_through():
     np.testing.assert_allclose(D, expected)
 
 
+def test_prior_odds_enter_every_comparison():
+    """score_differences adds each pair's prior log-odds to their scores' difference, so a
+    hypothesis born with log(jump_probability) is pruned by equal scores once its prior is
+    worth more than ambiguity_log_ratio, and kept while it is worth less."""
+    bank = bank_with_scores([1.0, 2.0, 3.0], [10.0], [5.0, 5.0])
+    bank.hypotheses[1].prior_log = -4.0
+    D = bank.score_differences()
+    expected = np.array([[0.0, 3.0 - 10.0 + 4.0, (2.0 + 3.0) - 10.0],
+                         [10.0 - 3.0 - 4.0, 0.0, 10.0 - 5.0 - 4.0],
+                         [10.0 - 5.0, 5.0 - 10.0 + 4.0, 0.0]])
+    np.testing.assert_allclose(D, expected)
+    margin = ScoringConfig().ambiguity_log_ratio
+    for prior, pruned in ((-margin - 0.1, [1]), (-margin + 0.1, [])):
+        bank = bank_with_scores([2.0, 2.0], [2.0, 2.0])
+        bank.hypotheses[1].prior_log = prior
+        assert [h.id for h in bank.prune()] == pruned
+
+
+def test_a_candidate_away_from_the_tracked_pose_is_born_with_the_jump_prior():
+    """After a kidnapping the search's candidates lie outside the confirmed pose's prior: each
+    is born with log(jump_probability) against it (0 with jump_probability 0), and the kidnap
+    still switches (the old pose loses tens a scan)."""
+    for jump in (GlobalLocalizerConfig().jump_probability, 0.0):
+        localizer = GlobalLocalizer(GlobalLocalizerConfig(initialization='known',
+                                                          jump_probability=jump),
+                                    EkfConfig(), POSTS, initial_pose=(-1.0, 0.5, 0.3))
+        robot = Robot(POSTS, (-1.0, 0.5, 0.3), 5)
+        robot.run(localizer, 1.0)
+        assert localizer.status == LOCALIZED
+        old = localizer.bank.hypotheses[0]
+        robot.truth = np.array([robot.truth[0] + 1.2, robot.truth[1] + 0.9, robot.truth[2]])
+        born = []
+        robot.run(localizer, 0.1, on_scan=lambda r, _: born.extend(
+            h.prior_log for h in localizer.bank if h is not old))
+        assert born and all(p == (math.log(jump) if jump else 0.0) for p in born), born
+        reports = robot.run(localizer, 1.0)
+        assert reports[-1][1].status == LOCALIZED and error(reports[-1][1], robot.truth) <= 0.05
+
+
 def test_pruning_removes_the_dominated_and_never_separates_equal_hypotheses():
     margin = ScoringConfig().ambiguity_log_ratio
     bank = bank_with_scores([0.0, 0.0], [0.0, -margin - 0.1], [0.0, -margin + 0.1])

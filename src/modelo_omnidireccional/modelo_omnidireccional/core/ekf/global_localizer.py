@@ -131,6 +131,15 @@ class GlobalLocalizerConfig:
     # join the bank as rivals: the scans that follow decide, AMBIGUOUS meanwhile. A candidate
     # on the tracked pose is the same hypothesis. 0: off [-].
     wide_prior_probability: float = 0.999
+    # The prior probability that the robot jumped away from a confirmed, tracked pose between
+    # two scans (carried, or its odometry failed): a search candidate outside every such
+    # pose's prior region (chi^2 with 3 DoF at 0.999) starts with this as its prior odds
+    # against them, in the bank's comparisons. A one-scan refutation of a tracked pose (a
+    # slip burst pushing both of a sparse map's detections out of their gates) then no longer
+    # leaves it AMBIGUOUS against the mirror pose that explains a pair of landmarks as well
+    # (the same pair, swapped), which the odometry gives no reason to believe; a kidnap
+    # still switches within a scan or two, its old pose losing tens a scan. 0: off [-].
+    jump_probability: float = 1e-6
 
     def __post_init__(self):
         for name, kind in (('search', SearchConfig), ('scanner', ScannerModel),
@@ -153,6 +162,11 @@ class GlobalLocalizerConfig:
         if not 0.0 <= self.wide_prior_probability < 1.0:
             raise ConfigError('wide_prior_probability must be in [0, 1), '
                               f'got {self.wide_prior_probability!r}')
+        if isinstance(self.jump_probability, bool) or not (
+                isinstance(self.jump_probability, (int, float))
+                and 0.0 <= self.jump_probability < 1.0):
+            raise ConfigError(f'jump_probability must be in [0, 1), '
+                              f'got {self.jump_probability!r}')
         if not 0.0 < self.window_nis_probability < 1.0:
             raise ConfigError('window_nis_probability must be in (0, 1), '
                               f'got {self.window_nis_probability!r}')
@@ -164,6 +178,10 @@ class GlobalLocalizerConfig:
                 raise ConfigError(f'{name} must be finite and > 0{" (or 0)" if zero_ok else ""}'
                                   f', got {value!r}')
             object.__setattr__(self, name, float(value))
+
+
+# A candidate inside this region (chi^2, 3 DoF) of a confirmed pose's prior is no jump.
+JUMP_REGION_PROBABILITY = 0.999
 
 
 class LocalizationReport(NamedTuple):
@@ -205,6 +223,9 @@ class GlobalLocalizer:
         self._limits = self._status_limits()     # both configs are frozen
         self._wide_gate = (chi2_ppf(config.wide_prior_probability, 3)
                            if config.wide_prior_probability > 0.0 else 0.0)
+        self._jump_gate = chi2_ppf(JUMP_REGION_PROBABILITY, 3)
+        self._jump_log = (math.log(config.jump_probability) if config.jump_probability > 0.0
+                          else 0.0)
         self.posts = None
         self.search: Optional[GlobalSearch] = None     # built with the map
         self.bank = HypothesisBank(ekf_config, None, config.scanner, config.scoring,
@@ -411,8 +432,9 @@ class GlobalLocalizer:
                 out.append((pending.x[:3], P[:3, :3]))
         return out
 
-    def _inside(self, pose, prior) -> bool:
-        """pose (x, y, theta) inside the prior's wide_prior_probability region."""
+    def _inside(self, pose, prior, gate: float | None = None) -> bool:
+        """pose (x, y, theta) inside the prior's region: wide_prior_probability's, or the
+        chi^2 (3 DoF) `gate` given."""
         x, P = prior
         d = np.asarray(pose, dtype=float)[:3] - x
         d[2] = math.remainder(d[2], 2.0 * math.pi)
@@ -420,16 +442,23 @@ class GlobalLocalizer:
             d2 = float(d @ np.linalg.solve(P, d))
         except np.linalg.LinAlgError:
             return False
-        return d2 <= self._wide_gate
+        return d2 <= (self._wide_gate if gate is None else gate)
 
     def _absorb(self, result: SearchResult, stamp: float) -> None:
         """New hypotheses from the search's candidates; a candidate on an existing hypothesis
         restarts it if the scan contradicted it, and is dropped if the scan agreed."""
         bank = self.bank
+        # The confirmed poses tracked into this scan: a candidate outside all of their priors
+        # is a jump, weighed by jump_probability (GlobalLocalizerConfig).
+        tracked = [(h.pending.x[:3], h.pending.P[:3, :3]) for h in bank
+                   if h.confirmed and h.pending is not None] if self._jump_log else []
         for candidate in result.candidates:
             same = bank.find_same(candidate.pose)
             if same is None:
-                bank.spawn(candidate, stamp)
+                born = bank.spawn(candidate, stamp)
+                if born is not None and tracked and not any(
+                        self._inside(born.pose, prior, self._jump_gate) for prior in tracked):
+                    born.prior_log = self._jump_log
             elif not same.born_now and (same.last is None or not same.last.consistent):
                 bank.relocate(same, candidate, stamp)
 

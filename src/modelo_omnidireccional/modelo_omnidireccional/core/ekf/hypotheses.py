@@ -203,6 +203,10 @@ class Hypothesis:
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
+        # Its prior log-odds against the others, in every comparison (score_differences):
+        # log(jump_probability) for a candidate that appeared away from a confirmed, tracked
+        # pose (global_localizer.py), 0 otherwise.
+        self.prior_log = 0.0
 
     @property
     def pose(self) -> np.ndarray:
@@ -792,7 +796,8 @@ class HypothesisBank:
                 h.pending = None
 
     def score_differences(self) -> np.ndarray:
-        """D[i, j] = sum over the scans both lived through of (l_i - l_j)."""
+        """D[i, j] = sum over the scans both lived through of (l_i - l_j), plus their prior
+        log-odds (prior_log_i - prior_log_j)."""
         k = len(self.hypotheses)
         lengths = np.array([len(h.scores) for h in self.hypotheses])
         width = int(lengths.max()) if k else 0
@@ -804,7 +809,9 @@ class HypothesisBank:
                 tail[i, len(h.scores) + 1:] = tail[i, len(h.scores)]
         common = np.minimum(lengths[:, None], lengths[None, :])
         rows, columns = np.arange(k)[:, None], np.arange(k)[None, :]
-        return tail[rows, common] - tail[columns, common]
+        D = tail[rows, common] - tail[columns, common]
+        prior = np.array([h.prior_log for h in self.hypotheses])
+        return D + (prior[:, None] - prior[None, :])
 
     def prune(self) -> list:
         """Remove dominated hypotheses, then merge duplicates, then keep the best capacity.
