@@ -141,9 +141,10 @@ def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
 # --- a few cells, held to the goals -----------------------------------------------------------
 SEEDS = (0, 1)
 # A cell whose misses the table shows on other seeds is held on those (the full table's
-# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world publishes 0.73 of seed 4;
-# the camera told only its R, on the square, published 0.67 of seed 8 with the configured
-# detection model, 1.0 with the learned one).
+# seeds 0-4, quick form: the 360 deg LiDAR in the sparse world published 0.73 of seed 4,
+# AMBIGUOUS against a mirror of a landmark pair after a one-scan refutation, 1.0 once a jump
+# needs a reason (jump_probability); the camera told only its R, on the square, published
+# 0.67 of seed 8 with the configured detection model, 1.0 with the learned one).
 CELL_SEEDS = {'lidar360/sparse/wander': (2, 4), 'camera_r/default/square': (8,)}
 LIDAR_CELLS = ('lidar/default/square', 'lidar/unmapped_object/square',
                'lidar/moved_post/square', 'lidar360/sparse/wander')
@@ -171,11 +172,8 @@ def _meets(runs, key):
     return all(ok), values
 
 
-# What the localizer misses on these cells, by figure.
-TODAY_MISSES = {
-    ('lidar360/sparse/wander', 'published_fraction'):
-        'published 1.0 and 0.727 of the rows on seeds 2 and 4 (goal >= 0.95)',
-}
+# What the localizer misses on these cells, by figure: nothing today.
+TODAY_MISSES: dict = {}
 
 
 def _case(cell, goal):
