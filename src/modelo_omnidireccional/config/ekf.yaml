@@ -170,7 +170,7 @@
     #   prior starts with these odds against it, so a pose refuted for one scan is not left
     #   AMBIGUOUS against a mirror pose the odometry gives no reason for; a kidnap still
     #   switches within a scan or two [-]; 0: off
-    jump_probability: 1e-06
+    jump_probability: 1.0e-06
     # A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a
     #   scan of two or more detections, and the candidates inside this region of the prior
     #   (chi^2, 3 DoF) join as rivals, so a wide prior is not matched to the wrong landmarks

@@ -35,6 +35,7 @@ from typing import IO, Callable, Iterable, Mapping, Sequence
 
 from .core.errors import OmniError
 from .nodelogic import detector, ekf, follower, names, odometry, sim
+from .nodelogic.params import yaml_float
 
 PACKAGE = 'modelo_omnidireccional'
 
@@ -431,7 +432,7 @@ def ros_value(value) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, float):
-        return repr(value)
+        return yaml_float(value)    # 1.0e-06: YAML 1.1 reads 1e-06 as text
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(ros_value(v) for v in value) + ']'
     if isinstance(value, str) and not _reads_as_itself(value):

@@ -102,11 +102,21 @@ def defaults(specs: Sequence[Param]) -> dict:
     return {spec.name: spec.default for spec in specs}
 
 
+def yaml_float(value: float) -> str:
+    """A float as YAML 1.1 reads it back as one (PyYAML, and rcl): Python writes 1e-06, which
+    YAML 1.1 reads as text; 1.0e-06 it reads as the number."""
+    text = repr(float(value))
+    mantissa, e, exponent = text.partition('e')
+    if e and '.' not in mantissa:
+        text = f'{mantissa}.0e{exponent}'
+    return text
+
+
 def _yaml_value(value) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, float):
-        return repr(value)
+        return yaml_float(value)
     if isinstance(value, str):
         return "''" if value == '' else value
     if isinstance(value, list):

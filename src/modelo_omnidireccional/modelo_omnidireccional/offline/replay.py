@@ -123,8 +123,15 @@ def _file_values(path: str, node_name: str) -> tuple[dict, dict]:
             except (RuntimeError, TypeError, ValueError) as error:
                 raise ReplayError(f'parameters file {path}: {key}: '
                                   f'{" ".join(str(error).split())}') from None
-            found.update({name: parameter_value_to_python(msg.value)
-                          for name, msg in parsed.items()})
+            raw = section.get('ros__parameters') if isinstance(section, dict) else None
+            raw = raw if isinstance(raw, dict) else {}
+            for name, msg in parsed.items():
+                value = parameter_value_to_python(msg.value)
+                if isinstance(value, str) and isinstance(raw.get(name), float):
+                    # rclpy's parser passes each value through str() and YAML again, and
+                    # str(1e-06) reads back as text; the file holds a float (as rcl reads it).
+                    value = raw[name]
+                found[name] = value
         values.append(found)
     return values[0], values[1]
 

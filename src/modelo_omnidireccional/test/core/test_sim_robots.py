@@ -144,3 +144,17 @@ def test_a_stepper_refuses_robots_of_different_worlds():
     other = dataclasses.replace(SimConfig(), physics_rate=100.0)
     with pytest.raises(ConfigError, match='physics_rate'):
         InstantStepper([Simulator(SimConfig(), 0), Simulator(other, 1)])
+
+
+def test_floats_are_written_as_yaml_reads_them_back():
+    """config/*.yaml and the -p overrides write floats as YAML 1.1 (PyYAML's, the replay's
+    reader) reads numbers: 1e-06 would come back as the text '1e-06'."""
+    import yaml
+
+    from modelo_omnidireccional.launching import ros_value
+    from modelo_omnidireccional.nodelogic.params import yaml_float
+    for value in (1e-6, 1e-12, 2.5e10, 1e22, 0.1, -3.0, 1.5e-07, 123456.789, 1e16):
+        for text in (yaml_float(value), ros_value(value)):
+            back = yaml.safe_load(text)
+            assert isinstance(back, float) and back == value, (value, text)
+    assert yaml_float(1e-6) == '1.0e-06'
