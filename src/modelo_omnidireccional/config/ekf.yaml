@@ -150,6 +150,10 @@
     # Or: distinct posts matched over a consistent run while the hypothesis is alone, from the
     #   scans it explains whole, one or two a scan while the robot moves [-]; 0: off
     run_posts_to_confirm: 4
+    # Distinct posts over confirm_scans consistent scans that confirm again a pose refuted for a
+    #   moment while alone (lost_after_scans inconsistent scans: a slip burst, a moved post)
+    #   [-]; 0: off, confirmed again only as a new pose
+    reconfirm_posts: 2
     # Consecutive inconsistent scans after which a confirmed pose is LOST [-]
     lost_after_scans: 3
     # Scans of the windowed NIS in the diagnostics [-]

@@ -150,6 +150,10 @@ _LOCALIZER_FIELDS = [
      'Or: distinct posts matched over a consistent run while the hypothesis is alone, from '
      'the scans it explains whole, one or two a scan while the robot moves [-]; 0: off',
      (0, 1000)),
+    ('reconfirm_posts', '', 'reconfirm_posts',
+     'Distinct posts over confirm_scans consistent scans that confirm again a pose refuted '
+     'for a moment while alone (lost_after_scans inconsistent scans: a slip burst, a moved '
+     'post) [-]; 0: off, confirmed again only as a new pose', (0, 1000)),
     ('lost_after_scans', '', 'lost_after_scans',
      'Consecutive inconsistent scans after which a confirmed pose is LOST [-]', (1, 1000)),
     ('window_scans', '', 'window_scans', 'Scans of the windowed NIS in the diagnostics [-]',

@@ -382,6 +382,37 @@ def test_scans_without_the_expected_posts_refute_the_pose():
     assert LOST in statuses[:10] and statuses[-1] == LOST
 
 
+@pytest.mark.parametrize('reconfirm_posts', [2, 0])
+def test_a_pose_refuted_for_a_moment_is_confirmed_again_by_two_posts(reconfirm_posts):
+    """With two posts in view (never enough to confirm a new pose), a confirmed pose refuted
+    by three scans (a detection where no post is, the posts expected not seen: a burst of
+    slip) is the same track: confirmed again by the next consistent scans (the lapse); off,
+    it stays LOST. Every pose published is the truth's."""
+    posts = np.array([[3.0, 0.0], [3.0, 1.5], [-3.0, 5.0]])   # the third behind the view
+    start = (0.0, 0.0, 0.0)
+    localizer = GlobalLocalizer(
+        GlobalLocalizerConfig(initialization='known', reconfirm_posts=reconfirm_posts),
+        EkfConfig(), posts, initial_pose=start)
+    robot = Robot(posts, start, 4)
+    assert robot.run(localizer, 2.0)[-1][1].status == LOCALIZED
+    status, scans = LOCALIZED, 0
+    while status != LOST and scans < 20:          # one detection where no post is, a scan
+        for _ in range(2):
+            robot.move((0.0, 0.0, 0.0))
+            localizer.on_odometry(robot.t, robot.odom, np.zeros(3))
+        status = localizer.on_landmarks(robot.t, np.array([[1.0, -1.2]])).status
+        scans += 1
+    assert status == LOST and localizer.searches == 1     # no search on one detection
+    reports = robot.run(localizer, 2.0)
+    published = [(r, truth) for _, r, truth in reports if r.published]
+    if reconfirm_posts:
+        assert [r.status for _, r, _ in reports[:3]] == [LOST, LOST, LOCALIZED]
+        assert reports[-1][1].status == LOCALIZED
+        assert published and all(error(r, truth) < 0.02 for r, truth in published)
+    else:
+        assert not published and reports[-1][1].status == LOST
+
+
 # --- with the simulator -----------------------------------------------------------------------
 
 def run_sim(pose, seed, kick=None, seconds=6.0):

@@ -11,12 +11,13 @@ LIMITS = StatusLimits(confirm_scans=3, min_posts_to_confirm=3, confirm_views=0,
 WITH_VIEWS = LIMITS._replace(confirm_views=4)
 WITH_LOST_STD = LIMITS._replace(lost_position_std=0.5)
 WITH_RUN = LIMITS._replace(run_posts_to_confirm=4)
+WITH_LAPSE = LIMITS._replace(reconfirm_posts=2)
 
 
 def standing(vetted=True, confirmed=False, consistent_run=0, inconsistent_run=0, most_posts=0,
-             views=0, position_std=0.01, yaw_std=0.01, run_posts=0):
+             views=0, position_std=0.01, yaw_std=0.01, run_posts=0, lapsed=False):
     return Standing(vetted, confirmed, consistent_run, inconsistent_run, most_posts, views,
-                    position_std, yaw_std, run_posts)
+                    position_std, yaw_std, run_posts, lapsed)
 
 
 @pytest.mark.parametrize('h, alone, limits, expected', [
@@ -33,6 +34,17 @@ def standing(vetted=True, confirmed=False, consistent_run=0, inconsistent_run=0,
     (standing(consistent_run=3, most_posts=2, run_posts=4), True, WITH_RUN, True),
     (standing(consistent_run=3, most_posts=2, run_posts=3), True, WITH_RUN, False),
     (standing(consistent_run=3, most_posts=2, run_posts=4), False, WITH_RUN, False),  # rivals
+    # A lapsed hypothesis (not vetted: no search since) re-confirmed by two distinct posts.
+    (standing(vetted=False, lapsed=True, consistent_run=3, run_posts=2), True, WITH_LAPSE, True),
+    (standing(vetted=False, lapsed=True, consistent_run=3, run_posts=1), True, WITH_LAPSE,
+     False),                                                                   # one post
+    (standing(vetted=False, lapsed=True, consistent_run=2, run_posts=2), True, WITH_LAPSE,
+     False),                                                                   # too few scans
+    (standing(vetted=False, lapsed=True, consistent_run=3, run_posts=2), False, WITH_LAPSE,
+     False),                                                                   # a rival
+    (standing(vetted=False, lapsed=True, consistent_run=3, run_posts=2), True, LIMITS, False),
+    (standing(vetted=False, lapsed=False, consistent_run=3, run_posts=2), True, WITH_LAPSE,
+     False),                                                                   # not lapsed
 ])
 def test_confirmation(h, alone, limits, expected):
     assert s.confirms(h, alone, limits) is expected
@@ -48,6 +60,30 @@ def test_confirmation(h, alone, limits, expected):
 ])
 def test_losing_the_confirmation(h, limits, expected):
     assert s.unconfirms(h, limits) is expected
+
+
+@pytest.mark.parametrize('h, alone, limits, expected', [
+    (standing(confirmed=True, inconsistent_run=3), True, WITH_LAPSE, True),
+    (standing(confirmed=True, inconsistent_run=3), False, WITH_LAPSE, False),  # among rivals
+    (standing(confirmed=True, inconsistent_run=3), True, LIMITS, False),       # off
+    (standing(confirmed=True, inconsistent_run=2), True, WITH_LAPSE, False),   # not refuted
+    (standing(confirmed=False, inconsistent_run=3), True, WITH_LAPSE, False),  # never confirmed
+    # Refuted by its covariance, not by the scans: not a lapse.
+    (standing(confirmed=True, inconsistent_run=3, position_std=0.6),
+     True, WITH_LAPSE._replace(lost_position_std=0.5), False),
+])
+def test_a_refuted_pose_lapses(h, alone, limits, expected):
+    assert s.lapses(h, alone, limits) is expected
+
+
+@pytest.mark.parametrize('h, alone, expected', [
+    (standing(vetted=False, lapsed=True, inconsistent_run=5), True, False),
+    (standing(vetted=False, lapsed=True, inconsistent_run=6), True, True),    # still refuted
+    (standing(vetted=False, lapsed=True), False, True),                       # a rival appeared
+    (standing(vetted=False, lapsed=False, inconsistent_run=9), True, False),  # nothing to end
+])
+def test_the_lapse_ends(h, alone, expected):
+    assert s.lapse_ends(h, alone, WITH_LAPSE) is expected
 
 
 @pytest.mark.parametrize('h, scanned, window_posts, consistent, nis_high, expected', [

@@ -102,6 +102,11 @@ class GlobalLocalizerConfig:
     # six irregular posts a wrong pose matched three, one or two at a time, over 7 s of a
     # camera's slow turn (2 of 30 global starts confirmed 2.5-5.7 m off). 0: off [-].
     run_posts_to_confirm: int = 4
+    # A confirmed pose refuted for a moment while alone (lost_after_scans inconsistent scans:
+    # a slip burst, a moved post) is confirmed again after confirm_scans consistent scans that
+    # matched this many distinct posts, one or two a scan, without a search or three in one
+    # scan (status.py: the lapse). 0: off, confirmed again only as a new pose [-].
+    reconfirm_posts: int = 2
     lost_after_scans: int = 3           # consecutive inconsistent scans: confirmation lost [-]
     window_scans: int = 10              # N of the windowed NIS and unassociated fraction
     window_nis_probability: float = 0.99    # upper bound of the windowed NIS [-]
@@ -152,6 +157,7 @@ class GlobalLocalizerConfig:
                               f'got {self.initialization!r}')
         for name, lowest in (('confirm_scans', 1), ('min_posts_to_confirm', 2),
                              ('confirm_views', 0), ('run_posts_to_confirm', 0),
+                             ('reconfirm_posts', 0),
                              ('lost_after_scans', 1), ('window_scans', 1),
                              ('degraded_min_posts', 0), ('extent_detections', 0)):
             value = getattr(self, name)
@@ -469,7 +475,10 @@ class GlobalLocalizer:
         for h in bank:
             standing = h.standing()
             if decide.unconfirms(standing, limits):
-                h.unconfirm()
+                h.unconfirm(decide.lapses(standing, h is alone, limits))
+                standing = h.standing()
+            elif decide.lapse_ends(standing, h is alone, limits):
+                h.end_lapse()
                 standing = h.standing()
         # standing: the lone hypothesis' (the last and only one of the loop), when alone.
         if alone is not None and decide.confirms(standing, True, limits):
@@ -496,7 +505,7 @@ class GlobalLocalizer:
         return StatusLimits(cfg.confirm_scans, cfg.min_posts_to_confirm, cfg.confirm_views,
                             cfg.lost_after_scans, cfg.lost_position_std, cfg.degraded_min_posts,
                             self.degraded_position_std, self.degraded_yaw_std,
-                            cfg.run_posts_to_confirm)
+                            cfg.run_posts_to_confirm, cfg.reconfirm_posts)
 
     @property
     def degraded_position_std(self) -> float:

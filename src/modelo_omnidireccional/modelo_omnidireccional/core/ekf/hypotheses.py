@@ -200,6 +200,7 @@ class Hypothesis:
         # explained whole (the bank's rule), and how many of them are distinct.
         self.run_posts: frozenset = frozenset()
         self.run_distinct = 0
+        self.lapsed = False          # lost its confirmation alone, by inconsistent scans (status.py)
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
@@ -236,15 +237,21 @@ class Hypothesis:
         P = self.track.filter.P
         return Standing(self.vetted, self.confirmed, self.consistent_run,
                         self.inconsistent_run, self.most_posts, self.views, position_std(P),
-                        math.sqrt(max(P.item(2, 2), 0.0)), self.run_distinct)
+                        math.sqrt(max(P.item(2, 2), 0.0)), self.run_distinct, self.lapsed)
 
     def confirm(self) -> None:
         self.confirmed = True
+        self.lapsed = False
 
-    def unconfirm(self) -> None:
-        """Lost: it must be vetted and confirmed again before it is published."""
+    def unconfirm(self, lapsed: bool = False) -> None:
+        """Lost: it must be vetted and confirmed again before it is published, or, lapsed,
+        re-confirmed (status.py)."""
         self.confirmed = self.vetted = False
+        self.lapsed = lapsed
         self.consistent_run = 0
+
+    def end_lapse(self) -> None:
+        self.lapsed = False
 
     def born_from(self, candidate: Candidate, distinct: int) -> None:
         """Just made from a search candidate: its first score is the candidate's, and the scan
@@ -295,7 +302,7 @@ class Hypothesis:
         self.add_to_window(outcome)
         if consistent:
             self.inconsistent_run = 0
-            if self.vetted:
+            if self.vetted or self.lapsed:
                 self.consistent_run += 1
                 self.run_posts, self.run_distinct = run_posts
                 self.most_posts = max(self.most_posts, outcome.distinct)
@@ -313,8 +320,11 @@ class Hypothesis:
         self.run_posts, self.run_distinct = frozenset(), 0
 
     def vet(self) -> None:
+        """A search ran on a scan it explained. A lapsed one keeps its run."""
         if not self.vetted:
             self.vetted = True
+            if self.lapsed:
+                return
             self.consistent_run = 0
             self.most_posts = 0
             self.run_posts, self.run_distinct = frozenset(), 0
@@ -630,7 +640,7 @@ class HypothesisBank:
             # from scans it explains whole (no detection refused: a wrong pose that matches a
             # pair of landmarks and refuses the rest must not add them up).
             run_posts = frozenset()
-            if h.vetted and len(self.hypotheses) == 1:
+            if (h.vetted or h.lapsed) and len(self.hypotheses) == 1:
                 run_posts = h.run_posts
                 if rejected == 0 and not run_posts.issuperset(accepted):
                     run_posts = run_posts | frozenset(accepted)

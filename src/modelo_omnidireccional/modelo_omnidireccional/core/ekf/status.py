@@ -18,6 +18,17 @@ posts over its consistent run while alone, from the scans it explained whole; or
 confirm_views > 0, posts from that many viewpoints. It loses it (``unconfirms``) when
 inconsistent for lost_after_scans scans, or when its position std exceeds lost_position_std
 (> 0; 0: never on the covariance alone).
+
+Re-confirmation (``lapses``, ``lapse_ends``): a confirmed hypothesis alone in the bank that
+loses its confirmation through inconsistent scans (a burst of wheel slip the filter's Q did
+not cover, a post moved where the map has it) is *lapsed*: the same track, refuted for a
+moment, not a new pose found by the search. While it stays alone and its evidence recovers,
+it is confirmed again after confirm_scans consistent scans that matched reconfirm_posts (> 0)
+distinct posts, one or two a scan, without waiting for a search (which needs two detections
+in a scan) or for min_posts_to_confirm posts in one scan: no rival has appeared, and one
+away from the track would need the robot to jump. A rival in the bank, or lost_after_scans
+further inconsistent scans (the evidence keeps saying it is wrong), end the lapse; the
+hypothesis is then confirmed only as a new one is.
 """
 from __future__ import annotations
 
@@ -44,6 +55,7 @@ class StatusLimits(NamedTuple):
     degraded_position_std: float    # [m]
     degraded_yaw_std: float         # [rad]
     run_posts_to_confirm: int = 0   # distinct posts over a lone consistent run; 0: off
+    reconfirm_posts: int = 0        # distinct posts that re-confirm a lapsed one; 0: off
 
 
 class Standing(NamedTuple):
@@ -57,6 +69,7 @@ class Standing(NamedTuple):
     position_std: float             # largest position std [m]
     yaw_std: float                  # [rad]
     run_posts: int = 0              # distinct posts over its consistent run while alone
+    lapsed: bool = False            # lost its confirmation alone, by inconsistent scans
 
 
 def lost_by_covariance(position_std: float, limits: StatusLimits) -> bool:
@@ -70,8 +83,25 @@ def unconfirms(h: Standing, limits: StatusLimits) -> bool:
                             or lost_by_covariance(h.position_std, limits))
 
 
+def lapses(h: Standing, alone: bool, limits: StatusLimits) -> bool:
+    """A hypothesis that ``unconfirms`` is lapsed (re-confirmed by reconfirm_posts): alone, and
+    by inconsistent scans, not by its covariance."""
+    return (limits.reconfirm_posts > 0 and alone and h.confirmed
+            and h.inconsistent_run >= limits.lost_after_scans
+            and not lost_by_covariance(h.position_std, limits))
+
+
+def lapse_ends(h: Standing, alone: bool, limits: StatusLimits) -> bool:
+    """A lapsed hypothesis is one like any other again: a rival is in the bank, or
+    lost_after_scans more scans (2 x lost_after_scans in a row) were inconsistent."""
+    return h.lapsed and (not alone or h.inconsistent_run >= 2 * limits.lost_after_scans)
+
+
 def confirms(h: Standing, alone: bool, limits: StatusLimits) -> bool:
-    """An unconfirmed hypothesis becomes confirmed."""
+    """An unconfirmed hypothesis becomes confirmed (a lapsed one re-confirmed)."""
+    if (alone and h.lapsed and not h.confirmed and 0 < limits.reconfirm_posts <= h.run_posts
+            and h.consistent_run >= limits.confirm_scans):
+        return True
     return (alone and not h.confirmed and h.vetted
             and h.consistent_run >= limits.confirm_scans
             and (h.most_posts >= limits.min_posts_to_confirm
