@@ -177,8 +177,8 @@
     jump_probability: 1.0e-06
     # A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a
     #   scan of two or more detections, and the candidates inside this region of the prior
-    #   (chi^2, 3 DoF) join as rivals, so a wide prior is not matched to the wrong landmarks
-    #   unchallenged [-]; 0: off
+    #   (chi^2, 3 DoF) join as rivals (all of them while no pose is confirmed), so a wide prior
+    #   is not matched to the wrong landmarks unchallenged [-]; 0: off
     wide_prior_probability: 0.999
     # Detections after which the field of view and range learned from them (every detection lies
     #   inside the true ones) replace the configured sensor model where it is wider; until then

@@ -178,8 +178,9 @@ _LOCALIZER_FIELDS = [
     ('wide_prior_probability', '', 'wide_prior_probability',
      'A tracked pose whose prior is wider than the DEGRADED limits also runs the search on a '
      'scan of two or more detections, and the candidates inside this region of the prior '
-     '(chi^2, 3 DoF) join as rivals, so a wide prior is not matched to the wrong landmarks '
-     'unchallenged [-]; 0: off', (0.0, 1.0 - 1e-9)),
+     '(chi^2, 3 DoF) join as rivals (all of them while no pose is confirmed), so a wide '
+     'prior is not matched to the wrong landmarks unchallenged [-]; 0: off',
+     (0.0, 1.0 - 1e-9)),
     ('sensor_extent_detections', '', 'extent_detections',
      'Detections after which the field of view and range learned from them (every detection '
      'lies inside the true ones) replace the configured sensor model where it is wider; until '

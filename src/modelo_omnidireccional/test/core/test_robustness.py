@@ -191,17 +191,24 @@ def test_cells_meet_the_goals(cell, goal):
 
 GLOBAL_MISSES: dict = {}    # (cell, goal) -> what it misses; none on these trials today
 _GLOBAL: dict = {}
+# Trials other than 0 and 1, where the full table showed a miss: the camera told only its R
+# among clusters, trial 7, confirmed a pose 3.6 m off for 3 s (62 rows) when the search's
+# candidates were kept to the wide priors of hypotheses none of which was confirmed yet, the
+# truth outside them all (the one near it had its heading a half turn off).
+GLOBAL_TRIALS = {'camera_r/clusters': (7,)}
 
 
 @pytest.mark.parametrize('cell, goal', [
     pytest.param(c, g, marks=[pytest.mark.xfail(strict=True, reason=GLOBAL_MISSES[c, g])]
                  if (c, g) in GLOBAL_MISSES else [], id=f'{c}:{g}')
-    for c in ('lidar/default', 'camera/default', 'camera/clusters', 'camera/sparse')
+    for c in ('lidar/default', 'camera/default', 'camera/clusters', 'camera/sparse',
+              'camera_r/clusters')
     for g, _, _ in robustness.GLOBAL_GOALS])
 def test_global_start_localizes_without_false_confidence(cell, goal):
     if cell not in _GLOBAL:
         sensor, layout = cell.split('/')
-        jobs = [(cell, sensor, layout, robustness.GLOBAL_SEEDS + i) for i in range(2)]
+        jobs = [(cell, sensor, layout, robustness.GLOBAL_SEEDS + i)
+                for i in GLOBAL_TRIALS.get(cell, range(2))]
         _GLOBAL[cell] = robustness.summarize_global(robustness.map_jobs(robustness.run_global,
                                                                         jobs, known=_KNOWN))
     summary = _GLOBAL[cell]

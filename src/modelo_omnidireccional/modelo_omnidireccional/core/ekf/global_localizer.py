@@ -134,7 +134,8 @@ class GlobalLocalizerConfig:
     # pose. On such a scan (two or more detections) the search runs too, and its candidates
     # that the prior allows (inside its wide_prior_probability region, chi^2 with 3 DoF)
     # join the bank as rivals: the scans that follow decide, AMBIGUOUS meanwhile. A candidate
-    # on the tracked pose is the same hypothesis. 0: off [-].
+    # on the tracked pose is the same hypothesis. Only a confirmed pose's prior keeps the
+    # candidates to its region; while none is confirmed every candidate joins. 0: off [-].
     wide_prior_probability: float = 0.999
     # The prior probability that the robot jumped away from a confirmed, tracked pose between
     # two scans (carried, or its odometry failed): a search candidate outside every such
@@ -405,7 +406,10 @@ class GlobalLocalizer:
             self.searches += 1
             self.search_log.append((t, seconds, cpu))
             self.last_search = result
-            if wide:
+            if wide and any(h.confirmed for h in bank):
+                # A tracked pose's wide prior: only the candidates it allows. Before any pose
+                # is confirmed no hypothesis has earned that: every candidate joins (the truth
+                # may be none of the hypotheses yet, their heading a mirror of its).
                 result = result._replace(candidates=tuple(
                     c for c in result.candidates
                     if any(self._inside(c.pose, prior) for prior in wide)))
