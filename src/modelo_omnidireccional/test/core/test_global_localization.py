@@ -80,8 +80,8 @@ def test_visibility_range_field_of_view_and_occlusion():
 
 
 def test_counting_the_visible_posts_over_many_poses_is_visible_pose_by_pose():
-    """Visibility.count_visible (blocks of poses, for the average pose's count) against the
-    per-pose visible() it stands for: equal on random maps, close post pairs included, random
+    """Visibility.count_visible (every pose at once, with a table of which post hides which,
+    for the average pose's count) against the per-pose visible() it stands for: equal on random maps, close post pairs included, random
     scanner windows, mounts and post radii, and random poses."""
     import dataclasses
     from modelo_omnidireccional.core.ekf.search.visibility import Visibility
@@ -98,7 +98,10 @@ def test_counting_the_visible_posts_over_many_poses_is_visible_pose_by_pose():
         visibility = Visibility(scanner, posts)
         poses = np.column_stack([rng.uniform(-5, 5, (300, 2)), rng.uniform(-4, 4, 300)])
         expected = sum(int(np.count_nonzero(visibility.visible(p))) for p in poses)
-        assert visibility.count_visible(poses, chunk=64) == expected
+        assert visibility.count_visible(poses) == expected
+        # The occlusion table in other blocks, and given (as the average view keeps it).
+        table = visibility.occluders(visibility.sensor_positions(poses), chunk=7)
+        assert visibility.count_visible(poses, table) == expected
 
 
 def test_missed_counts_the_visible_posts_not_seen_on_random_poses():

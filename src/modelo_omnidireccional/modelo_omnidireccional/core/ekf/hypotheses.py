@@ -37,7 +37,7 @@ predicts, and what h predicts it should see it does not):
 
 d_k the detection's density under h (the sum over the posts in its gate of P_D N(y; 0, S),
 from the joint association), lambda the clutter density, V the sensor's range x bearing
-window and n_bar the posts in view from an average pose of the arena (``mean_visible``):
+window and n_bar the posts in view from an average pose of the arena (visibility.AverageView):
 under "wrong" the detections are a Poisson process of the map's posts seen from wherever
 the robot is, P_D n_bar per scan, plus the clutter. An empty scan where h expects nothing
 is then mild evidence for h (+P_D n_bar), so a long stretch without landmarks, with a
@@ -69,8 +69,8 @@ from ..geometry import compose, inverse
 from .association import ACCEPTED, AMBIGUOUS_POST, INVALID, REJECTED
 from .config import EkfConfig
 from .status import Standing
-from .search import (Candidate, ScannerModel, ScoringConfig, Visibility,
-                            joint_innovation_log_det, same_pose, scan_log_likelihood)
+from .search import (AverageView, Candidate, ScannerModel, ScoringConfig, Visibility,
+                     joint_innovation_log_det, same_pose, scan_log_likelihood)
 from .filter import LandmarkEkf
 from .timeline import StepResult, Timeline, Track, _finite_stamp, _finite_vector
 
@@ -357,6 +357,7 @@ class HypothesisBank:
         # (Visibility, mean_visible) by scanner model, for the current map: the learned window
         # moves back and forth between a few models (a quantile on a step's edge).
         self._models: dict = {}
+        self._average: Optional[AverageView] = None    # the arena's grid of poses, per map
         self.count_missed = True
         # Posts expected in view and seen by the tracked pose (the learned detection rate);
         # the detections it refused over its scans (the learned clutter).
@@ -409,8 +410,9 @@ class HypothesisBank:
         model = self._models.get(self.scanner)
         if model is None:
             visibility = Visibility(self.scanner, self.posts)
-            model = self._models[self.scanner] = (visibility,
-                                                  mean_visible(visibility, self.posts))
+            if self._average is None or not self._average.fits(self.scanner, self.posts):
+                self._average = AverageView(visibility, self.posts)
+            model = self._models[self.scanner] = (visibility, self._average.mean(visibility))
             while len(self._models) > MODELS_KEPT:
                 del self._models[next(iter(self._models))]
         self._visibility, self._mean_visible = model
@@ -885,14 +887,3 @@ def position_std(P) -> float:
     a, b, d = P.item(0, 0), P.item(0, 1), P.item(1, 1)     # Python floats: no numpy scalars
     half_trace = 0.5 * (a + d)
     return math.sqrt(max(half_trace + math.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0)), 0.0))
-
-
-def mean_visible(visibility: Visibility, posts, cells: int = 12, headings: int = 8) -> float:
-    """Posts in view from an average pose of the arena (the posts' bounding box grown by a
-    metre): the mean over a cells x cells grid of positions and `headings` headings."""
-    low, high = posts.min(axis=0) - 1.0, posts.max(axis=0) + 1.0
-    xs = np.linspace(low[0], high[0], cells)
-    ys = np.linspace(low[1], high[1], cells)
-    poses = [(x, y, 2.0 * math.pi * k / headings) for x in xs.tolist() for y in ys.tolist()
-             for k in range(headings)]
-    return visibility.count_visible(poses) / (cells * cells * headings)

@@ -154,40 +154,55 @@ class Visibility:
         frames[:, 1].real, frames[:, 1].imag = trig[:, 2], trig[:, 3]
         return frames
 
-    def count_visible(self, poses, chunk: int = 2048) -> int:
-        """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
-        theta), summed over them: the same arithmetic, element by element, on a block of poses
-        at a time (each pose's frame as ``_view_frame`` gives it; the occlusion test of
-        ``_hidden`` on the pairs of posts in view from one pose, the nearer as the cover)."""
-        low, high = self._range
-        radius = self.scanner.post_radius
-        total = 0
-        frames = self._view_frames(poses) if len(poses) else np.zeros((0, 2), dtype=complex)
-        for start in range(0, len(frames), chunk):
-            block = frames[start:start + chunk]
-            relative = (self.points[None, :] - block[:, :1]) * block[:, 1:]    # (B, N)
+    def sensor_positions(self, poses) -> np.ndarray:
+        """(P,) complex: the sensor's position in map from each of poses ((P, 3))."""
+        return self._view_frames(poses)[:, 0] if len(poses) else np.zeros(0, dtype=complex)
+
+    def occluders(self, lasers, chunk: int = 64) -> tuple:
+        """Which post hides which from each sensor position of lasers ((P,) complex, map):
+        (pose, post, cover) index arrays, the cover nearer and (nearly) overlapping the post
+        in angle (``_hidden``'s test). Only positions and the posts' size enter, not the
+        window: a table for every window (``count_visible``), built a block of positions at a
+        time ((B, N, N) pairs)."""
+        radius, margin = self.scanner.post_radius, self._reach_margin
+        lasers = np.asarray(lasers, dtype=complex).reshape(-1)
+        pose, post, cover = [], [], []
+        for start in range(0, len(lasers), chunk):
+            relative = self.points[None, :] - lasers[start:start + chunk, None]     # (B, N)
             distance = np.abs(relative)
-            in_view = ((distance >= low) & (distance <= high)
-                       & (relative.real >= self._cos_half * distance))
-            # The posts in view (pose-major), and every ordered pair of them from one pose:
-            # entry a, entry b of the same pose's run of entries.
-            pose, post = in_view.nonzero()
-            counts = np.bincount(pose, minlength=len(block))
-            sizes = counts[pose]
-            first = (np.cumsum(counts) - counts)[pose]
-            a = np.repeat(np.arange(pose.size), sizes)
-            b = np.repeat(first - (np.cumsum(sizes) - sizes), sizes) + np.arange(a.size)
-            d = distance[pose, post]
-            nearer = d[b] < d[a]
-            a, b = a[nearer], b[nearer]
-            points = relative[pose, post]
-            cos_angle = (points[a] * points[b].conj()).real / np.maximum(d[a] * d[b], 1e-18)
-            half = np.arcsin(np.minimum(radius / np.maximum(d, 1e-9), 1.0))
-            reach = np.minimum(half[a] + (half[b] + self._reach_margin), math.pi)
-            hidden = np.zeros(pose.size, dtype=bool)
-            hidden[a[cos_angle > np.cos(reach)]] = True
-            total += pose.size - int(np.count_nonzero(hidden))
-        return total
+            cos_angle = ((relative[:, :, None] * relative[:, None, :].conj()).real
+                         / np.maximum(distance[:, :, None] * distance[:, None, :], 1e-18))
+            half = np.arcsin(np.minimum(radius / np.maximum(distance, 1e-9), 1.0))
+            reach = np.minimum(half[:, :, None] + (half[:, None, :] + margin), math.pi)
+            b, j, k = ((cos_angle > np.cos(reach))
+                       & (distance[:, None, :] < distance[:, :, None])).nonzero()
+            pose.append(b + start)
+            post.append(j)
+            cover.append(k)
+        if not pose:
+            return (np.zeros(0, dtype=np.intp),) * 3
+        return np.concatenate(pose), np.concatenate(post), np.concatenate(cover)
+
+    def count_visible(self, poses, occluders=None) -> int:
+        """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
+        theta), summed over them: each pose's frame as ``_view_frame`` gives it and the
+        in-view test of ``_in_view`` on all of them at once; a post in view is hidden when
+        its cover (``occluders`` of the poses' sensor positions, which may be given: they do
+        not depend on the window) is in view too."""
+        low, high = self._range
+        if not len(poses):
+            return 0
+        frames = self._view_frames(poses)
+        relative = (self.points[None, :] - frames[:, :1]) * frames[:, 1:]          # (P, N)
+        distance = np.abs(relative)
+        in_view = ((distance >= low) & (distance <= high)
+                   & (relative.real >= self._cos_half * distance))
+        pose, post, cover = (self.occluders(frames[:, 0]) if occluders is None
+                             else occluders)
+        both = in_view[pose, post] & in_view[pose, cover]
+        hidden = np.zeros_like(in_view)
+        hidden[pose[both], post[both]] = True
+        return int(np.count_nonzero(in_view)) - int(np.count_nonzero(hidden))
 
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
                measurement_std=(0.0, 0.0)) -> int:
@@ -255,6 +270,42 @@ class Visibility:
         half_k = np.arcsin(np.minimum(radius / np.maximum(dk, 1e-9), 1.0))
         reach = np.minimum(half_j[:, None] + (half_k + self._reach_margin), math.pi)
         return ((cos_angle > np.cos(reach)) & (dk[None, :] < dj[:, None])).any(axis=1)
+
+
+class AverageView:
+    """The posts in view from an average pose of the arena (the posts' bounding box grown by
+    a metre): the mean over a cells x cells grid of positions and `headings` headings, for
+    any window of one sensor. The grid's sensor positions and which post hides which from
+    them do not depend on the window: kept, for the map and the sensor's mount and post size
+    they were made for (``fits``), so a new window costs one in-view test of the grid."""
+
+    def __init__(self, visibility: Visibility, posts, cells: int = 12, headings: int = 8):
+        posts = np.asarray(posts, dtype=float)
+        low, high = posts.min(axis=0) - 1.0, posts.max(axis=0) + 1.0
+        xs = np.linspace(low[0], high[0], cells)
+        ys = np.linspace(low[1], high[1], cells)
+        turns = 2.0 * math.pi * np.arange(headings) / headings
+        self.poses = np.column_stack([np.repeat(xs, cells * headings),
+                                      np.tile(np.repeat(ys, headings), cells),
+                                      np.tile(turns, cells * cells)])
+        self._key = self._mount(visibility.scanner)
+        self._posts = posts.copy()
+        self._occluders = visibility.occluders(visibility.sensor_positions(self.poses))
+
+    @staticmethod
+    def _mount(scanner: ScannerModel) -> tuple:
+        return (scanner.laser_x, scanner.laser_y, scanner.laser_yaw, scanner.post_radius,
+                scanner.occlusion_margin_beams * scanner.angle_increment)
+
+    def fits(self, scanner: ScannerModel, posts) -> bool:
+        """Made for this sensor's mount and post size and for these posts."""
+        posts = np.asarray(posts, dtype=float)
+        return (self._mount(scanner) == self._key and posts.shape == self._posts.shape
+                and bool(np.array_equal(posts, self._posts)))
+
+    def mean(self, visibility: Visibility) -> float:
+        """Posts in view from the average pose through visibility's window."""
+        return visibility.count_visible(self.poses, self._occluders) / len(self.poses)
 
 
 class _Histogram:
@@ -367,27 +418,22 @@ class SensorExtent:
         rows are skipped). True when the model changed (rebuild what depends on it)."""
         if self.min_detections <= 0:
             return False
-        z = np.asarray(detections, dtype=float).reshape(-1, 2)
-        valid = [math.isfinite(r) and math.isfinite(b) and r > 0.0 for r, b in z.tolist()]
-        if not all(valid):
-            z = z[valid]
-        if not len(z):
-            return False
         sc = self.configured
-        # Into the sensor frame (the mount), then the bearing from the centre line.
-        px = z[:, 0] * np.cos(z[:, 1]) - sc.laser_x
-        py = z[:, 0] * np.sin(z[:, 1]) - sc.laser_y
-        ranges = np.hypot(px, py).tolist()
-        bearings = (np.remainder(np.arctan2(py, px) - sc.laser_yaw - self._centre + math.pi,
-                                 TWO_PI) - math.pi).tolist()
-        # The bins as numpy's float -> int cast (towards zero) and clip put them.
+        offset_x, offset_y, yaw, centre = sc.laser_x, sc.laser_y, sc.laser_yaw, self._centre
         half, last_b, last_r = self._half, len(self._bearings.counts) - 1, \
             len(self._ranges.counts) - 1
         b_bins, r_bins = [], []
-        for rel, rng in zip(bearings, ranges):
+        # A scan holds a few detections: Python floats, row by row. Each into the sensor
+        # frame (the mount), then its bearing from the centre line; the bins as a float ->
+        # int cast (towards zero), clipped.
+        for r, b in np.asarray(detections, dtype=float).reshape(-1, 2).tolist():
+            if not (math.isfinite(r) and math.isfinite(b) and r > 0.0):
+                continue
+            px, py = r * math.cos(b) - offset_x, r * math.sin(b) - offset_y
+            rel = (math.atan2(py, px) - yaw - centre + math.pi) % TWO_PI - math.pi
             if abs(rel) <= half:
                 b_bins.append(min(max(int((rel + half) / self.BEARING_BIN), 0), last_b))
-                r_bins.append(min(max(int(rng / self.RANGE_BIN), 0), last_r))
+                r_bins.append(min(max(int(math.hypot(px, py) / self.RANGE_BIN), 0), last_r))
         if not b_bins:
             return False
         was_learned = self.learned
