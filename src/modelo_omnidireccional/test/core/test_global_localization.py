@@ -100,7 +100,7 @@ def test_counting_the_visible_posts_over_many_poses_is_visible_pose_by_pose():
         expected = sum(int(np.count_nonzero(visibility.visible(p))) for p in poses)
         assert visibility.count_visible(poses) == expected
         # The occlusion table in other blocks, and given (as the average view keeps it).
-        table = visibility.occluders(visibility.sensor_positions(poses), chunk=7)
+        table = visibility.occluders(visibility.sensor_positions(poses), pairs=50)
         assert visibility.count_visible(poses, table) == expected
 
 

@@ -364,6 +364,7 @@ class HypothesisBank:
         self.expected_posts = self.seen_posts = 0
         self.clutter_detections = self.clutter_scans = 0
         self._configured_scoring = scoring
+        self._configured_scanner = scanner
         self.clutter_rate = scoring.false_detections_per_scan   # learned, per scan
         self._configured_volume = scanner.visible_range_max * scanner.field_of_view
         self._rates = (ekf_config.detection_probability, ekf_config.clutter_density)
@@ -411,7 +412,9 @@ class HypothesisBank:
         if model is None:
             visibility = Visibility(self.scanner, self.posts)
             if self._average is None or not self._average.fits(self.scanner, self.posts):
-                self._average = AverageView(visibility, self.posts)
+                # Windows are the configured one cut down: its reach bounds theirs.
+                self._average = AverageView(visibility, self.posts,
+                                            self._configured_scanner.visible_range_max)
             model = self._models[self.scanner] = (visibility, self._average.mean(visibility))
             while len(self._models) > MODELS_KEPT:
                 del self._models[next(iter(self._models))]

@@ -158,30 +158,44 @@ class Visibility:
         """(P,) complex: the sensor's position in map from each of poses ((P, 3))."""
         return self._view_frames(poses)[:, 0] if len(poses) else np.zeros(0, dtype=complex)
 
-    def occluders(self, lasers, chunk: int = 64) -> tuple:
+    def occluders(self, lasers, range_max: float = math.inf, pairs: int = 1 << 20) -> tuple:
         """Which post hides which from each sensor position of lasers ((P,) complex, map):
         (pose, post, cover) index arrays, the cover nearer and (nearly) overlapping the post
-        in angle (``_hidden``'s test). Only positions and the posts' size enter, not the
-        window: a table for every window (``count_visible``), built a block of positions at a
-        time ((B, N, N) pairs)."""
+        in angle (``_hidden``'s test), both within range_max [m] of the sensor (a hair more:
+        what no window reaching only that far can see plays no part). Only positions and the
+        posts' size enter, not the window: a table for every window (``count_visible``),
+        built a block of positions at a time (at most about `pairs` pairs of posts each)."""
         radius, margin = self.scanner.post_radius, self._reach_margin
         lasers = np.asarray(lasers, dtype=complex).reshape(-1)
-        pose, post, cover = [], [], []
+        reach_max = range_max * (1.0 + 1e-9) + 1e-9
+        chunk = max(1, pairs // max(1, self.n * self.n))
+        out_pose, out_post, out_cover = [], [], []
         for start in range(0, len(lasers), chunk):
             relative = self.points[None, :] - lasers[start:start + chunk, None]     # (B, N)
             distance = np.abs(relative)
-            cos_angle = ((relative[:, :, None] * relative[:, None, :].conj()).real
-                         / np.maximum(distance[:, :, None] * distance[:, None, :], 1e-18))
-            half = np.arcsin(np.minimum(radius / np.maximum(distance, 1e-9), 1.0))
-            reach = np.minimum(half[:, :, None] + (half[:, None, :] + margin), math.pi)
-            b, j, k = ((cos_angle > np.cos(reach))
-                       & (distance[:, None, :] < distance[:, :, None])).nonzero()
-            pose.append(b + start)
-            post.append(j)
-            cover.append(k)
-        if not pose:
+            # The posts within reach (pose-major), and every ordered pair of them from one
+            # pose: entry a, entry b of the same pose's run of entries.
+            pose, post = (distance <= reach_max).nonzero()
+            counts = np.bincount(pose, minlength=len(relative))
+            sizes = counts[pose]
+            first = (np.cumsum(counts) - counts)[pose]
+            a = np.repeat(np.arange(pose.size), sizes)
+            b = np.repeat(first - (np.cumsum(sizes) - sizes), sizes) + np.arange(a.size)
+            d = distance[pose, post]
+            nearer = d[b] < d[a]
+            a, b = a[nearer], b[nearer]
+            points = relative[pose, post]
+            cos_angle = (points[a] * points[b].conj()).real / np.maximum(d[a] * d[b], 1e-18)
+            half = np.arcsin(np.minimum(radius / np.maximum(d, 1e-9), 1.0))
+            reach = np.minimum(half[a] + (half[b] + margin), math.pi)
+            hidden = cos_angle > np.cos(reach)
+            a, b = a[hidden], b[hidden]
+            out_pose.append(pose[a] + start)
+            out_post.append(post[a])
+            out_cover.append(post[b])
+        if not out_pose:
             return (np.zeros(0, dtype=np.intp),) * 3
-        return np.concatenate(pose), np.concatenate(post), np.concatenate(cover)
+        return np.concatenate(out_pose), np.concatenate(out_post), np.concatenate(out_cover)
 
     def count_visible(self, poses, occluders=None) -> int:
         """How many posts are visible (``visible``) from each of poses ((P, 3) rows of x, y,
@@ -197,7 +211,7 @@ class Visibility:
         distance = np.abs(relative)
         in_view = ((distance >= low) & (distance <= high)
                    & (relative.real >= self._cos_half * distance))
-        pose, post, cover = (self.occluders(frames[:, 0]) if occluders is None
+        pose, post, cover = (self.occluders(frames[:, 0], high) if occluders is None
                              else occluders)
         both = in_view[pose, post] & in_view[pose, cover]
         hidden = np.zeros_like(in_view)
@@ -275,11 +289,13 @@ class Visibility:
 class AverageView:
     """The posts in view from an average pose of the arena (the posts' bounding box grown by
     a metre): the mean over a cells x cells grid of positions and `headings` headings, for
-    any window of one sensor. The grid's sensor positions and which post hides which from
-    them do not depend on the window: kept, for the map and the sensor's mount and post size
-    they were made for (``fits``), so a new window costs one in-view test of the grid."""
+    any window of one sensor reaching at most range_max. The grid's sensor positions and which
+    post hides which from them do not depend on the window: kept, for the map and the
+    sensor's mount, post size and reach they were made for (``fits``), so a new window costs
+    one in-view test of the grid."""
 
-    def __init__(self, visibility: Visibility, posts, cells: int = 12, headings: int = 8):
+    def __init__(self, visibility: Visibility, posts, range_max: float = math.inf,
+                 cells: int = 12, headings: int = 8):
         posts = np.asarray(posts, dtype=float)
         low, high = posts.min(axis=0) - 1.0, posts.max(axis=0) + 1.0
         xs = np.linspace(low[0], high[0], cells)
@@ -290,7 +306,9 @@ class AverageView:
                                       np.tile(turns, cells * cells)])
         self._key = self._mount(visibility.scanner)
         self._posts = posts.copy()
-        self._occluders = visibility.occluders(visibility.sensor_positions(self.poses))
+        self.range_max = max(float(range_max), visibility.scanner.visible_range_max)
+        self._occluders = visibility.occluders(visibility.sensor_positions(self.poses),
+                                               self.range_max)
 
     @staticmethod
     def _mount(scanner: ScannerModel) -> tuple:
@@ -298,9 +316,10 @@ class AverageView:
                 scanner.occlusion_margin_beams * scanner.angle_increment)
 
     def fits(self, scanner: ScannerModel, posts) -> bool:
-        """Made for this sensor's mount and post size and for these posts."""
+        """Made for this sensor's mount, post size and reach and for these posts."""
         posts = np.asarray(posts, dtype=float)
-        return (self._mount(scanner) == self._key and posts.shape == self._posts.shape
+        return (self._mount(scanner) == self._key and scanner.visible_range_max <= self.range_max
+                and posts.shape == self._posts.shape
                 and bool(np.array_equal(posts, self._posts)))
 
     def mean(self, visibility: Visibility) -> float:
