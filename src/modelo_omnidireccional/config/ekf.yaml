@@ -202,6 +202,15 @@
     # Posts closer together than this many range_std count as one towards min_posts_to_confirm
     #   (a cluster fixes the pose no better than one landmark); 0: every post counts [-]
     distinct_post_sigmas: 3.0
+    # A tracked pose remembers the discrepancies it sees on a consistent scan whose other
+    #   detections it matched (a landmark expected and not seen, a detection refused: a post
+    #   moved or gone, a landmark the map lacks); the same discrepancy seen again is no new
+    #   evidence against it. Places of refused detections remembered at most [-]; 0: off, every
+    #   discrepancy counts on every scan
+    map_errors_kept: 32
+    # A refused detection is at a remembered place within this many std of its position in map
+    #   (the pose's position std, range_std and bearing_std) [-]
+    map_error_sigmas: 3.0
     # Distance between two viewpoints of the multi-view confirmation [m]
     view_distance: 0.2
     # Turn between two viewpoints of the multi-view confirmation [rad]

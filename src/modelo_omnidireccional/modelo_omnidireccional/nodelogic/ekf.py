@@ -206,6 +206,15 @@ _LOCALIZER_FIELDS = [
      'Posts closer together than this many range_std count as one towards '
      'min_posts_to_confirm (a cluster fixes the pose no better than one landmark); 0: every '
      'post counts [-]', (0.0, 1e6)),
+    ('map_errors_kept', 'bank', 'map_errors_kept',
+     'A tracked pose remembers the discrepancies it sees on a consistent scan whose other '
+     'detections it matched (a landmark expected and not seen, a detection refused: a post '
+     'moved or gone, a landmark the map lacks); the same discrepancy seen again is no new '
+     'evidence against it. Places of refused detections remembered at most [-]; 0: off, '
+     'every discrepancy counts on every scan', (0, 100000)),
+    ('map_error_sigmas', 'bank', 'map_error_sigmas',
+     "A refused detection is at a remembered place within this many std of its position in "
+     "map (the pose's position std, range_std and bearing_std) [-]", (0.0, 1e3)),
     ('view_distance', 'bank', 'view_distance',
      'Distance between two viewpoints of the multi-view confirmation [m]', (1e-6, 1e3)),
     ('view_angle', 'bank', 'view_angle',

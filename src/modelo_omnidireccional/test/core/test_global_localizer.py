@@ -360,7 +360,9 @@ def test_known_initialization_needs_a_pose_and_configs_are_validated():
             GlobalLocalizerConfig(**changes)
     for changes, field in ((dict(inconsistency_log_ratio=0.0), 'inconsistency_log_ratio'),
                            (dict(visibility_sigmas=-1.0), 'visibility_sigmas'),
-                           (dict(view_distance=math.nan), 'view_distance')):
+                           (dict(view_distance=math.nan), 'view_distance'),
+                           (dict(map_errors_kept=-1), 'map_errors_kept'),
+                           (dict(map_error_sigmas=math.nan), 'map_error_sigmas')):
         with pytest.raises(ConfigError, match=field):
             BankConfig(**changes)
 
@@ -411,6 +413,38 @@ def test_a_pose_refuted_for_a_moment_is_confirmed_again_by_two_posts(reconfirm_p
         assert published and all(error(r, truth) < 0.02 for r, truth in published)
     else:
         assert not published and reports[-1][1].status == LOST
+
+
+@pytest.mark.parametrize('map_errors_kept', [32, 0])
+def test_a_post_moved_in_the_world_does_not_refute_the_pose_when_it_is_all_in_view(
+        map_errors_kept):
+    """A post of the map stands 0.3 m from where the world has it. Seen beside a post that is
+    where the map says, the tracked pose learns both discrepancies (the mapped post missed,
+    the detection refused); turned so that the moved post is all it sees, the same
+    discrepancies are no new evidence: it stays published, on the truth. Off, those scans
+    refute it."""
+    posts = np.array([[3.0, 0.0], [3.0, 1.5], [-3.0, 5.0]])
+    world = posts.copy()
+    world[1] += (0.3, 0.0)
+    start = (0.0, 0.0, 0.0)
+    localizer = GlobalLocalizer(
+        GlobalLocalizerConfig(initialization='known',
+                              bank=BankConfig(map_errors_kept=map_errors_kept)),
+        EkfConfig(), posts, initial_pose=start)
+    robot = Robot(world, start, 6)
+    reports = robot.run(localizer, 5.0)      # the sensor window is learned on the way
+    assert all(r.published for _, r, _ in reports[2:])
+    # Turn left until the post where the map has it leaves the view (past 115 deg on the
+    # right), the moved one still in it; then stand.
+    reports = robot.run(localizer, 2.05 / 0.5, twist=(0.0, 0.0, 0.5))
+    assert not SCANNER.visible(robot.truth, world)[0] and SCANNER.visible(robot.truth, world)[1]
+    reports += robot.run(localizer, 4.0)
+    alone = [(r, truth) for _, r, truth in reports[-40:]]
+    if map_errors_kept:
+        assert all(r.published for r, _ in alone)
+        assert all(error(r, truth) < 0.02 for r, truth in alone)
+    else:
+        assert alone[-1][0].status == LOST and not alone[-1][0].published
 
 
 # --- with the simulator -----------------------------------------------------------------------

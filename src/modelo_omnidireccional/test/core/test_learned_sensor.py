@@ -135,11 +135,12 @@ def test_the_learned_window_alone_keeps_the_true_start(seed):
 
 
 def test_with_the_configured_model_alone_the_same_camera_refutes_its_true_pose():
-    """The same runs with both learnings off (the configured 240 deg LiDAR model, P_D 0.9):
-    the posts the camera cannot see, or misses, count against the true pose, and it is LOST
-    (what the tests above guard against)."""
+    """The same runs with the learnings off (the configured 240 deg LiDAR model, P_D 0.9, no
+    map errors learned): the posts the camera cannot see, or misses, count against the true
+    pose, and it is LOST (what the tests above guard against)."""
     lost = sum(LOST in track(seed, extent_detections=0,
-                             bank=BankConfig(detection_prior_posts=0.0))[0]
+                             bank=BankConfig(detection_prior_posts=0.0,
+                                             map_errors_kept=0))[0]
                for seed in range(3))
     assert lost == 3
 

@@ -53,6 +53,17 @@ Every term scales with the sensor (P_D, the noise in S, the clutter) and with h'
 uncertainty (S): a kidnapped filter collects tens per scan and is refuted at once; a
 filter that sees one landmark in three scans (P_D 0.7) drifts back to 0 between misses;
 only a run of evidence worth more than the threshold refutes a pose.
+
+The map's errors: the terms above treat each scan's discrepancies (a post h expects and does
+not see, a detection no post explains) as new evidence, which a map error is not: a post
+moved or gone, or a landmark the map lacks, shows the same discrepancy on every scan, at one
+place, and refutes the true pose whenever it is the only landmark in view. A tracked
+(confirmed or lapsed) hypothesis therefore remembers the discrepancies of the consistent
+scans whose other detections it matched to posts, where the pose and not the map was held
+right (``map_errors_kept`` places); seen again, the same one (that post missed, a refusal
+within ``map_error_sigmas`` of a remembered place) leaves out its term. A wrong pose shows
+discrepancies wherever it looks, never on a scan that supports it, and is refuted as before;
+a post matched again is no longer remembered as gone, and a pose lost for good forgets it all.
 """
 from __future__ import annotations
 
@@ -122,9 +133,21 @@ class BankConfig:
     # cluster explains its detections (swapped) as well as the true one. 0: every post
     # counts [-].
     distinct_post_sigmas: float = 3.0
+    # What a tracked (confirmed or lapsed) pose learns of the map's errors, a post moved or
+    # gone, a landmark the map lacks: a post it expected and did not see, and a detection it
+    # refused, on a consistent scan whose other detections it matched to posts, are
+    # remembered, and the same discrepancy seen again (that post missed, a refusal within
+    # map_error_sigmas of a place remembered) is no new evidence against it. A wrong pose
+    # shows discrepancies wherever it looks; a map error at one place, which without this
+    # refutes the true pose each time it is the only landmark in view. Places remembered at
+    # most [-]; 0: off (every discrepancy counts on every scan).
+    map_errors_kept: int = 32
+    # The place of a refused detection: within this many std of its position in map (the
+    # pose's position std and the sensor's range and bearing noise) [-].
+    map_error_sigmas: float = 3.0
 
     def __post_init__(self):
-        for name, lowest in (('capacity', 1), ('history_scans', 1)):
+        for name, lowest in (('capacity', 1), ('history_scans', 1), ('map_errors_kept', 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
                     or value < lowest:
@@ -137,7 +160,7 @@ class BankConfig:
                 raise ConfigError(f'{name} must be finite and > 0, got {value!r}')
             object.__setattr__(self, name, float(value))
         for name in ('visibility_sigmas', 'detection_prior_posts', 'clutter_prior_scans',
-                     'distinct_post_sigmas'):
+                     'distinct_post_sigmas', 'map_error_sigmas'):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float))
                                                and math.isfinite(value) and value >= 0):
@@ -201,6 +224,10 @@ class Hypothesis:
         self.run_posts: frozenset = frozenset()
         self.run_distinct = 0
         self.lapsed = False          # lost its confirmation alone, by inconsistent scans (status.py)
+        # The map's errors it learned while tracked (BankConfig.map_errors_kept): posts not
+        # there, and places (x, y) in map [m] of landmarks the map lacks.
+        self.absent_posts: set = set()
+        self.unmapped: deque = deque(maxlen=max(config.map_errors_kept, 1))
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
@@ -245,13 +272,37 @@ class Hypothesis:
 
     def unconfirm(self, lapsed: bool = False) -> None:
         """Lost: it must be vetted and confirmed again before it is published, or, lapsed,
-        re-confirmed (status.py)."""
+        re-confirmed (status.py). Lost for good, what it learned of the map is forgotten."""
         self.confirmed = self.vetted = False
         self.lapsed = lapsed
         self.consistent_run = 0
+        if not lapsed:
+            self.forget_map_errors()
 
     def end_lapse(self) -> None:
         self.lapsed = False
+        self.forget_map_errors()
+
+    def forget_map_errors(self) -> None:
+        self.absent_posts = set()
+        self.unmapped.clear()
+
+    def knows_unmapped(self, x: float, y: float, radius: float) -> bool:
+        """A landmark the map lacks was learned within radius [m] of (x, y)."""
+        return any(math.hypot(x - ux, y - uy) <= radius for ux, uy in self.unmapped)
+
+    def learn_map_errors(self, supported: bool, missed: list, refused: list,
+                         matched: list) -> None:
+        """After a scan, tracked: the posts it matched are there; on a supported scan
+        (consistent, its other detections matched), the posts it missed are not, and the
+        places it refused detections at ((x, y, radius) each) hold landmarks the map lacks."""
+        if matched and self.absent_posts:
+            self.absent_posts.difference_update(matched)
+        if supported:
+            self.absent_posts.update(missed)
+            for x, y, radius in refused:
+                if not self.knows_unmapped(x, y, radius):
+                    self.unmapped.append((x, y))
 
     def born_from(self, candidate: Candidate, distinct: int) -> None:
         """Just made from a search candidate: its first score is the candidate's, and the scan
@@ -316,8 +367,9 @@ class Hypothesis:
         return consistent
 
     def map_replaced(self) -> None:
-        """The map changed: the posts of its run were indices into the old one."""
+        """The map changed: the posts of its run and its map errors were of the old one."""
         self.run_posts, self.run_distinct = frozenset(), 0
+        self.forget_map_errors()
 
     def vet(self) -> None:
         """A search ran on a scan it explained. A lapsed one keeps its run."""
@@ -574,14 +626,14 @@ class HypothesisBank:
         if len(detections) == 0:
             # Nothing to apply (not worth a rewind), but a scan all the same: posts in view
             # that nobody detected are evidence.
-            self._after_scan(covariances, priors, empty=True)
+            self._after_scan(detections, covariances, priors, empty=True)
             return StepResult(True, late=late)
         accepted, reason, replayed, pending = timeline.add_scan(t, detections, covariances,
                                                                 self.tracks)
         if not accepted:
             return self._refused(reason)
         if not pending:
-            self._after_scan(covariances, priors)
+            self._after_scan(detections, covariances, priors)
         return StepResult(True, late=late or replayed, pending=pending)
 
     def release(self):
@@ -589,7 +641,7 @@ class HypothesisBank:
         returns it (its stamp, detections, covariances)."""
         priors = self._priors()
         event = self.timeline.release(self.tracks)
-        self._after_scan(event.covariances, priors)
+        self._after_scan(event.detections, event.covariances, priors)
         return event
 
     def _priors(self) -> dict:
@@ -604,9 +656,9 @@ class HypothesisBank:
             h.missed_scan()
         return StepResult(False, reason)
 
-    def _after_scan(self, covariances, priors: dict, empty: bool = False) -> None:
+    def _after_scan(self, detections, covariances, priors: dict, empty: bool = False) -> None:
         """Each hypothesis' outcome of the scan just applied (``last``), its evidence, window
-        and standing."""
+        and standing, and what a tracked one learns of the map's errors."""
         config = self.config
         use_detector_R = (covariances is not None
                           and self.ekf_config.measurement_noise == 'detector')
@@ -635,11 +687,20 @@ class HypothesisBank:
                     rejected += 1
                 elif status == AMBIGUOUS_POST and u.post >= 0:
                     ambiguous.append(u.post)
-            missed = seen_in_view = 0
+            missed_posts, seen_in_view = [], 0
             if self._visibility is not None and self.count_missed:
-                missed, seen_in_view = self._visibility.missed_and_seen(
+                missed_posts, seen_in_view = self._visibility.unseen(
                     filt.x, accepted + ambiguous, filt.P, config.visibility_sigmas,
                     self._noise_std)
+            missed = len(missed_posts)
+            # A tracked pose: the discrepancies it learned are no new evidence against it.
+            tracked = config.map_errors_kept > 0 and (h.confirmed or h.lapsed)
+            excused, excused_missed, refused_places = (), 0, {}
+            if tracked and (missed or rejected):
+                refused_places = self._refused_places(filt.x, filt.P, detections, updates)
+                excused = tuple(i for i, (x, y, radius) in refused_places.items()
+                                if h.knows_unmapped(x, y, radius))
+                excused_missed = sum(1 for j in missed_posts if j in h.absent_posts)
             # Posts over the run count only while it is alone in the bank (a survivor must see
             # them itself after its rivals went, not inherit what it saw among them), and only
             # from scans it explains whole (no detection refused: a wrong pose that matches a
@@ -659,12 +720,37 @@ class HypothesisBank:
             else:
                 R = None      # the configured R for every detection (built if scored)
             prior_x, prior_P = priors[h]
-            consistent = h.take_scan(outcome, self._evidence(densities, updates, missed),
+            consistent = h.take_scan(outcome,
+                                     self._evidence(densities, updates, missed - excused_missed,
+                                                    excused),
                                      config.inconsistency_log_ratio,
                                      _Pending(prior_x, prior_P, accepted, R, outcome, densities),
                                      self._new_view(h, filt.x), (run_posts, run_distinct))
+            if tracked:
+                h.learn_map_errors(consistent and bool(accepted), missed_posts,
+                                   list(refused_places.values()) if refused_places else [],
+                                   accepted)
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
                 self._learn_sensor(seen_in_view, missed, rejected)
+
+    def _refused_places(self, x, P, detections, updates) -> dict:
+        """{detection: (x, y, radius)} of the refused detections: where each lies in map from
+        pose x, and map_error_sigmas std of that place (P's position block, the sensor's
+        range and bearing noise)."""
+        rows = [i for i, u in enumerate(updates) if u.status == REJECTED]
+        if not rows:
+            return {}
+        px, py, th = x[:3].tolist()
+        position_var = max(P.item(0, 0) + P.item(1, 1), 0.0)
+        range_std, bearing_std = self._noise_std
+        sigmas = self.config.map_error_sigmas
+        z = np.asarray(detections, dtype=float).reshape(-1, 2)
+        out = {}
+        for i in rows:
+            r, b = z[i].tolist()
+            spread = math.sqrt(position_var + range_std ** 2 + (r * bearing_std) ** 2)
+            out[i] = (px + r * math.cos(th + b), py + r * math.sin(th + b), sigmas * spread)
+        return out
 
     def _learn_sensor(self, seen: int, missed: int, refused: int) -> None:
         """Count a tracked scan's expected posts and the detections it refused; the scoring's
@@ -713,7 +799,7 @@ class HypothesisBank:
             for h in self.hypotheses:
                 h.track.filter.set_sensor_rates(p_d, lam)
 
-    def _evidence(self, densities, updates, missed: int) -> float:
+    def _evidence(self, densities, updates, missed: int, excused=()) -> float:
         """The scan's log-likelihood ratio under the hypothesis against "it is wrong" (the
         module doc). densities: {detection: density under the prior} from the joint
         association; without them (another association) an accepted detection counts with
@@ -722,7 +808,7 @@ class HypothesisBank:
         volume = scanner.visible_range_max * scanner.field_of_view
         lam = scoring.clutter_density(scanner)
         p_d = scoring.detection_probability
-        valid = [i for i, u in enumerate(updates) if u.status != INVALID]
+        valid = [i for i, u in enumerate(updates) if u.status != INVALID and i not in excused]
         if densities is None:
             R = self._R_config
             perfect = p_d / (2.0 * math.pi * math.sqrt(R[0, 0] * R[1, 1]))

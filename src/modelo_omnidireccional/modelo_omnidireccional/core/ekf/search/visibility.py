@@ -225,15 +225,22 @@ class Visibility:
 
     def missed_and_seen(self, pose, seen, covariance=None, sigmas: float = 0.0,
                         measurement_std=(0.0, 0.0)) -> tuple:
-        """How many posts in view from pose are not among seen (and not hidden behind a
+        """See ``unseen``: (how many posts it gives, seen_in_view)."""
+        rows, seen_in_view = self.unseen(pose, seen, covariance, sigmas, measurement_std)
+        return len(rows), seen_in_view
+
+    def unseen(self, pose, seen, covariance=None, sigmas: float = 0.0,
+               measurement_std=(0.0, 0.0)) -> tuple:
+        """The posts in view from pose that are not among seen (and not hidden behind a
         nearer post). With a pose covariance (3x3 or larger, the pose block first), a post
         counts only if it is in view by `sigmas` standard deviations of where the sensor
         would report it: its predicted range and bearing (range std ~ the position std,
         bearing std ~ sqrt(var theta + position variance / distance^2)) with the sensor's own
         noise measurement_std (range [m], bearing [rad]) on top, so posts an uncertain pose,
         or a noisy sensor at the edge of its window, cannot be sure to see are not held
-        against the pose. Returns (missed, seen_in_view): the posts of seen in view too (what
-        a detection rate is learned from: seen_in_view / (seen_in_view + missed))."""
+        against the pose. Returns (missed, seen_in_view): the indices of those posts (a list)
+        and how many posts of seen are in view too (what a detection rate is learned from:
+        seen_in_view / (seen_in_view + missed))."""
         relative, distance = self._relative(pose)
         # _in_view's test on the few posts of the map as Python floats (the same comparisons).
         low, high = self._range
@@ -242,11 +249,11 @@ class Visibility:
                  for d, along in zip(distance.tolist(), relative.real.tolist())]
         total = sum(flags)
         if total == 0:
-            return 0, 0
+            return [], 0
         seen = {int(j) for j in seen if 0 <= int(j) < self.n}
         seen_in_view = sum(flags[j] for j in seen)
         if seen_in_view == total:
-            return 0, seen_in_view        # the usual case when tracking: nothing to test
+            return [], seen_in_view       # the usual case when tracking: nothing to test
         in_view = np.array(flags, dtype=bool)
         unseen = in_view.copy()
         unseen[list(seen)] = False
@@ -267,10 +274,10 @@ class Visibility:
                         and low + range_margin <= d <= high - range_margin):
                     keep.append(j)
             if not keep:
-                return 0, seen_in_view
+                return [], seen_in_view
             rows = np.array(keep)
         hidden = self._hidden(rows, in_view.nonzero()[0], relative, distance)
-        return int(rows.size - np.count_nonzero(hidden)), seen_in_view
+        return rows[~hidden].tolist(), seen_in_view
 
     def _hidden(self, rows, columns, relative, distance) -> np.ndarray:
         """For each post of rows: is one of columns nearer and (nearly) overlapping it in
