@@ -208,6 +208,9 @@
     #   evidence against it. Places of refused detections remembered at most [-]; 0: off, every
     #   discrepancy counts on every scan
     map_errors_kept: 32
+    # Supported scans that must show a discrepancy before it is remembered (a map error comes
+    #   back, a false detection or a chance miss rarely does at the same place) [-]
+    map_error_sightings: 2
     # A refused detection is at a remembered place within this many std of its position in map
     #   (the pose's position std, range_std and bearing_std) [-]
     map_error_sigmas: 3.0

@@ -212,6 +212,10 @@ _LOCALIZER_FIELDS = [
      'moved or gone, a landmark the map lacks); the same discrepancy seen again is no new '
      'evidence against it. Places of refused detections remembered at most [-]; 0: off, '
      'every discrepancy counts on every scan', (0, 100000)),
+    ('map_error_sightings', 'bank', 'map_error_sightings',
+     'Supported scans that must show a discrepancy before it is remembered (a map error comes '
+     'back, a false detection or a chance miss rarely does at the same place) [-]',
+     (1, 100000)),
     ('map_error_sigmas', 'bank', 'map_error_sigmas',
      "A refused detection is at a remembered place within this many std of its position in "
      "map (the pose's position std, range_std and bearing_std) [-]", (0.0, 1e3)),

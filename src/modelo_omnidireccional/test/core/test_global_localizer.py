@@ -362,6 +362,7 @@ def test_known_initialization_needs_a_pose_and_configs_are_validated():
                            (dict(visibility_sigmas=-1.0), 'visibility_sigmas'),
                            (dict(view_distance=math.nan), 'view_distance'),
                            (dict(map_errors_kept=-1), 'map_errors_kept'),
+                           (dict(map_error_sightings=0), 'map_error_sightings'),
                            (dict(map_error_sigmas=math.nan), 'map_error_sigmas')):
         with pytest.raises(ConfigError, match=field):
             BankConfig(**changes)

@@ -60,7 +60,9 @@ moved or gone, or a landmark the map lacks, shows the same discrepancy on every 
 place, and refutes the true pose whenever it is the only landmark in view. A tracked
 (confirmed or lapsed) hypothesis therefore remembers the discrepancies of the consistent
 scans whose other detections it matched to posts, where the pose and not the map was held
-right (``map_errors_kept`` places); seen again, the same one (that post missed, a refusal
+right (``map_errors_kept`` places), once ``map_error_sightings`` such scans showed them (a
+false detection or a post missed by chance rarely comes back at the same place); seen
+again, the same one (that post missed, a refusal
 within ``map_error_sigmas`` of a remembered place) leaves out its term. A wrong pose shows
 discrepancies wherever it looks, never on a scan that supports it, and is refuted as before;
 a post matched again is no longer remembered as gone, and a pose lost for good forgets it all.
@@ -142,12 +144,16 @@ class BankConfig:
     # refutes the true pose each time it is the only landmark in view. Places remembered at
     # most [-]; 0: off (every discrepancy counts on every scan).
     map_errors_kept: int = 32
+    # Supported scans that must show a discrepancy before it is remembered: a map error comes
+    # back, a false detection or a post missed by chance rarely does at the same place [-].
+    map_error_sightings: int = 2
     # The place of a refused detection: within this many std of its position in map (the
     # pose's position std and the sensor's range and bearing noise) [-].
     map_error_sigmas: float = 3.0
 
     def __post_init__(self):
-        for name, lowest in (('capacity', 1), ('history_scans', 1), ('map_errors_kept', 0)):
+        for name, lowest in (('capacity', 1), ('history_scans', 1), ('map_errors_kept', 0),
+                             ('map_error_sightings', 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
                     or value < lowest:
@@ -224,10 +230,12 @@ class Hypothesis:
         self.run_posts: frozenset = frozenset()
         self.run_distinct = 0
         self.lapsed = False          # lost its confirmation alone, by inconsistent scans (status.py)
-        # The map's errors it learned while tracked (BankConfig.map_errors_kept): posts not
-        # there, and places (x, y) in map [m] of landmarks the map lacks.
-        self.absent_posts: set = set()
+        # The map's errors it learned while tracked (BankConfig.map_errors_kept): per post, the
+        # supported scans that missed it since it was last matched; places [x, y, scans] in
+        # map [m] of refused detections (landmarks the map lacks).
+        self.absent_posts: dict = {}
         self.unmapped: deque = deque(maxlen=max(config.map_errors_kept, 1))
+        self._sightings = config.map_error_sightings
         self.last: Optional[ScanOutcome] = None   # outcome of the latest scan (None: none)
         self.pending: Optional[_Pending] = None
         self.born_now = False        # created from the current scan's search
@@ -284,25 +292,42 @@ class Hypothesis:
         self.forget_map_errors()
 
     def forget_map_errors(self) -> None:
-        self.absent_posts = set()
+        self.absent_posts = {}
         self.unmapped.clear()
+
+    def _place(self, x: float, y: float, radius: float) -> Optional[list]:
+        for place in self.unmapped:
+            if math.hypot(x - place[0], y - place[1]) <= radius:
+                return place
+        return None
+
+    def knows_absent(self, post: int) -> bool:
+        """The post was learned not to be where the map has it."""
+        return self.absent_posts.get(post, 0) >= self._sightings
 
     def knows_unmapped(self, x: float, y: float, radius: float) -> bool:
         """A landmark the map lacks was learned within radius [m] of (x, y)."""
-        return any(math.hypot(x - ux, y - uy) <= radius for ux, uy in self.unmapped)
+        place = self._place(x, y, radius)
+        return place is not None and place[2] >= self._sightings
 
     def learn_map_errors(self, supported: bool, missed: list, refused: list,
                          matched: list) -> None:
         """After a scan, tracked: the posts it matched are there; on a supported scan
-        (consistent, its other detections matched), the posts it missed are not, and the
-        places it refused detections at ((x, y, radius) each) hold landmarks the map lacks."""
-        if matched and self.absent_posts:
-            self.absent_posts.difference_update(matched)
+        (consistent, its other detections matched), a sighting more of each post it missed
+        not being there and of a landmark the map lacks at each place it refused a detection
+        ((x, y, radius) each)."""
+        absent = self.absent_posts
+        for j in matched:
+            absent.pop(j, None)
         if supported:
-            self.absent_posts.update(missed)
+            for j in missed:
+                absent[j] = absent.get(j, 0) + 1
             for x, y, radius in refused:
-                if not self.knows_unmapped(x, y, radius):
-                    self.unmapped.append((x, y))
+                place = self._place(x, y, radius)
+                if place is None:
+                    self.unmapped.append([x, y, 1])
+                else:
+                    place[2] += 1
 
     def born_from(self, candidate: Candidate, distinct: int) -> None:
         """Just made from a search candidate: its first score is the candidate's, and the scan
@@ -700,7 +725,7 @@ class HypothesisBank:
                 refused_places = self._refused_places(filt.x, filt.P, detections, updates)
                 excused = tuple(i for i, (x, y, radius) in refused_places.items()
                                 if h.knows_unmapped(x, y, radius))
-                excused_missed = sum(1 for j in missed_posts if j in h.absent_posts)
+                excused_missed = sum(1 for j in missed_posts if h.knows_absent(j))
             # Posts over the run count only while it is alone in the bank (a survivor must see
             # them itself after its rivals went, not inherit what it saw among them), and only
             # from scans it explains whole (no detection refused: a wrong pose that matches a
