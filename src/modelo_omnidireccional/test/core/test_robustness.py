@@ -3,6 +3,7 @@ on a few seeds held to the experiment's own goals (experiments/robustness.py GOA
 
 The goals the localizer misses are marked xfail(strict): each names the figure it misses,
 and flips to a failure (so the mark must go) the day it meets it. No goal is loosened here."""
+import dataclasses
 import json
 import math
 
@@ -136,6 +137,23 @@ def test_the_oracle_skips_false_unmapped_and_misplaced_detections():
                                                                      before[1])
     oracle.on_detections(np.array([[2.0, 0.0]]), [0])
     assert oracle.updates == 1
+
+
+def test_a_false_landmark_within_the_noise_of_a_post_does_not_pull_the_path_when_replayed():
+    """The camera's sparse-world wander, seed 3, its first 330 s: a false landmark 0.4 m from
+    a post, seen under a wide prior, waited for a second sighting; the post's own detections
+    gave it one, and the replay applied it as the post: the path moved 0.3 m, the post's
+    later detections were refused, and three poses were off by more than max(0.3 m, 3 sigma)
+    at 323.5 s. A second sighting's replay is kept only if its path explains the scans it
+    replays as well as before."""
+    config, _ = robustness.pipeline_config('camera', 'sparse', 'wander', 3, False)
+    trace = Pipeline(dataclasses.replace(config, duration=330.0)).run()
+    e = trace.ekf
+    published = np.asarray(e.published, dtype=bool)
+    error = np.hypot(*(e.pose[:, :2] - trace.truth[:, :2]).T)
+    assert published[trace.t > 300.0].all()
+    bound = robustness._bound(e.covariance[published])
+    assert np.count_nonzero(error[published] > bound) == 0
 
 
 # --- a few cells, held to the goals -----------------------------------------------------------

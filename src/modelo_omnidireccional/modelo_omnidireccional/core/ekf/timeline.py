@@ -264,9 +264,34 @@ class Track:
                 self._process(events, position, event.key[2] == new)
         if self._replay_from is not None:
             # A new scan gave earlier detections their second sighting: apply them in place
-            # (the replay is not a first application of anything).
+            # (the replay is not a first application of anything). Kept only if the path it
+            # gives explains the scans it replays at least as well: a false detection within
+            # the noise of a post, applied under a wide prior, pulls the path off and the
+            # posts seen after it are refused.
             again, self._replay_from = self._replay_from, None
+            before = self._accepted_between(events, again, end)
+            saved = self._snapshot()
             self.replay(events, again, end, -1)
+            if self._accepted_between(events, again, end) < before:
+                self._restore(saved)
+
+    def _accepted_between(self, events: list, start: int, end: int) -> int:
+        """Detections accepted over the scans events[start:end] this track applied."""
+        total = 0
+        for event in events[start:end]:
+            if event.kind == _SCAN:
+                total += self._outcome.get(event.key[2], {}).get(ACCEPTED, 0)
+        return total
+
+    def _snapshot(self) -> tuple:
+        return (self._now, dict(self._after), dict(self._outcome), dict(self._unconfirmed),
+                dict(self.counts), self.last_updates, self.last_densities, self.last_nis)
+
+    def _restore(self, saved: tuple) -> None:
+        (self._now, self._after, self._outcome, self._unconfirmed, self.counts,
+         self.last_updates, self.last_densities, self.last_nis) = saved
+        now = self._now
+        self.filter.set_state(now.x, now.P, now.q_acc)
 
     def _following_odometry(self, events: list, position: int) -> Input:
         for event in events[position + 1:]:
