@@ -419,12 +419,12 @@ def test_a_pose_refuted_for_a_moment_is_confirmed_again_by_two_posts(reconfirm_p
 @pytest.mark.parametrize('map_errors_kept', [32, 0])
 def test_a_post_moved_in_the_world_does_not_refute_the_pose_when_it_is_all_in_view(
         map_errors_kept):
-    """A post of the map stands 0.3 m from where the world has it. Seen beside a post that is
-    where the map says, the tracked pose learns both discrepancies (the mapped post missed,
-    the detection refused); turned so that the moved post is all it sees, the same
+    """A post of the map stands 0.3 m from where the world has it. Seen beside three posts
+    that are where the map says, the tracked pose learns both discrepancies (the mapped post
+    missed, the detection refused); turned so that the moved post is all it sees, the same
     discrepancies are no new evidence: it stays published, on the truth. Off, those scans
     refute it."""
-    posts = np.array([[3.0, 0.0], [3.0, 1.5], [-3.0, 5.0]])
+    posts = np.array([[3.0, 0.0], [3.0, 1.5], [3.0, -1.5], [4.0, -0.5]])
     world = posts.copy()
     world[1] += (0.3, 0.0)
     start = (0.0, 0.0, 0.0)
@@ -438,7 +438,7 @@ def test_a_post_moved_in_the_world_does_not_refute_the_pose_when_it_is_all_in_vi
     # Turn left until the post where the map has it leaves the view (past 115 deg on the
     # right), the moved one still in it; then stand.
     reports = robot.run(localizer, 2.05 / 0.5, twist=(0.0, 0.0, 0.5))
-    assert not SCANNER.visible(robot.truth, world)[0] and SCANNER.visible(robot.truth, world)[1]
+    assert SCANNER.visible(robot.truth, world).tolist() == [False, True, False, False]
     reports += robot.run(localizer, 4.0)
     alone = [(r, truth) for _, r, truth in reports[-40:]]
     if map_errors_kept:

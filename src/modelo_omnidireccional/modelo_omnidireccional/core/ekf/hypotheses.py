@@ -59,8 +59,8 @@ not see, a detection no post explains) as new evidence, which a map error is not
 moved or gone, or a landmark the map lacks, shows the same discrepancy on every scan, at one
 place, and refutes the true pose whenever it is the only landmark in view. A tracked
 (confirmed or lapsed) hypothesis therefore remembers the discrepancies of the consistent
-scans whose other detections it matched to posts, where the pose and not the map was held
-right (``map_errors_kept`` places), once ``map_error_sightings`` such scans showed them (a
+scans whose other detections it matched to posts, two distinct posts at least and more
+matches than discrepancies, where the pose and not the map was held right (``map_errors_kept`` places), once ``map_error_sightings`` such scans showed them (a
 false detection or a post missed by chance rarely comes back at the same place); seen
 again, the same one (that post missed, a refusal
 within ``map_error_sigmas`` of a remembered place) leaves out its term. A wrong pose shows
@@ -137,9 +137,10 @@ class BankConfig:
     distinct_post_sigmas: float = 3.0
     # What a tracked (confirmed or lapsed) pose learns of the map's errors, a post moved or
     # gone, a landmark the map lacks: a post it expected and did not see, and a detection it
-    # refused, on a consistent scan whose other detections it matched to posts, are
-    # remembered, and the same discrepancy seen again (that post missed, a refusal within
-    # map_error_sigmas of a place remembered) is no new evidence against it. A wrong pose
+    # refused, on a consistent scan whose other detections it matched to two distinct posts
+    # or more, more matches than discrepancies, are remembered, and the same discrepancy seen
+    # again (that post missed, a refusal within map_error_sigmas of a place remembered) is no
+    # new evidence against it. A wrong pose
     # shows discrepancies wherever it looks; a map error at one place, which without this
     # refutes the true pose each time it is the only landmark in view. Places remembered at
     # most [-]; 0: off (every discrepancy counts on every scan).
@@ -752,7 +753,12 @@ class HypothesisBank:
                                      _Pending(prior_x, prior_P, accepted, R, outcome, densities),
                                      self._new_view(h, filt.x), (run_posts, run_distinct))
             if tracked:
-                h.learn_map_errors(consistent and bool(accepted), missed_posts,
+                # Support: a consistent scan whose matches outnumber its discrepancies, from
+                # two distinct posts at least (one post fixes the pose no better than the
+                # discrepancy contradicts it).
+                supported = (consistent and outcome.distinct >= 2
+                             and len(accepted) > rejected + missed)
+                h.learn_map_errors(supported, missed_posts,
                                    list(refused_places.values()) if refused_places else [],
                                    accepted)
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
