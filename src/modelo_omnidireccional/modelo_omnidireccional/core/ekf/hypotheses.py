@@ -59,13 +59,14 @@ not see, a detection no post explains) as new evidence, which a map error is not
 moved or gone, or a landmark the map lacks, shows the same discrepancy on every scan, at one
 place, and refutes the true pose whenever it is the only landmark in view. A tracked
 (confirmed or lapsed) hypothesis therefore remembers the discrepancies of the consistent
-scans whose other detections it matched to posts, two distinct posts at least and more
-matches than discrepancies, where the pose and not the map was held right (``map_errors_kept`` places), once ``map_error_sightings`` such scans showed them (a
-false detection or a post missed by chance rarely comes back at the same place); seen
-again, the same one (that post missed, a refusal
-within ``map_error_sigmas`` of a remembered place) leaves out its term. A wrong pose shows
-discrepancies wherever it looks, never on a scan that supports it, and is refuted as before;
-a post matched again is no longer remembered as gone, and a pose lost for good forgets it all.
+scans that support it (two distinct posts matched at least, more matches than
+discrepancies: the pose, not the map, held right), once ``map_error_sightings`` such scans
+showed them (a false detection or a post missed by chance rarely comes back at the same
+place), at most ``map_errors_kept`` places; seen again, the same one (that post missed, a
+refusal within ``map_error_sigmas`` of a remembered place) leaves out its term. A wrong pose
+shows discrepancies wherever it looks, rarely on a scan that supports it, and is refuted as
+before; a post matched again is no longer remembered as gone, and a pose lost for good
+forgets it all.
 """
 from __future__ import annotations
 
@@ -140,10 +141,10 @@ class BankConfig:
     # refused, on a consistent scan whose other detections it matched to two distinct posts
     # or more, more matches than discrepancies, are remembered, and the same discrepancy seen
     # again (that post missed, a refusal within map_error_sigmas of a place remembered) is no
-    # new evidence against it. A wrong pose
-    # shows discrepancies wherever it looks; a map error at one place, which without this
-    # refutes the true pose each time it is the only landmark in view. Places remembered at
-    # most [-]; 0: off (every discrepancy counts on every scan).
+    # new evidence against it. A wrong pose shows discrepancies wherever it looks; a map
+    # error at one place, which without this refutes the true pose each time it is the only
+    # landmark in view. Places remembered at most [-]; 0: off (every discrepancy counts on
+    # every scan).
     map_errors_kept: int = 32
     # Supported scans that must show a discrepancy before it is remembered: a map error comes
     # back, a false detection or a post missed by chance rarely does at the same place [-].
@@ -311,8 +312,7 @@ class Hypothesis:
         place = self._place(x, y, radius)
         return place is not None and place[2] >= self._sightings
 
-    def learn_map_errors(self, supported: bool, missed: list, refused: list,
-                         matched: list) -> None:
+    def learn_map_errors(self, supported: bool, missed, refused, matched) -> None:
         """After a scan, tracked: the posts it matched are there; on a supported scan
         (consistent, its other detections matched), a sighting more of each post it missed
         not being there and of a landmark the map lacks at each place it refused a detection
@@ -758,9 +758,7 @@ class HypothesisBank:
                 # discrepancy contradicts it).
                 supported = (consistent and outcome.distinct >= 2
                              and len(accepted) > rejected + missed)
-                h.learn_map_errors(supported, missed_posts,
-                                   list(refused_places.values()) if refused_places else [],
-                                   accepted)
+                h.learn_map_errors(supported, missed_posts, refused_places.values(), accepted)
             if consistent and h.confirmed and len(self.hypotheses) == 1 and self.count_missed:
                 self._learn_sensor(seen_in_view, missed, rejected)
 

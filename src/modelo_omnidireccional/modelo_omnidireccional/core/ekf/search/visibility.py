@@ -220,14 +220,8 @@ class Visibility:
 
     def missed(self, pose, seen, covariance=None, sigmas: float = 0.0,
                measurement_std=(0.0, 0.0)) -> int:
-        """See ``missed_and_seen``: the first of the two."""
-        return self.missed_and_seen(pose, seen, covariance, sigmas, measurement_std)[0]
-
-    def missed_and_seen(self, pose, seen, covariance=None, sigmas: float = 0.0,
-                        measurement_std=(0.0, 0.0)) -> tuple:
-        """See ``unseen``: (how many posts it gives, seen_in_view)."""
-        rows, seen_in_view = self.unseen(pose, seen, covariance, sigmas, measurement_std)
-        return len(rows), seen_in_view
+        """How many posts ``unseen`` gives."""
+        return len(self.unseen(pose, seen, covariance, sigmas, measurement_std)[0])
 
     def unseen(self, pose, seen, covariance=None, sigmas: float = 0.0,
                measurement_std=(0.0, 0.0)) -> tuple:
