@@ -306,19 +306,22 @@ def analyse(trace, oracle_pose, world_to_map) -> dict:
         false_detections=int(sum(np.sum(x == -1) for x in trace.landmark_truth)))
 
 
-def run_cell(job) -> dict:
+def run_cell(job, duration=None) -> dict:
     """One cell on one seed (a worker's job): the figures, and the decimated paths when the
     job asks for them (for the plot); a run that fails is reported with its reason (``error``)
-    instead of ending the experiment and losing the others."""
+    instead of ending the experiment and losing the others. ``duration``: [s] of sim time
+    instead of the motion's own (a short run that checks the cell's set-up, not its figures)."""
     try:
-        return _run_cell(job)
+        return _run_cell(job, duration)
     except Exception as error:          # noqa: BLE001 - reported, with its reason
         return dict(cell=job[0], seed=job[4], error=f'{type(error).__name__}: {error}')
 
 
-def _run_cell(job) -> dict:
+def _run_cell(job, duration=None) -> dict:
     name, sensor, layout, motion, seed, quick, keep_path = job
     config, world_to_map = pipeline_config(sensor, layout, motion, seed, quick)
+    if duration is not None:
+        config = dataclasses.replace(config, duration=float(duration))
     pipeline = Pipeline(config)
     trace = pipeline.run()
     oracle_pose, _ = run_oracle(trace, pipeline.ekf_processor.config.ekf, world_to_map)
@@ -352,21 +355,23 @@ def _run_cell(job) -> dict:
     return result
 
 
-def run_global(job) -> dict:
-    """One global-start trial (module doc); a failed one is reported with its reason."""
+def run_global(job, duration=None) -> dict:
+    """One global-start trial (module doc); a failed one is reported with its reason.
+    ``duration``: [s] of sim time instead of GLOBAL_DURATION (as run_cell's)."""
     try:
-        return _run_global(job)
+        return _run_global(job, duration)
     except Exception as error:          # noqa: BLE001 - reported, with its reason
         return dict(cell=job[0], seed=job[3], error=f'{type(error).__name__}: {error}')
 
 
-def _run_global(job) -> dict:
+def _run_global(job, duration=None) -> dict:
     name, sensor, layout, seed = job
     base, posts, _ = world_and_map(layout)
     pose = Arena(posts).sample_pose(np.random.default_rng(seed))
     sim = with_sensor(dataclasses.replace(base, initial_pose=tuple(pose)), sensor)
     config = PipelineConfig(sim=sim, seed=seed, control='schedule', twist_schedule=GENTLE,
-                            duration=GLOBAL_DURATION, map_posts=tuple(map(tuple, posts)),
+                            duration=GLOBAL_DURATION if duration is None else float(duration),
+                            map_posts=tuple(map(tuple, posts)),
                             ekf_params=dict(sensor_params(sensor), initialization='global'))
     trace = Pipeline(config).run()
     e = trace.ekf

@@ -1,5 +1,5 @@
-"""The robustness experiment: its wander, its oracle, its quick form, and a few of its cells
-on a few seeds held to the experiment's own goals (experiments/robustness.py GOALS).
+"""The robustness experiment: its wander, its oracle, every cell's set-up, its report, and a
+few of its cells on a few seeds held to the experiment's own goals (robustness.py GOALS).
 
 The goals the localizer misses are marked xfail(strict): each names the figure it misses,
 and flips to a failure (so the mark must go) the day it meets it. No goal is loosened here."""
@@ -170,7 +170,7 @@ CAMERA_CELLS = ('camera/default/square', 'camera/clusters/wander', 'camera_r/clu
                 'camera_r/default/square')
 
 
-# Every run this module made, by job (robustness.map_jobs): the quick form below reuses the
+# Every run this module made, by job (robustness.map_jobs): the report below reuses the
 # cells' and the global starts' runs on its seed instead of making them again.
 _KNOWN: dict = {}
 
@@ -262,18 +262,50 @@ def test_map_jobs_keeps_each_result_in_its_store_and_a_later_call_goes_on_from_t
                                             ('_square', 2): 4}
 
 
-# --- the quick form ---------------------------------------------------------------------------
-def test_the_quick_form_reports_every_cell(tmp_path):
-    m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True, known=_KNOWN)
-    names = {name for name, *_ in robustness.cells()}
-    assert set(m['cells']) == names and len(names) == 34
-    assert set(m['global_start']) == {f'{s}/{l}' for s in robustness.SENSORS
-                                      for l in robustness.LAYOUTS}
+# --- the table and its report -----------------------------------------------------------------
+SETUP_SECONDS = 10.0   # [s] of sim time: enough to build, run and analyse a cell's set-up
+
+
+def test_every_cell_and_global_start_of_the_table_runs():
+    """Each of the table's cells (and each global-start cell) builds its world, sensor, map and
+    motion, runs on the pipeline and is analysed, on a short run (its figures are the held
+    cells' and the report's concern, below)."""
+    names = [name for name, *_ in robustness.cells()]
+    assert len(names) == len(set(names)) == 34
+    for name, sensor, layout, motion in robustness.cells():
+        result = robustness.run_cell((name, sensor, layout, motion, 0, True, False),
+                                     duration=SETUP_SECONDS)
+        assert 'error' not in result, result
+        assert set(robustness.FIGURES) <= set(result) and result['cell'] == name
+        if motion == 'wander':
+            assert result['max_command_vy'] == 0.0 and result['inside_room'] is True
+    for sensor in robustness.SENSORS:
+        for layout in robustness.LAYOUTS:
+            cell = f'{sensor}/{layout}'
+            result = robustness.run_global((cell, sensor, layout, robustness.GLOBAL_SEEDS),
+                                           duration=SETUP_SECONDS)
+            assert 'error' not in result, result
+            assert result['cell'] == cell and 0.0 <= result['published_fraction'] <= 1.0
+
+
+# The report over cells this module runs anyway (the held cells on seed 0, the global starts'
+# trial 0) and the wander of the path plot: every kind of sensor, layout, motion and map error.
+REPORTED = ('lidar/default/square', 'lidar/unmapped_object/square', 'lidar/moved_post/square',
+            'camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander',
+            'camera/default/wander', 'lidar/default', 'camera/default', 'camera/clusters',
+            'camera/sparse')
+
+
+def test_the_quick_form_reports_the_cells_it_ran(tmp_path):
+    m = robustness.run(tmp_path, seeds=(0,), trials=1, quick=True, only=REPORTED, known=_KNOWN)
+    names = {name for name, *_ in robustness.cells() if name in REPORTED}
+    assert set(m['cells']) == names and len(names) == 7
+    assert set(m['global_start']) == set(REPORTED) - names
     for name, cell in m['cells'].items():
         assert set(cell['goals']) == {g[0] for g in robustness.GOALS}
         assert set(robustness.FIGURES) <= set(cell['figures']) and cell['seeds'] == [0]
         if name.endswith('/wander'):
-            # Every layout's wander: vy = 0, <= 0.3 m/s, in the room, a 30 s blind stretch.
+            # The quick wander: vy = 0, <= 0.3 m/s, in the room, a 30 s blind stretch.
             f = cell['figures']
             assert f['max_command_vy']['max'] == 0.0
             assert f['max_command_speed']['max'] <= 0.3 + 1e-12
@@ -282,7 +314,7 @@ def test_the_quick_form_reports_every_cell(tmp_path):
     stored = json.loads((tmp_path / 'metrics.json').read_text())
     assert set(stored['cells']) == names
     report = (tmp_path / 'report.md').read_text()
-    for name in names | set(m['global_start']):
+    for name in REPORTED:
         assert f'`{name}`' in report
     assert report.count('**FAIL**') == len(m['failing'])
     assert (tmp_path / 'cells.png').is_file() and (tmp_path / 'wander_path.png').is_file()
