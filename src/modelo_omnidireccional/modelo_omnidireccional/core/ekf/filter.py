@@ -174,6 +174,7 @@ class LandmarkEkf:
         # one until the localizer learns the sensor (HypothesisBank._update_sensor_rates).
         self.detection_probability = config.detection_probability
         self.clutter_density = config.clutter_density
+        self._published = None        # (key, published_covariance) of the last state asked
         self.reset(initial_pose, initial_covariance)
 
     # --- state ------------------------------------------------------------------------------
@@ -272,7 +273,14 @@ class LandmarkEkf:
         (models.invariant_pose_covariance: P's block to first order, wider where an
         uncertain heading curves the poses held possible); else P's block."""
         if self.config.invariant_update:
-            return invariant_pose_covariance(self.x[:3], self.P[:3, :3])
+            # The same state is asked for more than once (the node's outputs, a trace's row):
+            # computed once per (pose, pose block), keyed on their exact bytes.
+            key = self.x[:3].tobytes() + self.P[:3, :3].tobytes()
+            cached = self._published
+            if cached is None or cached[0] != key:
+                cached = self._published = (key, invariant_pose_covariance(self.x[:3],
+                                                                           self.P[:3, :3]))
+            return cached[1].copy()
         return self.P[:3, :3].copy()
 
     @property
