@@ -10,9 +10,10 @@ scaled to the reference machine of the goals (a 1000-step Python loop in 40 us) 
                  (simulated scans through the detector, float32 as the message carries them),
                  each searched `repeats` times, the fastest kept: median, p95, max [ms]
     tracking     one lap of the square's recorded EKF inputs replayed through EkfLocalizer and
-                 through GlobalLocalizer (initialization 'known': one confirmed hypothesis),
-                 interleaved `repeats` times, the fastest kept: per scan and per odometry
-                 message [us], and the global layer's ratio to the plain filter
+                 through GlobalLocalizer (initialization 'known': one confirmed hypothesis)
+                 side by side, each input timed in both back to back, `repeats` passes: the
+                 global layer's ratio to the plain filter per scan and per odometry message
+                 (the median over the passes), and the fastest pass's times [us]
 """
 from __future__ import annotations
 
@@ -87,43 +88,53 @@ def search_cost(scans: int = 100, repeats: int = 3) -> dict:
 
 
 def tracking_cost(repeats: int = 3) -> dict:
+    """The plain filter and the global layer fed the same inputs side by side: each odometry
+    message and each scan goes to both, back to back, which one first alternating, each call
+    timed. A change of the machine's speed during a lap (other work, the CPU's clock) then
+    reaches both alike, which timing one whole lap after the other cannot promise: that
+    compared laps run minutes apart and could even put the global layer below the filter it
+    wraps. Per pass: the ratio of the summed times; `repeats` passes, the median ratio, and
+    the times [us] of the fastest pass."""
     trace = run_pipeline(PipelineConfig())
     config, posts, start = EkfConfig(), trace.posts, trace.odom_map[0]
     scans_at: dict = {}
     for stamp, z in zip(trace.scan_t, trace.landmarks):
         scans_at.setdefault(round(float(stamp), 6), []).append(z)
-    best = {'ekf': [math.inf, math.inf], 'global': [math.inf, math.inf]}
     clock = time.process_time
+    passes = []
     searches = unpublished = scans = 0
-    for _ in range(repeats):
-        for name in ('ekf', 'global'):   # interleaved: both see the same load
-            if name == 'ekf':
-                localizer = EkfLocalizer(config, start, posts=posts)
-            else:
-                localizer = GlobalLocalizer(GlobalLocalizerConfig(initialization='known'),
-                                            config, posts, initial_pose=start)
-            t_scan = t_odom = 0.0
-            n_scan = n_unpublished = 0
-            for row, stamp in enumerate(trace.t):
+    for _ in range(max(1, repeats)):
+        both = (EkfLocalizer(config, start, posts=posts),
+                GlobalLocalizer(GlobalLocalizerConfig(initialization='known'), config, posts,
+                                initial_pose=start))
+        t_scan, t_odom = [0.0, 0.0], [0.0, 0.0]
+        n_scan = n_unpublished = calls = 0
+        for row, stamp in enumerate(trace.t):
+            calls += 1
+            for i in ((0, 1) if calls % 2 else (1, 0)):
                 started = clock()
-                localizer.on_odometry(stamp, trace.odom_pose[row], trace.odom_twist[row])
-                t_odom += clock() - started
-                for z in scans_at.get(round(float(stamp), 6), ()):
+                both[i].on_odometry(stamp, trace.odom_pose[row], trace.odom_twist[row])
+                t_odom[i] += clock() - started
+            for z in scans_at.get(round(float(stamp), 6), ()):
+                calls += 1
+                n_scan += 1
+                for i in ((0, 1) if calls % 2 else (1, 0)):
                     started = clock()
-                    report = localizer.on_landmarks(stamp, z)
-                    t_scan += clock() - started
-                    n_scan += 1
-                    if name == 'global' and not report.published:
+                    report = both[i].on_landmarks(stamp, z)
+                    t_scan[i] += clock() - started
+                    if i == 1 and not report.published:
                         n_unpublished += 1
-            if name == 'global':
-                searches, unpublished, scans = localizer.searches, n_unpublished, n_scan
-            best[name][0] = min(best[name][0], 1e6 * t_scan / max(n_scan, 1))
-            best[name][1] = min(best[name][1], 1e6 * t_odom / max(len(trace.t), 1))
-    return {'tracking_scan_us_ekf': best['ekf'][0], 'tracking_scan_us_global': best['global'][0],
-            'tracking_odometry_us_ekf': best['ekf'][1],
-            'tracking_odometry_us_global': best['global'][1],
-            'tracking_scan_ratio': best['global'][0] / best['ekf'][0],
-            'tracking_odometry_ratio': best['global'][1] / best['ekf'][1],
+        searches, unpublished, scans = both[1].searches, n_unpublished, n_scan
+        passes.append((t_scan, t_odom, len(trace.t)))
+    fastest = min(passes, key=lambda p: p[0][0] + p[1][0])
+    t_scan, t_odom, rows = fastest
+    return {'tracking_scan_us_ekf': 1e6 * t_scan[0] / max(scans, 1),
+            'tracking_scan_us_global': 1e6 * t_scan[1] / max(scans, 1),
+            'tracking_odometry_us_ekf': 1e6 * t_odom[0] / max(rows, 1),
+            'tracking_odometry_us_global': 1e6 * t_odom[1] / max(rows, 1),
+            'tracking_scan_ratio': float(np.median([p[0][1] / p[0][0] for p in passes])),
+            'tracking_odometry_ratio': float(np.median([p[1][1] / p[1][0] for p in passes])),
+            'tracking_passes': len(passes),
             'tracking_searches': searches, 'tracking_scans': scans,
             'tracking_unpublished_scans': unpublished}
 
