@@ -69,12 +69,16 @@ class StopSignals:
     """SIGINT and SIGTERM set a flag instead of rclpy's handlers (which shut the context down
     from inside whatever callback the signal interrupts): the work then ends in order. True
     once a signal came; `name` is the first one's; on_signal(name, count) is called at each
-    (a second Ctrl-C may hurry a stop). The previous handlers come back on leaving."""
+    (a second Ctrl-C may hurry a stop). The previous handlers come back on leaving; with
+    `ignore_sigint_once_stopped`, SIGINT is ignored instead once a signal came (it is then put
+    in place of this handler directly, so no SIGINT finds the previous one in between)."""
 
-    def __init__(self, on_signal: Callable[[str, int], None] | None = None):
+    def __init__(self, on_signal: Callable[[str, int], None] | None = None,
+                 ignore_sigint_once_stopped: bool = False):
         self.name: str | None = None
         self.count = 0
         self._on_signal = on_signal
+        self._ignore = ignore_sigint_once_stopped
         self._previous: dict = {}
 
     def __enter__(self) -> 'StopSignals':
@@ -94,6 +98,8 @@ class StopSignals:
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():
+            if sig == signal.SIGINT and self._ignore and self.count:
+                handler = signal.SIG_IGN
             signal.signal(sig, handler)
 
 
@@ -138,14 +144,13 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             # supervisor's next step) ends the process by its default action.
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
-    with StopSignals(on_signal) as stop:
+    # Once stopping, more SIGINTs come (a terminal's Ctrl-C reaches every process of its
+    # group, and ros2 launch then sends each node one of its own). One that found Python's
+    # handler back (KeyboardInterrupt out of main) or its default action (once Python
+    # finalizes) would end the exit with -2 instead of its status: from the stop on, SIGINT
+    # goes from this handler straight to ignored, and stays so through finalization.
+    with StopSignals(on_signal, ignore_sigint_once_stopped=True) as stop:
         status = _run(node_factory, name, args, stop)
-    if stop:
-        # Already stopping: more SIGINTs come (a terminal's Ctrl-C reaches every process of
-        # its group, and ros2 launch then sends each node one of its own), and one arriving
-        # once Python finalizes, which puts back SIGINT's default action, would end the exit
-        # with -2 instead of its status. An ignored SIGINT stays ignored through finalization.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
     return status
 
 

@@ -37,6 +37,32 @@ def test_without_the_entry_points_handler_the_same_stop_is_a_failure():
     assert done.returncode != 0 and 'KeyboardInterrupt' in done.stderr
 
 
+# The shared node runner's stop signals (ros/node_main.StopSignals), in a process of its own.
+STOP_THEN_MORE = '''
+import os, signal
+from modelo_omnidireccional.ros.node_main import StopSignals
+previous = signal.getsignal(signal.SIGINT)
+with StopSignals(ignore_sigint_once_stopped=True) as stop:
+    pass
+assert not stop and signal.getsignal(signal.SIGINT) is previous
+with StopSignals(ignore_sigint_once_stopped=True) as stop:
+    os.kill(os.getpid(), signal.SIGINT)
+    assert stop and stop.name == 'SIGINT'
+assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+os.kill(os.getpid(), signal.SIGINT)
+'''
+
+
+def test_once_stopped_a_node_ignores_more_sigints_from_its_handler_on():
+    """A node stopping on SIGINT goes on getting them (a terminal's Ctrl-C, then ros2 launch's
+    own): leaving the stop handler puts SIGINT straight to ignored, never back to Python's
+    KeyboardInterrupt handler first, where one arriving in between ended the node with -2
+    (seen under load); without a signal the previous handler comes back."""
+    done = subprocess.run([sys.executable, '-c', STOP_THEN_MORE], capture_output=True,
+                          text=True, timeout=30)
+    assert done.returncode == 0, done.stderr
+
+
 def test_every_executable_has_its_entry_point():
     from modelo_omnidireccional import launching
     from modelo_omnidireccional.nodes import entry
