@@ -94,6 +94,10 @@
     #   odometry noisier than noise_density / noise_per_distance assume does not make the
     #   covariance too small; 1: Q as configured [-]
     max_process_noise_scale: 100.0
+    # The factor on Q used is this quantile of its posterior over the scans: higher errs towards
+    #   too much noise (wide ellipses), lower towards accuracy where few scans inform it (a
+    #   sparse sensor) [-]
+    process_noise_quantile: 0.9
     # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
     #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, x [m/s^2]
     interpolation_accel_std_x: 1.0

@@ -86,7 +86,7 @@ SCALAR_FIELDS = ('motion_model', 'process_noise', 'estimate_odometry_scale', 'in
                  'range_std', 'bearing_std', 'association', 'gate_probability', 'ambiguity_margin',
                  'corroboration_risk', 'corroboration_window', 'corroboration_sightings',
                  'scan_timing', 'buffer_duration', 'reacquire_after_scans',
-                 'max_process_noise_scale')
+                 'max_process_noise_scale', 'process_noise_quantile')
 
 
 def _triple(prefix: str, values, description: str, units: tuple, value_range) -> list[Param]:
@@ -387,6 +387,10 @@ PARAMS = [
           'Q is multiplied by a factor learned from the scans (never below 1, at most this), '
           'so odometry noisier than noise_density / noise_per_distance assume does not make '
           'the covariance too small; 1: Q as configured [-]', (1.0, 1e6)),
+    Param('process_noise_quantile', float(_D.process_noise_quantile),
+          'The factor on Q used is this quantile of its posterior over the scans: higher errs '
+          'towards too much noise (wide ellipses), lower towards accuracy where few scans '
+          'inform it (a sparse sensor) [-]', (0.01, 0.99)),
     *_triple('interpolation_accel_std', _D.interpolation_accel_std,
              'Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is '
              'applied at the interpolated pose with noise a T^2 f (1 - f) / 2 common to its '

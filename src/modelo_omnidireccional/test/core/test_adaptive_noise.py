@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from modelo_omnidireccional.core.ekf import EkfConfig, LandmarkEkf
+from modelo_omnidireccional.core.errors import ConfigError
 from modelo_omnidireccional.core.ekf.adaptive import (MIN_SHARE, ProcessNoiseScale, grid,
                                                       log_likelihoods)
 
@@ -111,3 +112,24 @@ def test_the_filter_accumulates_the_noise_it_adds_between_scans():
         Phi = ekf.F @ Phi
     np.testing.assert_allclose(ekf.q_acc, ekf.P - Phi @ P0 @ Phi.T, atol=1e-15)
     assert ekf.noise.value == 1.0 and math.isfinite(float(np.trace(ekf.q_acc)))
+
+
+@pytest.mark.parametrize('quantile', [0.5, 0.75, 0.9])
+def test_the_factor_is_the_configured_quantile_of_its_posterior(quantile):
+    """The factor used is the smallest of the grid whose posterior mass up to it reaches the
+    configured quantile (EkfConfig.process_noise_quantile, the filter's)."""
+    rng = np.random.default_rng(3)
+    noise = LandmarkEkf(EkfConfig(process_noise_quantile=quantile), (0.0, 0.0, 0.0)).noise
+    assert noise.quantile == quantile
+    for _ in range(60):
+        noise.observe(*scan(rng, 9.0, noise.value))
+    posterior = np.exp(noise.loglik - noise.loglik.max())
+    cdf = np.cumsum(posterior) / posterior.sum()
+    k = int(np.flatnonzero(noise.factors == noise.value)[0])
+    assert cdf[k] >= quantile and (k == 0 or cdf[k - 1] < quantile)
+
+
+@pytest.mark.parametrize('quantile', [0.0, 1.0, 1.5, -0.1])
+def test_a_quantile_outside_zero_to_one_is_refused(quantile):
+    with pytest.raises(ConfigError, match='process_noise_quantile'):
+        EkfConfig(process_noise_quantile=quantile)

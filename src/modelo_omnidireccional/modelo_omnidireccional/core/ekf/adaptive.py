@@ -8,10 +8,11 @@ same F). So the scan's accepted innovations nu (stacked, at the prior, with thei
 and R) have the likelihood N(nu; 0, H (P_prior + (a - alpha) Q_acc) H^T + R) under any other
 factor a, known in closed form. The log-likelihood of each factor of a grid (1 to the
 configured maximum in steps of x1.5) is summed over the scans with exponential forgetting
-(FORGETTING per scan, a memory of about 50 informative scans), and the factor used is the
-QUANTILE of the posterior this gives (a flat prior on the grid): erring towards too much
-noise, which widens the ellipses, rather than too little, which makes them miss. A scan says something about Q only when Q_acc is a fair part of its innovation
-covariance (after a stretch without landmarks, or on a sparse sensor): scans where it is
+(FORGETTING per scan, a memory of about 50 informative scans), and the factor used is a
+quantile of the posterior this gives (a flat prior on the grid; EkfConfig's
+process_noise_quantile, QUANTILE by default): erring towards too much noise, which widens
+the ellipses, rather than too little, which makes them miss. A scan says something about Q
+only when Q_acc is a fair part of its innovation covariance (after a stretch without landmarks, or on a sparse sensor): scans where it is
 not (MIN_SHARE) are skipped, so a tracking filter pays nothing.
 
 Never below 1: the configured Q is a floor (a robot whose odometry is better than configured
@@ -26,7 +27,7 @@ import numpy as np
 FORGETTING = 0.98       # per informative scan [-]
 MIN_SHARE = 0.05        # trace(S^-1 H alpha Q_acc H^T) / dim below this: not informative [-]
 STEP = 1.5              # ratio between two factors of the grid [-]
-QUANTILE = 0.9          # of the factor's posterior, the factor used [-]
+QUANTILE = 0.9          # of the factor's posterior, the factor used (the default) [-]
 
 
 def grid(maximum: float) -> np.ndarray:
@@ -61,7 +62,10 @@ def log_likelihoods(factors, value: float, b, W, P_prior, q_acc) -> np.ndarray:
 class ProcessNoiseScale:
     """See the module doc. ``value`` is the factor to use; ``observe`` takes one scan."""
 
-    def __init__(self, maximum: float):
+    def __init__(self, maximum: float, quantile: float = QUANTILE):
+        if not 0.0 < quantile < 1.0:
+            raise ValueError(f'quantile must be in (0, 1), got {quantile!r}')
+        self.quantile = float(quantile)
         self.factors = grid(maximum)
         self.loglik = np.zeros(len(self.factors))
         self.value = 1.0
@@ -119,12 +123,12 @@ class ProcessNoiseScale:
         loglik -= np.max(loglik[np.isfinite(loglik)])
         self.loglik = FORGETTING * self.loglik + np.where(np.isfinite(loglik), loglik, -1e6)
         self.scans += 1
-        # The factor at the QUANTILE of its posterior (flat prior on the grid), not its
+        # The factor at the quantile of its posterior (flat prior on the grid), not its
         # maximum: a factor too small publishes ellipses that miss the truth, one a little
         # too large only ellipses a little too wide.
         posterior = np.exp(self.loglik - self.loglik.max())
         cdf = np.cumsum(posterior) / posterior.sum()
-        value = float(self.factors[min(int(np.searchsorted(cdf, QUANTILE)),
+        value = float(self.factors[min(int(np.searchsorted(cdf, self.quantile)),
                                        len(self.factors) - 1)])
         changed = value != self.value
         self.value = value

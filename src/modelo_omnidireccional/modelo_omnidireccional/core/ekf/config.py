@@ -75,6 +75,10 @@ class EkfConfig:
     # landmarks. Q is multiplied by the factor, never below 1, up to max_process_noise_scale
     # (1: off) [-].
     max_process_noise_scale: float = 100.0
+    # The factor used is this quantile of its posterior (adaptive.py): above the median errs
+    # towards too much noise (ellipses a little wide) rather than too little (ellipses that
+    # miss), at a cost in accuracy where few scans inform it (a sparse sensor) [-].
+    process_noise_quantile: float = 0.9
 
     # --- odometry scale estimation ------------------------------------------------------------
     # Augment the state with the odometry's scale factors (s_x, s_y, s_theta): see the module doc.
@@ -209,6 +213,9 @@ class EkfConfig:
         object.__setattr__(self, 'max_process_noise_scale',
                            _check_scalar('max_process_noise_scale', self.max_process_noise_scale,
                                          1.0, 1e6, low_open=False))
+        object.__setattr__(self, 'process_noise_quantile',
+                           _check_scalar('process_noise_quantile', self.process_noise_quantile,
+                                         0.0, 1.0, high_open=True))
         object.__setattr__(self, 'reacquire_after_scans',
                            _check_whole('reacquire_after_scans', self.reacquire_after_scans, 0))
         object.__setattr__(self, 'reacquire_std',
@@ -238,7 +245,7 @@ class EkfConfig:
                       scan_timing='arrival', buffer_duration=1.0,
                       interpolation_accel_std=(1.0, 1.0, 1.0),
                       reacquire_after_scans=0, reacquire_std=(0.1, 0.1, 0.05),
-                      max_process_noise_scale=1.0)
+                      max_process_noise_scale=1.0, process_noise_quantile=0.9)
         values.update(overrides)
         return cls(**values)
 

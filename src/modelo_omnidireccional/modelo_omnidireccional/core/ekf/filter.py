@@ -169,7 +169,8 @@ class LandmarkEkf:
         if posts is not None:
             self.set_posts(posts)
         # The learned factor on Q (adaptive.py): a property of the robot, kept over resets.
-        self.noise = ProcessNoiseScale(config.max_process_noise_scale)
+        self.noise = ProcessNoiseScale(config.max_process_noise_scale,
+                                       config.process_noise_quantile)
         # The sensor's detection model the joint association weighs with: the configured
         # one until the localizer learns the sensor (HypothesisBank._update_sensor_rates).
         self.detection_probability = config.detection_probability
