@@ -96,7 +96,7 @@
     max_process_noise_scale: 100.0
     # The factor on Q used is this quantile of its posterior over the scans: higher errs towards
     #   too much noise (wide ellipses), lower towards accuracy where few scans inform it (a
-    #   sparse sensor) [-]
+    #   sparse sensor), in (0, 1) [-]
     process_noise_quantile: 0.9
     # Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is applied at
     #   the interpolated pose with noise a T^2 f (1 - f) / 2 common to its detections, x [m/s^2]

@@ -390,7 +390,7 @@ PARAMS = [
     Param('process_noise_quantile', float(_D.process_noise_quantile),
           'The factor on Q used is this quantile of its posterior over the scans: higher errs '
           'towards too much noise (wide ellipses), lower towards accuracy where few scans '
-          'inform it (a sparse sensor) [-]', (0.01, 0.99)),
+          'inform it (a sparse sensor), in (0, 1) [-]', (0.0, 1.0)),
     *_triple('interpolation_accel_std', _D.interpolation_accel_std,
              'Unknown acceleration inside an odometry gap (1 sigma): a scan stamped there is '
              'applied at the interpolated pose with noise a T^2 f (1 - f) / 2 common to its '

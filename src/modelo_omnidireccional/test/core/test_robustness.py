@@ -289,7 +289,8 @@ def test_every_cell_and_global_start_of_the_table_runs():
 
 
 # The report over cells this module runs anyway (the held cells on seed 0, the global starts'
-# trial 0) and the wander of the path plot: every kind of sensor, layout, motion and map error.
+# trial 0) and the wander of the path plot: both motions, three sensors, two map errors, and
+# global starts in three layouts; every cell's own set-up is the test above's.
 REPORTED = ('lidar/default/square', 'lidar/unmapped_object/square', 'lidar/moved_post/square',
             'camera/default/square', 'camera/clusters/wander', 'camera_r/clusters/wander',
             'camera/default/wander', 'lidar/default', 'camera/default', 'camera/clusters',

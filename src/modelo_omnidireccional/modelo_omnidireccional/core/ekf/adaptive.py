@@ -12,8 +12,9 @@ configured maximum in steps of x1.5) is summed over the scans with exponential f
 quantile of the posterior this gives (a flat prior on the grid; EkfConfig's
 process_noise_quantile, QUANTILE by default): erring towards too much noise, which widens
 the ellipses, rather than too little, which makes them miss. A scan says something about Q
-only when Q_acc is a fair part of its innovation covariance (after a stretch without landmarks, or on a sparse sensor): scans where it is
-not (MIN_SHARE) are skipped, so a tracking filter pays nothing.
+only when Q_acc is a fair part of its innovation covariance (after a stretch without
+landmarks, or on a sparse sensor): scans where it is not (MIN_SHARE) are skipped, so a
+tracking filter pays nothing.
 
 Never below 1: the configured Q is a floor (a robot whose odometry is better than configured
 keeps a somewhat pessimistic covariance, which is the safe side). Numpy only.
