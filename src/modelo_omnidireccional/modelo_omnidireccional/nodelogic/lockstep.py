@@ -308,11 +308,17 @@ class Coordinator:
     def readmit(self) -> list[str]:
         """Dropped nodes that answer again (an acknowledgement of a later instant than the one
         they were dropped at) are waited for again; a node at full speed would otherwise never
-        catch up with a simulator that no longer waits for it."""
+        catch up with a simulator that no longer waits for it. A node back is counted from
+        what has been published by then, as a subscription that first appears once the run has
+        started: what it did not take while nobody waited for it (its queue overflowed, say)
+        is lost, and owing it would stall every instant until the next timeout, for ever."""
         back = []
+        totals = self.published_totals()
         for name in sorted(self.expected - self.awaited):
             ack = self.acks.get(name)
             if ack is not None and ack.stamp_ns > self._dropped_at.get(name, -1):
                 self.awaited.add(name)
                 back.append(name)
+                for (topic, received), key in zip(ack.subscriptions, self._keys[name]):
+                    self._baseline[(name, key)] = max(0, totals.get(topic, 0) - received)
         return back

@@ -196,6 +196,26 @@ def test_after_a_timeout_the_laggard_is_dropped_lost_messages_forgiven_and_it_co
     assert c.settled(150)
 
 
+def test_a_node_back_after_a_drop_is_not_owed_what_it_lost_meanwhile_and_is_exact_again():
+    """Dropped, the node misses messages the simulator no longer waited for (its queue
+    overflowed): once back it is counted from then, or every instant would wait for those
+    lost messages until the next timeout, for ever; and from then on it is waited for exactly."""
+    c = Coordinator(['a'])
+    c.receive(ack('a', 0, subs=(('/scan', 0),)))
+    c.start()
+    c.own((), (('/scan', 1),))
+    c.drop(c.behind(50), 50)                           # a stalls at 50
+    c.forgive()
+    c.own((), (('/scan', 40),))                        # the simulator goes on without it
+    c.receive(ack('a', 900, subs=(('/scan', 30),)))    # 10 lost in its queue, answers 900
+    assert c.readmit() == ['/a']
+    assert c.settled(900)                              # the lost ten are not owed
+    c.own((), (('/scan', 41),))                        # one more scan: owed again, exactly
+    assert not c.settled(900) and c.behind(900) == ['/a']
+    c.receive(ack('a', 900, subs=(('/scan', 31),)))
+    assert c.settled(900)
+
+
 def test_acks_parse_from_messages_and_refuse_inconsistent_ones():
     msg = SimpleNamespace(
         node='ekf_localizer', next_timer_ns=150_000_000,

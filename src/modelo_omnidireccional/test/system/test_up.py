@@ -131,6 +131,19 @@ def spawn():
         proc.communicate()
 
 
+def stopped_output(proc: subprocess.Popen, tail: int = 6000) -> str:
+    """What a run that did not finish printed, for the failure's message: stopped with SIGINT
+    (killed if it does not stop), the last `tail` characters of its output."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        stdout, stderr = proc.communicate(timeout=40)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+    return (stdout + stderr)[-tail:]
+
+
 def omni_up(*args: str) -> list[str]:
     return [sys.executable, '-m', 'modelo_omnidireccional.cli', 'up', *args]
 
@@ -215,8 +228,9 @@ def test_up_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_the_lap_com
     watch = Watch(graph, '/r2/trajectory/waypoints_reached')
     proc = spawn(omni_up('--namespace', 'r2', '--rtf', 'max', '--pose-source', 'ekf',
                          '--params', str(params)))
-    assert graph.spin_until(lambda: watch.lap_done(8) or proc.poll() is not None, 600.0), \
-        watch.reached[-1:]
+    if not graph.spin_until(lambda: watch.lap_done(8) or proc.poll() is not None, 300.0):
+        pytest.fail(f'the lap did not complete (waypoints reached: {watch.reached[-1:]}); '
+                    f'./omni up printed:\n{stopped_output(proc)}')
     assert watch.reached[-1] == 8        # the parameter file's square, not the default one
     assert proc.poll() is None, proc.communicate()
     check_namespaced_graph(graph, '/r2', 'r2/')
@@ -232,6 +246,54 @@ def test_up_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_the_lap_com
     assert any('lock-step with 4 participants' in line for line in lines)
     assert any('every node answered (/r2/ekf_localizer, /r2/laser_detector, /r2/omni_odometry, '
                '/r2/trajectory_follower)' in line for line in lines)
+
+
+def executable_pid(proc: subprocess.Popen, executable: str) -> int:
+    """The pid of the child of `proc` running `executable` (by its installed path)."""
+    def argv(pid):
+        try:
+            with open(f'/proc/{pid}/cmdline') as f:
+                return f.read().split('\0')
+        except OSError:
+            return []
+    pids = [pid for pid in children_of(proc.pid)
+            if any(arg.endswith('/' + executable) for arg in argv(pid)[:2])]
+    assert len(pids) == 1, (executable, pids)
+    return pids[0]
+
+
+@needs_every_node
+def test_up_goes_on_past_a_node_that_stalls_and_waits_for_it_again_once_it_answers(
+        graph, spawn, tmp_path):
+    """The EKF frozen (SIGSTOP) for twice sync_timeout in mid-lap: the simulator goes on
+    without it, the messages it misses meanwhile are lost to it, and once it answers again it is
+    waited for again and the lap on its pose completes (not: every later instant waiting for
+    those lost messages until the next timeout)."""
+    params = tmp_path / 'stall.yaml'
+    params.write_text('/**/trajectory_follower:\n  ros__parameters:\n'
+                      '    half_side: 0.5\n    waypoints_per_side: 2\n'
+                      '/**/omni_sim:\n  ros__parameters:\n    sync_timeout: 2.0\n')
+    watch = Watch(graph, '/trajectory/waypoints_reached')
+    proc = spawn(omni_up('--rtf', 'max', '--pose-source', 'ekf', '--params', str(params)))
+    if not graph.spin_until(lambda: watch.reached and watch.reached[-1] >= 2
+                            or proc.poll() is not None, 120.0):
+        pytest.fail(f'the lap did not start: ./omni up printed:\n{stopped_output(proc)}')
+    assert proc.poll() is None, proc.communicate()
+    ekf_pid = executable_pid(proc, 'ekf_node')
+    os.kill(ekf_pid, signal.SIGSTOP)
+    try:
+        graph.spin_until(lambda: False, 4.0)     # the stall itself: wall time is the point
+    finally:
+        os.kill(ekf_pid, signal.SIGCONT)
+    if not graph.spin_until(lambda: watch.lap_done(8) or proc.poll() is not None, 120.0):
+        pytest.fail(f'the lap did not complete after the stall (waypoints reached: '
+                    f'{watch.reached[-1:]}); ./omni up printed:\n{stopped_output(proc)}')
+    output = stopped_output(proc, tail=10**7)
+    assert proc.returncode == 0, output[-3000:]
+    lines = output.splitlines()
+    assert any('going on without /ekf_localizer' in line for line in lines), output[-3000:]
+    assert any('/ekf_localizer answers again; waiting for it again' in line
+               for line in lines), output[-3000:]
 
 
 @needs_every_node
