@@ -18,7 +18,7 @@ from modelo_omnidireccional import launching
 
 from .test_up import (SYSTEM, Graph, Watch, alive, check_namespaced_graph,  # noqa: F401
                       children_of, graph, needs_every_node, node_names, omni_up, spawn,
-                      wait_until)
+                      stopped_output, wait_until)
 
 MISSING_FILE = '/nonexistent/omni-launch-test/params.yaml'
 # A parameters file keyed by a bare node name, as for the root namespace.
@@ -325,8 +325,9 @@ def test_ros2_launch_in_a_namespace_puts_nodes_topics_and_frames_under_it_and_la
     watch = Watch(graph, '/r2/trajectory/waypoints_reached')
     proc = launch('namespace:=r2', 'frame_prefix:=r2/', 'pose_source:=ekf',
                   'real_time_factor:=max')
-    assert graph.spin_until(lambda: watch.lap_done() or proc.poll() is not None, 600.0), \
-        watch.reached[-1:]
+    if not graph.spin_until(lambda: watch.lap_done() or proc.poll() is not None, 600.0):
+        pytest.fail(f'the lap did not complete (waypoints reached: {watch.reached[-1:]}); '
+                    f'ros2 launch printed:\n{stopped_output(proc)}')
     assert proc.poll() is None, proc.communicate()
     check_namespaced_graph(graph, '/r2', 'r2/')
     assert graph.spin_until(lambda: {('r2/odom', 'r2/base_link'),
@@ -352,9 +353,11 @@ def test_ros2_launch_with_two_robots_laps_both_squares_each_in_its_namespace(
     watches = {ns: Watch(graph, f'/{ns}/trajectory/waypoints_reached') for ns in ('r1', 'r2')}
     proc = launch('robots:=2', 'pose_source:=ekf', 'real_time_factor:=max',
                   f'params_file:={params}')
-    assert graph.spin_until(lambda: all(w.lap_done(8) for w in watches.values())
-                            or proc.poll() is not None, 600.0), \
-        {ns: w.reached[-1:] for ns, w in watches.items()}
+    if not graph.spin_until(lambda: all(w.lap_done(8) for w in watches.values())
+                            or proc.poll() is not None, 600.0):
+        pytest.fail(f'the laps did not complete (waypoints reached: '
+                    f'{ {ns: w.reached[-1:] for ns, w in watches.items()} }); '
+                    f'ros2 launch printed:\n{stopped_output(proc)}')
     assert proc.poll() is None, proc.communicate()
     nodes = set(graph.node.get_node_names_and_namespaces())
     robot_nodes = node_names([exe for exe in SYSTEM if exe != launching.SIMULATOR])
