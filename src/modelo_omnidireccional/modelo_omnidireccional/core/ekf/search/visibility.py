@@ -97,6 +97,7 @@ class Visibility:
         # Posts as complex numbers x + iy: one subtraction and one rotation by e^(-i axis)
         # give every post's position along and across the view's centre line.
         self.points = posts[:, 0] + 1j * posts[:, 1]
+        self._point_list = self.points.tolist()     # the same, for the per-scan test
         centre = 0.5 * (scanner.angle_min + scanner.angle_max)
         half = 0.5 * scanner.field_of_view - scanner.fov_margin
         self._centre = centre
@@ -235,19 +236,26 @@ class Visibility:
         against the pose. Returns (missed, seen_in_view): the indices of those posts (a list)
         and how many posts of seen are in view too (what a detection rate is learned from:
         seen_in_view / (seen_in_view + missed))."""
-        relative, distance = self._relative(pose)
-        # _in_view's test on the few posts of the map as Python floats (the same comparisons).
+        # _in_view's test on the few posts of the map in Python complex numbers and floats
+        # (the operations and comparisons of _relative's arrays): this runs on every scan.
+        x, y, th = pose[:3].tolist() if isinstance(pose, np.ndarray) else pose[:3]
+        laser, turn = self._view_frame(x, y, th)
         low, high = self._range
         cos_half = self._cos_half
-        flags = [low <= d <= high and along >= cos_half * d
-                 for d, along in zip(distance.tolist(), relative.real.tolist())]
+        flags = []
+        for point in self._point_list:
+            along = (point - laser) * turn
+            d = abs(along)
+            flags.append(low <= d <= high and along.real >= cos_half * d)
         total = sum(flags)
         if total == 0:
             return [], 0
-        seen = {int(j) for j in seen if 0 <= int(j) < self.n}
+        n = self.n
+        seen = {j for j in map(int, seen) if 0 <= j < n}
         seen_in_view = sum(flags[j] for j in seen)
         if seen_in_view == total:
             return [], seen_in_view       # the usual case when tracking: nothing to test
+        relative, distance = self._relative(pose)
         in_view = np.array(flags, dtype=bool)
         unseen = in_view.copy()
         unseen[list(seen)] = False
@@ -340,11 +348,12 @@ class _Histogram:
 
     def add(self, bins) -> None:
         counts = self.counts
+        crossings = tuple(self._crossings.values())
         for k in bins:
             counts[k] += 1
-        for crossing in self._crossings.values():
-            edge = crossing[0]
-            crossing[1] += sum(1 for k in bins if k < edge)
+            for crossing in crossings:
+                if k < crossing[0]:
+                    crossing[1] += 1
 
     def crossing(self, total: int, level: float, side: str) -> int:
         """np.searchsorted(np.cumsum(counts) / total, level, side): how many bins have a
@@ -440,20 +449,24 @@ class SensorExtent:
             return False
         sc = self.configured
         offset_x, offset_y, yaw, centre = sc.laser_x, sc.laser_y, sc.laser_yaw, self._centre
-        half, last_b, last_r = self._half, len(self._bearings.counts) - 1, \
-            len(self._ranges.counts) - 1
+        half, bearing_bin, range_bin = self._half, self.BEARING_BIN, self.RANGE_BIN
+        last_b, last_r = len(self._bearings.counts) - 1, len(self._ranges.counts) - 1
+        cos, sin, atan2, hypot, isfinite = math.cos, math.sin, math.atan2, math.hypot, \
+            math.isfinite
         b_bins, r_bins = [], []
-        # A scan holds a few detections: Python floats, row by row. Each into the sensor
-        # frame (the mount), then its bearing from the centre line; the bins as a float ->
-        # int cast (towards zero), clipped.
+        # A scan holds a few detections: Python floats, row by row (this runs on every scan).
+        # Each into the sensor frame (the mount), then its bearing from the centre line; the
+        # bins as a float -> int cast (towards zero; both quotients are >= 0), clipped.
         for r, b in np.asarray(detections, dtype=float).reshape(-1, 2).tolist():
-            if not (math.isfinite(r) and math.isfinite(b) and r > 0.0):
+            if not (isfinite(r) and isfinite(b) and r > 0.0):
                 continue
-            px, py = r * math.cos(b) - offset_x, r * math.sin(b) - offset_y
-            rel = (math.atan2(py, px) - yaw - centre + math.pi) % TWO_PI - math.pi
+            px, py = r * cos(b) - offset_x, r * sin(b) - offset_y
+            rel = (atan2(py, px) - yaw - centre + math.pi) % TWO_PI - math.pi
             if abs(rel) <= half:
-                b_bins.append(min(max(int((rel + half) / self.BEARING_BIN), 0), last_b))
-                r_bins.append(min(max(int(math.hypot(px, py) / self.RANGE_BIN), 0), last_r))
+                k = int((rel + half) / bearing_bin)
+                b_bins.append(k if k < last_b else last_b)
+                k = int(hypot(px, py) / range_bin)
+                r_bins.append(k if k < last_r else last_r)
         if not b_bins:
             return False
         was_learned = self.learned
