@@ -161,11 +161,9 @@ class Coordinator:
         keys = ack.keys
         if self.started:
             old = set(known or ())
-            totals = None
             for key, (topic, received) in zip(keys, ack.subscriptions):
                 if key not in old:
-                    totals = totals or self.published_totals()
-                    self._baseline[(ack.node, key)] = max(0, totals.get(topic, 0) - received)
+                    self._count_from_now(ack.node, key, topic, received)
         self._keys[ack.node] = keys
 
     # --- queries ------------------------------------------------------------------------------
@@ -313,12 +311,15 @@ class Coordinator:
         started: what it did not take while nobody waited for it (its queue overflowed, say)
         is lost, and owing it would stall every instant until the next timeout, for ever."""
         back = []
-        totals = self.published_totals()
         for name in sorted(self.expected - self.awaited):
             ack = self.acks.get(name)
             if ack is not None and ack.stamp_ns > self._dropped_at.get(name, -1):
                 self.awaited.add(name)
                 back.append(name)
                 for (topic, received), key in zip(ack.subscriptions, self._keys[name]):
-                    self._baseline[(name, key)] = max(0, totals.get(topic, 0) - received)
+                    self._count_from_now(name, key, topic, received)
         return back
+
+    def _count_from_now(self, node: str, key: tuple, topic: str, received: int) -> None:
+        """The subscription is owed only what is published from now on (module doc)."""
+        self._baseline[(node, key)] = max(0, self._totals.get(topic, 0) - received)
