@@ -7,7 +7,8 @@ robmovil_msgs/LockstepAck (parsed into `Ack`) whenever it is idle: its clock, it
 and, per subscription and per publisher, how many messages it has taken and sent.
 
 The graph has settled for instant t when every awaited node
-  - has acknowledged clock t (it processed the /clock and every timer due by t), and
+  - whose next timer (as its latest acknowledgement says) is due by t has acknowledged clock t
+    (it processed the /clock and every timer due by t), and
   - has taken, on each of its subscriptions, every message that the simulator and the nodes
     that acknowledged have published on that topic (/clock excepted: the stamp says it).
 Acknowledgements are snapshots taken at different moments, yet this cannot settle too soon:
@@ -15,7 +16,13 @@ a message a node has not yet taken was either already counted by its publisher (
 counts do not balance) or published after the publisher's own last acknowledgement, which
 needs an input that publisher took after it, and following that chain back ends at a message
 that was counted and not yet taken. Nodes act only on messages and on timers, and timers
-only fire when the simulator moves the clock, so there is no other start to such a chain.
+only fire when the simulator moves the clock to them, so there is no other start to such a
+chain. A node with no timer due by t therefore owes no answer to the clock alone (it does
+nothing at t unless a message reaches it, and a message is counted): its participant does
+not acknowledge a clock that changed nothing else, and most instants then need no answer
+from a node that only reacts to sensors. Its latest next timer is a bound it can rely on:
+a timer is only made or reset in a callback or a service call, after which the node
+acknowledges its new next timer.
 
 Counting per topic (not per connection) lets any number of publishers and subscribers share
 a topic. Messages of publishers that do not take part are taken but never waited for.
@@ -98,6 +105,11 @@ class Ack:
 
 
 OWN = ''   # the simulator's own counters, keyed like a node
+
+
+def _owes_clock(ack: Ack, clock_ns: int) -> bool:
+    """The node has a timer due by clock_ns and has not acknowledged that clock yet."""
+    return ack.stamp_ns < clock_ns and 0 <= ack.next_timer_ns <= clock_ns
 
 
 class Coordinator:
@@ -183,7 +195,7 @@ class Coordinator:
         """True when the graph owes nothing for instant clock_ns (see the module doc)."""
         for name in self.awaited:
             ack = self.acks.get(name)
-            if ack is None or ack.stamp_ns < clock_ns:
+            if ack is None or _owes_clock(ack, clock_ns):
                 return False
         totals = self.published_totals()
         baseline = self._baseline
@@ -205,8 +217,9 @@ class Coordinator:
             if ack is None:
                 lines.append(f'{name} has not answered')
                 continue
-            if ack.stamp_ns < clock_ns:
-                lines.append(f'{name} is at {ack.stamp_ns * 1e-9:.3f} s of sim time')
+            if _owes_clock(ack, clock_ns):
+                lines.append(f'{name} is at {ack.stamp_ns * 1e-9:.3f} s of sim time, its '
+                             f'timer due at {ack.next_timer_ns * 1e-9:.3f} s')
                 continue
         lines += self._untaken(self._subscribers(), totals)
         return lines
@@ -276,15 +289,15 @@ class Coordinator:
 
     # --- after a timeout ----------------------------------------------------------------------
     def lagging(self, clock_ns: int) -> list[str]:
-        """Awaited nodes that have not acknowledged clock_ns."""
+        """Awaited nodes that owe an acknowledgement of clock_ns (a timer due by then)."""
         return sorted(n for n in self.awaited
-                      if n not in self.acks or self.acks[n].stamp_ns < clock_ns)
+                      if n not in self.acks or _owes_clock(self.acks[n], clock_ns))
 
     def behind(self, clock_ns: int) -> list[str]:
-        """Awaited nodes that have not acknowledged clock_ns or still owe messages."""
+        """Awaited nodes that owe an acknowledgement of clock_ns or messages."""
         totals = self.published_totals()
         return sorted(n for n in self.awaited
-                      if n not in self.acks or self.acks[n].stamp_ns < clock_ns
+                      if n not in self.acks or _owes_clock(self.acks[n], clock_ns)
                       or self._missing(self.acks[n], totals))
 
     def drop(self, names: Iterable[str], clock_ns: int) -> None:

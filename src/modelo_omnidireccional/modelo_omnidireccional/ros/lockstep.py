@@ -127,6 +127,7 @@ class LockstepEntities:
                 return callback(*args)
             finally:
                 participant.activity += 1
+                participant.work += 1
 
         return (lambda: run()) if _takes_no_argument(callback) else run
 
@@ -269,13 +270,19 @@ class LockstepParticipant:
         self._node = node
         self._entities = entities
         self.activity = 0            # callbacks run so far (subscriptions and timers)
+        self.work = 0                # of which timers and data messages (not /clock, control)
         self.sent = 0                # messages sent by the counted publishers
         self._subscriptions: list[_Counted] = []   # reported, in the order made
         self._publishers: list[_Counted] = []
         self._version = None         # the entities' version at the last adoption
         self._started = False        # the clock has moved: the run is under way
         self._paused = False
-        self._last_state = None      # what the last acknowledgement said
+        # What the last acknowledgement said: its counts and next timer, its clock, and the
+        # discovery it reported last (reported before the run and when idle).
+        self._last_work = None
+        self._reported_timer = -1    # [ns] (-1: no timer)
+        self._acked_ns = -1
+        self._matched = None
         self._listened = False       # a lock-step simulator subscribes to the acknowledgements
         self._announced = -1         # [ns] the instant the simulator said it moves to
         self._held: list = []        # messages taken before the clock of their instant
@@ -327,6 +334,8 @@ class LockstepParticipant:
         finally:
             record.count += 1
             self.activity += 1
+            if record.kind is _COUNTED:
+                self.work += 1
 
     def _on_instant(self, msg: Clock) -> None:
         self._announced = max(self._announced,
@@ -397,7 +406,10 @@ class LockstepParticipant:
     def acknowledge(self, with_discovery: bool = False) -> None:
         """Send what the node has done, if it changed since the last acknowledgement (and a
         lock-step simulator listens: checked when idle, the only time it can have changed
-        meaningfully: before a run and between runs)."""
+        meaningfully: before a run and between runs). A clock that moved while nothing else
+        did is not acknowledged unless it reached the next timer the node reported: the
+        simulator does not wait for that answer (nodelogic.lockstep), and a node that only
+        reacts to sensors then answers only the instants that bring it a message."""
         if self._ack_pub is None or self._paused:
             return
         if with_discovery or not self._listened:
@@ -410,13 +422,17 @@ class LockstepParticipant:
         if now_ns > 0:
             self._started = True
         matched = self.matched() if (with_discovery or not self._started) else None
-        state = (now_ns, self.activity, self.sent, len(self._subscriptions), matched)
-        if state == self._last_state:
-            return
-        self._last_state = state
+        next_timer = self.next_timer_ns(now_ns)
+        work = (self.work, self.sent, self._version, next_timer)   # _version: entities made
+        news = work != self._last_work or (matched is not None and matched != self._matched)
+        if not news and not (0 <= self._reported_timer <= now_ns and now_ns > self._acked_ns):
+            return   # nothing done, no discovery news, no timer due: nothing to say
+        self._last_work, self._reported_timer, self._acked_ns = work, next_timer, now_ns
+        if matched is not None:
+            self._matched = matched
         msg = self._msg
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
-        msg.next_timer_ns = self.next_timer_ns(now_ns)
+        msg.next_timer_ns = next_timer
         topics = (tuple(c.topic for c in self._subscriptions),
                   tuple(c.topic for c in self._publishers))
         if topics != self._topics:

@@ -12,8 +12,10 @@ import pytest
 from modelo_omnidireccional.nodelogic.lockstep import CLOCK, Ack, Coordinator, node_key
 
 
-def ack(node, stamp_ns=0, subs=(), pubs=(), next_timer_ns=-1, matched_pubs=(),
+def ack(node, stamp_ns=0, subs=(), pubs=(), next_timer_ns=0, matched_pubs=(),
         matched_subs=()):
+    # next_timer_ns 0: a timer due at every instant, so the node owes an answer to each clock
+    # (a node without timers, -1, owes only what it is sent: see the tests of that rule).
     return Ack(node_key(node), stamp_ns, next_timer_ns, tuple(subs), tuple(pubs),
                tuple(matched_pubs), tuple(matched_subs))
 
@@ -64,6 +66,31 @@ def test_settled_needs_every_awaited_node_at_the_clock():
     c.receive(ack('b', 50))
     assert c.settled(50)
     assert not c.settled(100)
+
+
+def test_a_node_without_a_timer_due_owes_no_answer_to_the_clock_alone():
+    ms = 1_000_000
+    c = Coordinator(['sensor', 'timed', 'later'])
+    c.own((), (('/scan', 0),))
+    c.receive(ack('sensor', 0, subs=(('/scan', 0),), next_timer_ns=-1))   # no timer at all
+    c.receive(ack('timed', 0, next_timer_ns=50 * ms))                     # due at 50 ms
+    c.receive(ack('later', 0, next_timer_ns=200 * ms))                    # due at 200 ms
+    c.start()
+    assert not c.settled(50 * ms)                # the timer due at 50 ms has not run
+    assert c.lagging(50 * ms) == ['/timed'] and c.behind(50 * ms) == ['/timed']
+    assert c.owed(50 * ms) == ['/timed is at 0.000 s of sim time, its timer due at 0.050 s']
+    c.receive(ack('timed', 50 * ms, next_timer_ns=100 * ms))
+    assert c.settled(50 * ms)                    # neither of the others had anything to do
+    # A message counts whatever the timers: the sensor node owes the scan it was sent.
+    c.own((), (('/scan', 1),))
+    assert not c.settled(50 * ms) and c.behind(50 * ms) == ['/sensor']
+    c.receive(ack('sensor', 50 * ms, subs=(('/scan', 1),), next_timer_ns=-1))
+    assert c.settled(50 * ms)
+    c.receive(ack('timed', 200 * ms, next_timer_ns=250 * ms))
+    assert not c.settled(200 * ms)               # from 200 ms on, 'later' must answer too
+    assert c.lagging(200 * ms) == ['/later']
+    c.receive(ack('later', 200 * ms, next_timer_ns=400 * ms))
+    assert c.settled(200 * ms)
 
 
 def test_clock_is_checked_by_stamp_not_by_count():
@@ -334,3 +361,130 @@ def test_settled_never_says_yes_while_a_message_is_on_its_way(seed, named):
                 coordinator.receive(graph.in_flight_acks[node].pop(0))
         assert coordinator.settled(clock)
     assert settled_seen > 0
+
+
+class TimedGraph(Graph):
+    """Graph with timers and with the participants' rule for answering: each node may have a
+    timer that fires every few instants (publishing on some topics) when the node processes a
+    clock that reached it; the clock reaches each node at a moment the scheduler picks; a
+    message of an instant is only run once the node's clock has reached that instant (the
+    participant holds it till then); and a node acknowledges only when it did something since
+    its last acknowledgement, or when its clock reached the next timer it reported."""
+
+    def __init__(self, rng, n_nodes: int, n_topics: int):
+        super().__init__(rng, n_nodes, n_topics)
+        self.period = {n: (None if rng.random() < 0.4 else int(rng.integers(1, 4)))
+                       for n in self.names}
+        self.next_due = {n: (None if p is None else int(rng.integers(1, p + 1)))
+                         for n, p in self.period.items()}
+        self.timer_topics = {n: list(rng.choice(self.topics, int(rng.integers(0, 3)),
+                                                replace=False)) for n in self.names}
+        self.clock_seen = dict.fromkeys(self.names, 0)   # the last instant each node processed
+        self.work = dict.fromkeys(self.names, 0)
+        self.reported = {n: None for n in self.names}    # (work, received) last acknowledged
+        self.reported_timer = dict.fromkeys(self.names, -1)
+        self.skipped = 0          # clocks a node did not answer (nothing else had changed)
+
+    def next_timer_ns(self, node: str) -> int:
+        due = self.next_due[node]
+        return -1 if due is None else due * 50
+
+    def process_clock(self, node: str, instant: int) -> None:
+        self.clock_seen[node] = instant
+        due = self.next_due[node]
+        while due is not None and due <= instant:        # every timer due by now runs
+            for topic in self.timer_topics[node]:
+                self.publish(node, topic)
+            self.work[node] += 1
+            due += self.period[node]
+        self.next_due[node] = due
+
+    def take(self, node: str, topic: str) -> None:
+        super().take(node, topic)
+        self.work[node] += 1
+
+    def timer_owed(self, instant: int) -> list:
+        """Nodes whose timer is due by `instant` and has not run: the instant is not over."""
+        return [n for n in self.names
+                if self.next_due[n] is not None and self.next_due[n] <= instant]
+
+    def maybe_acknowledge(self, node: str) -> None:
+        """The participant's rule (ros.lockstep.LockstepParticipant.acknowledge)."""
+        now = self.clock_seen[node] * 50
+        state = (self.work[node], tuple(sorted(self.published[node].items())),
+                 self.next_timer_ns(node))
+        if state == self.reported[node] and not 0 <= self.reported_timer[node] <= now:
+            self.skipped += 1
+            return
+        self.reported[node] = state
+        self.reported_timer[node] = self.next_timer_ns(node)
+        snapshot = self.snapshot(node, now)
+        self.in_flight_acks[node].append(Ack(snapshot.node, snapshot.stamp_ns,
+                                             self.next_timer_ns(node), snapshot.subscriptions,
+                                             snapshot.publishers))
+
+
+@pytest.mark.parametrize('seed', range(40))
+def test_settled_never_says_yes_while_a_timer_or_a_message_is_due_with_quiet_nodes(seed):
+    """The central claim again, with timers and with nodes that do not answer a clock that
+    brought them nothing: settled never says yes while a message is queued, or while a node
+    has a timer due that has not run; and every instant settles once the nodes are idle."""
+    rng = np.random.default_rng(1000 + seed)
+    graph = TimedGraph(rng, n_nodes=int(rng.integers(2, 6)), n_topics=int(rng.integers(3, 7)))
+    coordinator = Coordinator(graph.names)
+    for node in graph.names:
+        graph.maybe_acknowledge(node)
+        coordinator.receive(graph.in_flight_acks[node].pop(0))
+    assert coordinator.start_blockers() == []
+    coordinator.start()
+    settled_seen = 0
+    for instant in range(1, 30):
+        clock = instant * 50
+        for _ in range(int(rng.integers(0, 3))):      # the simulator publishes a batch
+            graph.publish('sim', str(rng.choice(graph.topics[:3])))
+        coordinator.own((), sorted(graph.published['sim'].items()))
+        for _ in range(10_000):
+            choice = rng.random()
+            behind = [n for n in graph.names if graph.clock_seen[n] < instant]
+            # Only a node whose clock reached the instant runs its messages (the others hold).
+            pending = [key for key, count in graph.queues.items()
+                       if count and graph.clock_seen[key[0]] == instant]
+            if choice < 0.25 and behind:
+                node = behind[int(rng.integers(len(behind)))]
+                graph.process_clock(node, instant)
+                if rng.random() < 0.7:
+                    graph.maybe_acknowledge(node)
+            elif choice < 0.6 and pending:
+                node, topic = pending[int(rng.integers(len(pending)))]
+                graph.take(node, topic)
+                if rng.random() < 0.7:               # an idle moment
+                    graph.maybe_acknowledge(node)
+            else:
+                waiting = [n for n in graph.names if graph.in_flight_acks[n]]
+                if not waiting:
+                    if not pending and not behind:
+                        break
+                    continue
+                node = waiting[int(rng.integers(len(waiting)))]
+                coordinator.receive(graph.in_flight_acks[node].pop(0))
+            if coordinator.settled(clock):
+                assert not graph.busy(), 'settled while a message was still queued'
+                assert not graph.timer_owed(instant), 'settled while a timer was due'
+                settled_seen += 1
+                break
+        # Every node idles: processes the clock, runs what it holds, answers by the rule.
+        for node in graph.names:
+            if graph.clock_seen[node] < instant:
+                graph.process_clock(node, instant)
+            graph.maybe_acknowledge(node)
+        while graph.busy():
+            node, topic = next(k for k, c in graph.queues.items() if c)
+            graph.take(node, topic)
+            graph.maybe_acknowledge(node)
+        for node in graph.names:
+            while graph.in_flight_acks[node]:
+                coordinator.receive(graph.in_flight_acks[node].pop(0))
+        assert coordinator.settled(clock)
+    assert settled_seen > 0
+    if any(p != 1 for p in graph.period.values()):
+        assert graph.skipped > 0                 # the rule under test was exercised

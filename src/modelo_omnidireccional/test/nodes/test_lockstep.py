@@ -105,18 +105,29 @@ def test_the_clock_waits_for_the_probe_then_moves_to_each_reading_and_timer(ros)
     assert taken >= 4 * (len(probe.ticks) - 1)
 
 
+def owed_instants(until_ns: int) -> set:
+    """The instants that bring the probe something: a reading it takes, or its timer."""
+    step = 5_000_000
+    count = int(until_ns * PROBE_RATE / 1e9) + 2
+    timer = {math.ceil(k * 1e9 / PROBE_RATE / step) * step for k in range(1, count)}
+    return timer | {k * 50_000_000 for k in range(1, until_ns // 50_000_000 + 2)}
+
+
 def test_the_clock_stops_while_the_probe_owes_an_acknowledgement(ros):
     start_sim(ros)
     probe = Probe(ros)
     assert probe.spin_until(lambda: probe.clock_ns() >= 200_000_000)
     probe.participant.pause()
-    held = len(probe.instants())
+    paused_at = probe.clock_ns()
     for _ in range(50):
         probe.spin_until(lambda: False, timeout=0.0)
-    # At most the instant already under way (its clock may be sent again: /clock is best
-    # effort); then nothing until the probe answers again.
-    assert len(probe.instants()) <= held + 1
+    # The clock goes on through instants that bring the probe nothing (it owes no answer to a
+    # clock alone before its next timer), and stops at the first one that brings it a reading
+    # or its timer: at most the instant already under way and the next such one.
+    owed = sorted(t for t in owed_instants(paused_at + 1_000_000_000) if t > paused_at)
     stopped_at = probe.clock_ns()
+    assert stopped_at == paused_at or stopped_at in owed
+    assert stopped_at <= owed[1]
     for _ in range(20):
         probe.spin_until(lambda: False, timeout=0.0)
     assert probe.clock_ns() == stopped_at
@@ -254,6 +265,56 @@ def test_a_participant_counts_takes_and_sends_and_acknowledges_only_to_a_listene
     pub.publish(Header())
     assert ros.spin_until(lambda: (spin(), list(acks[-1].subscription_topics) == ['/clock'])[1])
     other.destroy_subscription(listener)
+
+
+def test_a_clock_that_brings_nothing_is_not_acknowledged_until_the_next_timer(ros):
+    """A node answers a clock only when it did something since its last answer or the clock
+    reached the next timer it reported: a node that reacts to sensors answers the instants
+    that bring it a message, and no other."""
+    node = ros.add(LockstepNode('quiet', context=ros.context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)]))
+    sim = ros.add(rclpy.create_node('fake_sim_quiet', context=ros.context))
+    got, ticks, acks = [], [], []
+    node.create_subscription(Header, '/in', got.append, 10)
+    node.create_timer(0.25, lambda: ticks.append(node.get_clock().now().nanoseconds))
+    participant = LockstepParticipant(node)
+    clock = sim.create_publisher(Clock, '/clock', 10)
+    data = sim.create_publisher(Header, '/in', 10)
+    sim.create_subscription(LockstepAck, ACK_TOPIC, acks.append, ACK_QOS)
+
+    def spin():
+        before = participant.activity
+        ros.executor.spin_once(timeout_sec=0.01)
+        participant.settle(ros.executor, idle=participant.activity == before)
+
+    def stamp(ns):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        return msg
+
+    def ack_ns(a):
+        return a.header.stamp.sec * 1_000_000_000 + a.header.stamp.nanosec
+
+    def now():
+        return node.get_clock().now().nanoseconds
+
+    assert ros.spin_until(lambda: (spin(), clock.get_subscription_count() > 0
+                                   and data.get_subscription_count() > 0 and acks)[1])
+    assert acks[-1].next_timer_ns == 250_000_000
+    # Clocks alone, before the timer: not answered.
+    for ns in (50_000_000, 100_000_000, 150_000_000):
+        clock.publish(stamp(ns))
+        assert ros.spin_until(lambda: (spin(), now() == ns)[1])
+    data.publish(Header())                          # a message: answered at once
+    assert ros.spin_until(lambda: (spin(), acks and list(acks[-1].received)[-1] == 1)[1])
+    # Acknowledgements of one writer arrive in order: a clock answered alone would be here.
+    assert [ack_ns(a) for a in acks if ack_ns(a) > 0] == [150_000_000]
+    clock.publish(stamp(200_000_000))               # still before the timer: no answer
+    assert ros.spin_until(lambda: (spin(), now() == 200_000_000)[1])
+    clock.publish(stamp(250_000_000))               # the timer's instant: it runs, answered
+    assert ros.spin_until(lambda: (spin(), ack_ns(acks[-1]) == 250_000_000)[1])
+    assert ticks == [250_000_000] and acks[-1].next_timer_ns == 500_000_000
+    assert [ack_ns(a) for a in acks if ack_ns(a) > 0] == [150_000_000, 250_000_000]
 
 
 def test_a_message_that_comes_before_the_clock_of_its_instant_is_held_until_the_clock(ros):
