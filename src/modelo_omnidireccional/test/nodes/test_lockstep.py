@@ -114,23 +114,23 @@ def owed_instants(until_ns: int) -> set:
 
 
 def test_the_clock_stops_while_the_probe_owes_an_acknowledgement(ros):
-    start_sim(ros)
+    sim = start_sim(ros)
     probe = Probe(ros)
     assert probe.spin_until(lambda: probe.clock_ns() >= 200_000_000)
     probe.participant.pause()
-    paused_at = probe.clock_ns()
+    paused_at = sim._clock_ns   # the simulator's (the probe's last /clock may be on its way)
     for _ in range(50):
         probe.spin_until(lambda: False, timeout=0.0)
     # The clock goes on through instants that bring the probe nothing (it owes no answer to a
-    # clock alone before its next timer), and stops at the first one that brings it a reading
-    # or its timer: at most the instant already under way and the next such one.
+    # clock alone before its next timer), and stops at the instant under way if that one is
+    # owed, else at the first one that brings the probe a reading or its timer.
     owed = sorted(t for t in owed_instants(paused_at + 1_000_000_000) if t > paused_at)
-    stopped_at = probe.clock_ns()
-    assert stopped_at == paused_at or stopped_at in owed
-    assert stopped_at <= owed[1]
+    stopped_at = sim._clock_ns
+    assert stopped_at == paused_at or stopped_at == owed[0]
+    assert sim.lockstep.owed(stopped_at)
     for _ in range(20):
         probe.spin_until(lambda: False, timeout=0.0)
-    assert probe.clock_ns() == stopped_at
+    assert sim._clock_ns == stopped_at
     probe.participant.resume()
     assert probe.spin_until(lambda: probe.clock_ns() > stopped_at + 100_000_000)
 
@@ -194,11 +194,20 @@ def test_in_a_namespace_the_run_waits_for_a_count_of_participants_whatever_their
     # Every wheel command the probe sent was taken before the clock moved on.
     taken = sum(n for topic, n in subscriptions if topic.endswith('_wheel/cmd_vel'))
     assert taken >= 4 * (len(first.ticks) - 1)
-    second.participant.pause()           # both are waited for: the clock stops
-    at = first.clock_ns()
+    # Both are waited for: the clock stops at the next reading the second one does not answer
+    # (it has no timer, so a clock alone needs no answer from it). The simulator's own clock,
+    # not the probe's last /clock: that one may still be on its way.
+    second.participant.pause()
+    at = sim._clock_ns
     for _ in range(50):
         first.spin_until(lambda: False, timeout=0.0)
-    assert first.clock_ns() <= at + 50_000_000
+    stopped = sim._clock_ns
+    assert stopped <= (at // 50_000_000 + 1) * 50_000_000
+    assert any(line.startswith('/r2/another_name has not taken')
+               for line in sim.lockstep.owed(stopped))
+    for _ in range(20):
+        first.spin_until(lambda: False, timeout=0.0)
+    assert sim._clock_ns == stopped
 
 
 def test_relative_sync_nodes_resolve_in_the_simulators_namespace(ros):
