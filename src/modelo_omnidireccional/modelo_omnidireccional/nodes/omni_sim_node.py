@@ -401,9 +401,9 @@ class OmniSimNode(LockstepNode):
         if self._phase != 'settling':
             return
         self._readmit()
-        lagging = self.lockstep.lagging(self._clock_ns)
-        if lagging and now - self._clock_sent_wall > 0.5:
-            # /clock is best effort (rclpy subscribes it so): a lost one is sent again.
+        if now - self._clock_sent_wall > 0.5 and self.lockstep.behind(self._clock_ns):
+            # /clock is best effort (rclpy subscribes it so): a lost one is sent again, also
+            # to a node that owes only messages (it holds what it takes until that clock).
             self._send_clock()
         if now - self._phase_wall <= cfg.sync_timeout:
             return

@@ -129,9 +129,10 @@ class Recorder:
             stamp = self.node.get_clock().now().nanoseconds
             if topic == '/clock':
                 # The node's clock and this recording take the same /clock in either order,
-                # and a lock-step simulator sends a clock again when a node has not answered
-                # it in half a wall second: a /clock is stamped with the time it carries, and
-                # recorded once, so its record does not depend on the machine's speed.
+                # and a lock-step simulator sends a clock again when a node still owes
+                # something for it half a wall second later: a /clock is stamped with the time
+                # it carries, and recorded once, so its record does not depend on the machine's
+                # speed.
                 stamp = _clock_ns(raw)
                 if stamp == self._last_clock:
                     self.repeated_clocks += 1

@@ -135,6 +135,28 @@ def test_the_clock_stops_while_the_probe_owes_an_acknowledgement(ros):
     assert probe.spin_until(lambda: probe.clock_ns() > stopped_at + 100_000_000)
 
 
+def test_the_clock_is_sent_again_to_a_node_that_owes_only_messages(ros):
+    """/clock is best effort: a node that lost one holds what it takes after it. A node with no
+    timer owes no answer to the clock, yet one that still owes messages half a wall second
+    after the clock gets that clock again."""
+    sim = start_sim(ros, sync_timeout=30.0)
+    probe = Probe(ros, timer=False)
+    assert probe.spin_until(lambda: probe.clock_ns() >= 100_000_000)
+    probe.participant.pause()            # it takes the next readings, never says so
+    for _ in range(50):
+        probe.spin_until(lambda: False, timeout=0.0)
+    stopped = sim._clock_ns
+    assert any(line.startswith('/lockstep_probe has not taken')
+               for line in sim.lockstep.owed(stopped))
+
+    def received(ns):
+        return sum(1 for c in probe.clock if c.clock.sec * 10**9 + c.clock.nanosec == ns)
+
+    sent = received(stopped)
+    assert probe.spin_until(lambda: received(stopped) > sent, timeout=5.0)
+    assert sim._clock_ns == stopped
+
+
 def test_a_node_that_does_not_answer_is_named_and_the_run_goes_on(ros):
     sim = start_sim(ros, sync_nodes=['lockstep_probe', 'silent_node'], sync_timeout=0.3)
     probe = Probe(ros)
