@@ -304,6 +304,20 @@ class Graph:
     def busy(self) -> bool:
         return any(self.queues.values())
 
+    def deliver_one_ack(self, rng, coordinator) -> bool:
+        """One node's oldest acknowledgement in flight reaches the coordinator (False: none)."""
+        waiting = [n for n in self.names if self.in_flight_acks[n]]
+        if not waiting:
+            return False
+        node = waiting[int(rng.integers(len(waiting)))]
+        coordinator.receive(self.in_flight_acks[node].pop(0))
+        return True
+
+    def deliver_all_acks(self, coordinator) -> None:
+        for node in self.names:
+            while self.in_flight_acks[node]:
+                coordinator.receive(self.in_flight_acks[node].pop(0))
+
 
 @pytest.mark.parametrize('named', [True, False], ids=['named', 'counted'])
 @pytest.mark.parametrize('seed', range(40))
@@ -337,14 +351,10 @@ def test_settled_never_says_yes_while_a_message_is_on_its_way(seed, named):
                 graph.take(node, topic)
                 if rng.random() < 0.7:           # an idle moment: the node acknowledges
                     graph.in_flight_acks[node].append(graph.snapshot(node, clock))
-            else:
-                waiting = [n for n in graph.names if graph.in_flight_acks[n]]
-                if not waiting:
-                    if not pending:
-                        break
-                    continue
-                node = waiting[int(rng.integers(len(waiting)))]
-                coordinator.receive(graph.in_flight_acks[node].pop(0))
+            elif not graph.deliver_one_ack(rng, coordinator):
+                if not pending:
+                    break
+                continue
             if coordinator.settled(clock):
                 assert not graph.busy(), 'settled while a message was still queued'
                 settled_seen += 1
@@ -356,9 +366,7 @@ def test_settled_never_says_yes_while_a_message_is_on_its_way(seed, named):
             node, topic = next(k for k, c in graph.queues.items() if c)
             graph.take(node, topic)
             graph.in_flight_acks[node].append(graph.snapshot(node, clock))
-        for node in graph.names:
-            while graph.in_flight_acks[node]:
-                coordinator.receive(graph.in_flight_acks[node].pop(0))
+        graph.deliver_all_acks(coordinator)
         assert coordinator.settled(clock)
     assert settled_seen > 0
 
@@ -459,14 +467,10 @@ def test_settled_never_says_yes_while_a_timer_or_a_message_is_due_with_quiet_nod
                 graph.take(node, topic)
                 if rng.random() < 0.7:               # an idle moment
                     graph.maybe_acknowledge(node)
-            else:
-                waiting = [n for n in graph.names if graph.in_flight_acks[n]]
-                if not waiting:
-                    if not pending and not behind:
-                        break
-                    continue
-                node = waiting[int(rng.integers(len(waiting)))]
-                coordinator.receive(graph.in_flight_acks[node].pop(0))
+            elif not graph.deliver_one_ack(rng, coordinator):
+                if not pending and not behind:
+                    break
+                continue
             if coordinator.settled(clock):
                 assert not graph.busy(), 'settled while a message was still queued'
                 assert not graph.timer_owed(instant), 'settled while a timer was due'
@@ -481,9 +485,7 @@ def test_settled_never_says_yes_while_a_timer_or_a_message_is_due_with_quiet_nod
             node, topic = next(k for k, c in graph.queues.items() if c)
             graph.take(node, topic)
             graph.maybe_acknowledge(node)
-        for node in graph.names:
-            while graph.in_flight_acks[node]:
-                coordinator.receive(graph.in_flight_acks[node].pop(0))
+        graph.deliver_all_acks(coordinator)
         assert coordinator.settled(clock)
     assert settled_seen > 0
     if any(p != 1 for p in graph.period.values()):
