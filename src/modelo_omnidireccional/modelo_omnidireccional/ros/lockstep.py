@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import array
 import inspect
+import functools
 from functools import lru_cache
 
 from rclpy.clock import ClockType
@@ -203,6 +204,23 @@ def _counted_class(publisher_class: type) -> type:
     return type(f'Counted{publisher_class.__name__}', (CountedPublisher, publisher_class), {})
 
 
+def _destroyed_if_it_raises(init):
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            # Once: an outer subclass's wrapper sees the same error.
+            if not getattr(self, '_destroyed_in_init', False):
+                self._destroyed_in_init = True
+                try:
+                    self.destroy_node()
+                except Exception:      # Node.__init__ itself failed: there is no node
+                    pass
+            raise
+    return __init__
+
+
 class LockstepMixin:
     """Mixed in before an rclpy Node class (LockstepNode is the plain one): every
     subscription, publisher and timer the node makes, or rclpy makes for it (the /clock of
@@ -213,6 +231,16 @@ class LockstepMixin:
         # First: Node.__init__ already makes entities through the methods below.
         self.lockstep_entities = LockstepEntities()
         super().__init__(*args, **kwargs)
+
+    def __init_subclass__(cls, **kwargs):
+        """A subclass's constructor that raises (an invalid parameter, a bad map file) destroys
+        the node before the error leaves it: else the rcl node it already made stays in the
+        graph, under its name, for as long as the process and its context live (harmless in
+        an executable, which then exits; not in a process that makes nodes, as tests do)."""
+        super().__init_subclass__(**kwargs)
+        init = cls.__dict__.get('__init__')
+        if init is not None:
+            cls.__init__ = _destroyed_if_it_raises(init)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         entities = self.lockstep_entities

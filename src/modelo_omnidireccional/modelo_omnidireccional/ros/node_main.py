@@ -16,7 +16,8 @@ ros2/rclpy#456). So the first stop signal also arms a watchdog: if the process i
 STOP_GRACE later, it prints every thread's stack (where it hung) and one line, and exits. When
 the hang holds the GIL the watchdog cannot run either; the first signal therefore also gives
 SIGTERM back its default action, so a supervisor's SIGTERM (`./omni up` sends one after 10 s)
-still ends the process, with the status "terminated by SIGTERM". Once stopping, further
+still ends the process, with the status "terminated by SIGTERM", after faulthandler (which
+needs no GIL) has printed every thread's Python stack: where it hung. Once stopping, further
 SIGINTs are ignored to the end of the process (a Ctrl-C reaches a launched node twice: from
 the terminal and from ros2 launch).
 """
@@ -143,6 +144,8 @@ def run(node_factory: Callable[[], Node], name: str, args=None) -> int:
             # the watchdog nor any Python handler runs again: from now on SIGTERM (a
             # supervisor's next step) ends the process by its default action.
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            faulthandler.register(signal.SIGTERM, file=sys.stderr, all_threads=True,
+                                  chain=True)
 
     # Once stopping, more SIGINTs come (a terminal's Ctrl-C reaches every process of its
     # group, and ros2 launch then sends each node one of its own). One that found Python's

@@ -1,7 +1,8 @@
 """The executables' entry points (nodes/entry.py): a stop signal that arrives while a node is
 still starting (importing rclpy, declaring its parameters) ends it with status 0 and no
 traceback, as one that arrives once it spins does; without the entry point's handler the same
-signal ends it with a KeyboardInterrupt."""
+signal ends it with a KeyboardInterrupt. And the shared runner's stops: further SIGINTs ignored
+once stopping, and a teardown hung holding the GIL ended at SIGTERM with its stacks printed."""
 import subprocess
 import sys
 
@@ -68,3 +69,41 @@ def test_every_executable_has_its_entry_point():
     from modelo_omnidireccional.nodes import entry
     for executable in (launching.SIMULATOR, *launching.NODES):
         assert callable(getattr(entry, executable)), executable
+
+
+# A node whose teardown hangs in C code that holds the GIL, as the middleware's now and then
+# does when a whole graph stops at once: neither its watchdog nor any Python handler can run.
+HANGS_IN_TEARDOWN = '''
+import ctypes, os, signal, sys
+from rclpy.node import Node
+from modelo_omnidireccional.ros import node_main
+
+class HangsInTeardown(Node):
+    def __init__(self):
+        super().__init__('hangs_in_teardown')
+        self.create_timer(0.01, self.stop_myself)
+
+    def stop_myself(self):
+        os.kill(os.getpid(), signal.SIGINT)
+
+    def destroy_node(self):
+        print('tearing down', flush=True)
+        ctypes.PyDLL(None).sleep(60)
+
+sys.exit(node_main.run(HangsInTeardown, 'hangs'))
+'''
+
+
+def test_a_teardown_stuck_holding_the_gil_ends_at_sigterm_and_says_where():
+    """The supervisor's next step after SIGINT (SIGTERM) ends it by the default action, and
+    every thread's stack is printed first: the one place the hang can be read from."""
+    proc = subprocess.Popen([sys.executable, '-c', HANGS_IN_TEARDOWN], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == 'tearing down\n', proc.communicate(timeout=30)
+        proc.terminate()
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == -15, stderr
+    assert 'in destroy_node' in stderr and 'in _run' in stderr, stderr

@@ -1,6 +1,8 @@
 """The nodes in a namespace, over real DDS: their topics resolve under it (the graph-wide ones
 stay global), their frames carry frame_prefix, and an invalid prefix stops them with the
-reason; frame_prefix is read-only."""
+reason; frame_prefix is read-only; a node whose constructor raises leaves the graph at once."""
+import gc
+
 import pytest
 import rclpy
 from nav_msgs.msg import Odometry
@@ -15,6 +17,7 @@ from modelo_omnidireccional.nodes.omni_sim_node import OmniSimNode
 from modelo_omnidireccional.nodes.trajectory_follower_node import TrajectoryFollowerNode
 from modelo_omnidireccional.ros import qos
 from modelo_omnidireccional.ros.conversions import seconds_to_stamp
+from modelo_omnidireccional.ros.lockstep import LockstepNode
 from modelo_omnidireccional.ros.params import ParameterError
 
 pytestmark = pytest.mark.ros
@@ -46,6 +49,35 @@ def test_an_invalid_frame_prefix_stops_the_node_with_the_reason(ros, kind):
         with pytest.raises(ParameterError, match='frame_prefix must be'):
             kind(context=ros.context, parameter_overrides=[
                 Parameter('frame_prefix', value=bad)]).destroy_node()
+
+
+class _FailsLate(LockstepNode):
+    """Raises once it has entities: its callbacks refer back to it, so only a garbage collection
+    would free it, and with it its rcl node."""
+
+    def __init__(self, **kwargs):
+        super().__init__('fails_late', **kwargs)
+        self.create_subscription(Odometry, 'robot/odometry', lambda msg: None, qos.DEFAULT)
+        self.create_timer(1.0, lambda: None)
+        raise ParameterError('late')
+
+
+@pytest.mark.parametrize('make', [
+    lambda context: _FailsLate(context=context, namespace='/r2'),
+    lambda context: EkfNode(context=context, namespace='/r2', parameter_overrides=[
+        Parameter('map_file', value='/nonexistent/posts.yaml')])], ids=['subclass', 'EkfNode'])
+def test_a_node_whose_constructor_raises_leaves_the_graph_at_once(ros, make):
+    """Not when the garbage collector gets to it (which can be minutes in a busy process): until
+    then it is in the graph under its name, and a graph-wide check of another run sees it."""
+    probe = ros.add(rclpy.create_node('probe', context=ros.context))
+    gc.disable()
+    try:
+        with pytest.raises(ParameterError):
+            make(ros.context)
+        nodes = probe.get_node_names_and_namespaces()
+    finally:
+        gc.enable()
+    assert not [node for node in nodes if node[1] == '/r2'], nodes
 
 
 def test_the_frame_prefix_reaches_the_messages_and_is_read_only(ros):

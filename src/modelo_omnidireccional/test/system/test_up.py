@@ -339,7 +339,8 @@ def test_node_set_starts_and_stops_cleanly_with_prefixed_output(graph):
         pids = list(nodes.pids.values())
         assert all(alive(pid) for pid in pids)
     assert nodes.ok, nodes.failures()
-    assert set(nodes.returncodes.values()) == {0}
+    # A node ended by SIGTERM hung in its teardown: its stacks are at the end of the output.
+    assert set(nodes.returncodes.values()) == {0}, (nodes.returncodes, err.getvalue()[-6000:])
     assert not [pid for pid in pids if alive(pid)]
     assert '[omni_sim_node] ' in err.getvalue()
 
