@@ -120,7 +120,11 @@ def run_seeds(out: Path, names, seeds, *, rtf: float = 0.0, sync: bool = True,
 
 
 def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
-        waypoints_per_side: int = 20) -> dict:
+        waypoints_per_side: int = 20, fault_free: Path | None = None) -> dict:
+    """fault_free: the directory of a lap already made without a fault, the same one
+    `fault_free` would run (the `square` experiment's OUT, or a faults run's OUT/fault_free,
+    of the same seed, square and sync): analysed instead of run again; anything else is
+    refused (see check_fault_free)."""
     from std_msgs.msg import Int32
     table = scenarios()
     results = {}
@@ -130,6 +134,12 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
         names = ['fault_free'] + [name for name in names if name != 'fault_free']
     for name in names:
         changes, fault_end, follower = table.get(name, ({}, None, True))
+        if name == 'fault_free' and fault_free is not None:
+            t0 = check_fault_free(Path(fault_free), seed, sync, waypoints_per_side)
+            results[name] = analyse(Path(fault_free), t0, None, True, total, silence_at=0.0,
+                                    sync=sync)
+            envelope = (results[name]['error_t'], results[name]['error'])
+            continue
         world = merged_world(changes)
         world['description'] = f'Default world with the fault scenario {name!r}'
         params = {'omni_sim': {'seed': seed}}
@@ -181,6 +191,51 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
         f'larger) within {RECOVERY_GOAL_S:g} s; cmd_silence: '
         f'{stop_goal}.\n\n' + '\n'.join(lines)))
     return metrics
+
+
+def check_fault_free(path: Path, seed: int, sync: bool, waypoints_per_side: int) -> float:
+    """The sim time [s] the lap at `path` started at, once its inputs are those of the
+    fault-free scenario: the default world (no world of its own, or one equal to the default
+    but for its description), this seed, the default square with these waypoints, the EKF in
+    the loop, lock-step or not as asked. Else ExperimentError, naming the difference."""
+    import json
+
+    import yaml
+
+    from .runner import ExperimentError
+    from ..core.trajectory import SquareConfig
+    try:
+        run_info = json.loads((path / 'run.json').read_text())
+        params = yaml.safe_load((path / 'params.yaml').read_text()) or {}
+        sim = params.get('omni_sim', {}).get('ros__parameters', {})
+        follower = params.get('trajectory_follower', {}).get('ros__parameters', {})
+        world = None
+        if 'world' in sim:
+            world = yaml.safe_load(Path(sim['world']).read_text()) or {}
+            world.pop('description', None)
+    except (OSError, ValueError, AttributeError, yaml.YAMLError) as exc:
+        raise ExperimentError(f'faults: {path} is not a run of the square (run.json, '
+                              f'params.yaml and its world): {exc}') from None
+    default_half_side = SquareConfig().half_side
+    expected = default_world()
+    expected.pop('description', None)
+    differences = [what for what, same in (
+        (f'seed {sim.get("seed")!r}, not {seed}', sim.get('seed') == seed),
+        (f'{follower.get("waypoints_per_side")!r} waypoints a side, not {waypoints_per_side}',
+         follower.get('waypoints_per_side') == waypoints_per_side),
+        (f'half side {follower.get("half_side", default_half_side)!r} m, not the default',
+         follower.get('half_side', default_half_side) == default_half_side),
+        ('a world that is not the default one', world is None or world == expected),
+        (f'pose source {run_info.get("pose_source")!r}, not the EKF',
+         run_info.get('pose_source') == 'ekf'),
+        (f'sync {run_info.get("sync")!r}, not {sync}', run_info.get('sync') == sync),
+        (f'{run_info.get("robots")!r} robots, not one', run_info.get('robots', 1) == 1),
+        ('no bag', (path / 'bag').is_dir()),
+    ) if not same]
+    if differences:
+        raise ExperimentError(f'faults: {path} is not the fault-free lap of this run: '
+                              + '; '.join(differences))
+    return float(run_info['t0_s'])
 
 
 def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,

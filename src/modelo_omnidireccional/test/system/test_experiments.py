@@ -30,6 +30,27 @@ def stored_metrics(out):
     return json.loads((out / 'metrics.json').read_text())
 
 
+def test_faults_refuses_a_fault_free_lap_that_is_not_this_runs(tmp_path):
+    """Without running anything: a lap of another seed, another square or no run at all."""
+    lap = tmp_path / 'lap'
+    (lap / 'bag').mkdir(parents=True)
+    (lap / 'run.json').write_text(json.dumps({'t0_s': 0.0, 'pose_source': 'ekf',
+                                              'sync': True}))
+    (lap / 'params.yaml').write_text('omni_sim:\n  ros__parameters:\n    seed: 3\n'
+                                     'trajectory_follower:\n  ros__parameters:\n'
+                                     '    half_side: 1.0\n    waypoints_per_side: 5\n')
+    with pytest.raises(runner.ExperimentError, match='seed 3, not 0; .*half side 1.0 m'):
+        faults.run(tmp_path / 'out', ['kidnap'], waypoints_per_side=5, fault_free=lap)
+    with pytest.raises(runner.ExperimentError, match='is not a run of the square'):
+        faults.run(tmp_path / 'out', ['kidnap'], fault_free=tmp_path / 'nothing')
+    (lap / 'params.yaml').write_text('omni_sim:\n  ros__parameters:\n    seed: 3\n'
+                                     'trajectory_follower:\n  ros__parameters:\n'
+                                     '    waypoints_per_side: 5\n')
+    assert faults.check_fault_free(lap, 3, True, 5) == 0.0       # that one is seed 3's
+    with pytest.raises(runner.ExperimentError, match='sync True, not False'):
+        faults.check_fault_free(lap, 3, False, 5)
+
+
 def test_twist_gaps_count_only_while_the_schedule_speaks():
     gaps = runner.TwistGaps()
     for t in (0.0, 0.05, 0.1, 0.7, 0.75):     # one 0.6 s stall of the driver
@@ -134,8 +155,16 @@ def test_ekf_removes_the_odometry_drift(tmp_path):
     assert (tmp_path / 'world.yaml').is_file() and (tmp_path / 'covariance.png').is_file()
 
 
-def test_square_on_the_ekf_reaches_every_waypoint(tmp_path):
-    m = square.main(tmp_path, quick_args())
+@pytest.fixture(scope='module')
+def quick_square(tmp_path_factory):
+    """The quick square on the EKF, seed 0: the square test reads it, and the faults test
+    takes it as its fault-free lap (the same lap, so it is not run twice)."""
+    out = tmp_path_factory.mktemp('square')
+    return out, square.main(out, quick_args())
+
+
+def test_square_on_the_ekf_reaches_every_waypoint(quick_square):
+    tmp_path, m = quick_square
     assert m['pose_source'] == 'ekf'
     assert m['waypoints_total'] == 20
     assert m['waypoints_reached'] == 20
@@ -151,12 +180,17 @@ def test_square_on_the_ekf_reaches_every_waypoint(tmp_path):
     assert (tmp_path / 'report.md').read_text().startswith('# Square trajectory')
 
 
-def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path):
-    m = faults.run(tmp_path, ['kidnap', 'kidnap_far', 'cmd_silence'], waypoints_per_side=5)
+def test_faults_kidnap_recovers_and_a_silent_cmd_vel_stops_the_robot(tmp_path, quick_square):
+    square_out, square_metrics = quick_square
+    m = faults.run(tmp_path, ['kidnap', 'kidnap_far', 'cmd_silence'], waypoints_per_side=5,
+                   fault_free=square_out)
     # The same seed's fault-free run comes first: its errors are the recovery envelope.
     assert set(m['scenarios']) == {'fault_free', 'kidnap', 'kidnap_far', 'cmd_silence'}
     free = m['scenarios']['fault_free']
     assert free['passed'] and free['recovered_in_s'] is None
+    assert free['waypoints_reached'] == 20
+    # The square's own ATE is over its lap's window, this one from t0 on: nearly the same.
+    assert free['ate_rmse_m'] == pytest.approx(square_metrics['ate_rmse_m'], rel=0.01)
     for r in m['scenarios'].values():
         assert {'passed', 'ate_rmse_m', 'max_error_m', 'recovered_in_s'} <= set(r)
     kidnap = m['scenarios']['kidnap']
