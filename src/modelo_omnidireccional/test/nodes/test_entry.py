@@ -5,6 +5,7 @@ signal ends it with a KeyboardInterrupt. And the shared runner's stops: further 
 once stopping, and a teardown hung holding the GIL ended at SIGTERM with its stacks printed."""
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -99,11 +100,14 @@ def test_a_teardown_stuck_holding_the_gil_ends_at_sigterm_and_says_where():
     every thread's stack is printed first: the one place the hang can be read from."""
     proc = subprocess.Popen([sys.executable, '-c', HANGS_IN_TEARDOWN], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    bound = threading.Timer(60.0, proc.kill)     # the readline below is bounded by this
+    bound.start()
     try:
         assert proc.stdout.readline() == 'tearing down\n', proc.communicate(timeout=30)
         proc.terminate()
         _, stderr = proc.communicate(timeout=30)
     finally:
+        bound.cancel()
         proc.kill()
     assert proc.returncode == -15, stderr
     assert 'in destroy_node' in stderr and 'in _run' in stderr, stderr
