@@ -135,9 +135,9 @@ def run(out: Path, names, *, seed: int = 0, rtf: float = 0.0, sync: bool = True,
     for name in names:
         changes, fault_end, follower = table.get(name, ({}, None, True))
         if name == 'fault_free' and fault_free is not None:
-            t0 = check_fault_free(Path(fault_free), seed, sync, waypoints_per_side)
-            results[name] = analyse(Path(fault_free), t0, None, True, total, silence_at=0.0,
-                                    sync=sync)
+            lap = Path(fault_free)
+            t0 = check_fault_free(lap, seed, sync, waypoints_per_side)
+            results[name] = analyse(lap, t0, None, True, total, silence_at=0.0, sync=sync)
             envelope = (results[name]['error_t'], results[name]['error'])
             continue
         world = merged_world(changes)
@@ -206,6 +206,7 @@ def check_fault_free(path: Path, seed: int, sync: bool, waypoints_per_side: int)
     from ..core.trajectory import SquareConfig
     try:
         run_info = json.loads((path / 'run.json').read_text())
+        t0 = float(run_info['t0_s'])
         params = yaml.safe_load((path / 'params.yaml').read_text()) or {}
         sim = params.get('omni_sim', {}).get('ros__parameters', {})
         follower = params.get('trajectory_follower', {}).get('ros__parameters', {})
@@ -213,7 +214,7 @@ def check_fault_free(path: Path, seed: int, sync: bool, waypoints_per_side: int)
         if 'world' in sim:
             world = yaml.safe_load(Path(sim['world']).read_text()) or {}
             world.pop('description', None)
-    except (OSError, ValueError, AttributeError, yaml.YAMLError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError) as exc:
         raise ExperimentError(f'faults: {path} is not a run of the square (run.json, '
                               f'params.yaml and its world): {exc}') from None
     default_half_side = SquareConfig().half_side
@@ -235,7 +236,7 @@ def check_fault_free(path: Path, seed: int, sync: bool, waypoints_per_side: int)
     if differences:
         raise ExperimentError(f'faults: {path} is not the fault-free lap of this run: '
                               + '; '.join(differences))
-    return float(run_info['t0_s'])
+    return t0
 
 
 def analyse(out: Path, t0: float, fault_end, follower: bool, total: int,

@@ -39,8 +39,7 @@ from __future__ import annotations
 
 import array
 import inspect
-import functools
-from functools import lru_cache
+from functools import lru_cache, wraps
 
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -205,7 +204,7 @@ def _counted_class(publisher_class: type) -> type:
 
 
 def _destroyed_if_it_raises(init):
-    @functools.wraps(init)
+    @wraps(init)
     def __init__(self, *args, **kwargs):
         try:
             init(self, *args, **kwargs)
